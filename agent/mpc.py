@@ -1,0 +1,268 @@
+"""The paper's MPC, eq. (2), as a CasADi/IPOPT nonlinear program.
+
+One NLP is built per parameter set and reused every step (parameters carry the state, the
+references and the intruder predictions). Inside the NLP positions are in km and turn rates in
+deg/s, and the whole objective is divided by ``OBJ_SCALE``: IPOPT converges far better on O(1)
+numbers, and neither scaling moves the optimum of eq. (2).
+
+Two optional additions serve the passing-side logic (``agent.passing_side``):
+- side constraints: ``n_j . (p_k - q_jk) >= h_jk - e_k`` (a half-plane on one side of intruder
+  j's predicted position; ``h_jk`` very negative switches the row off);
+- fixed leading controls (bounds ``lb = ub``): the commands already on their way (pi_predict).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+NM = 1852.0
+KM = 1000.0
+DEG = math.pi / 180.0
+OBJ_SCALE = 1e6  # objective divisor (m^2 -> km^2): leaves the optimum unchanged
+SIDE_OFF_KM = -1e3  # h_jk for an inactive side-constraint row (a half-plane 1000 km away)
+
+
+@dataclass(frozen=True)
+class MpcParams:
+    """Weights and limits of eq. (2). Defaults are the paper's Section IV values."""
+
+    horizon: int = 120  # N: 2 min look-ahead at t_e = 1 s (paper §IV)
+    dt: float = 1.0  # t_e (paper §II-A)
+    rho: float = 1.8 * NM  # soft separation radius (paper §IV), 3333.6 m
+    q: float = 500.0  # Q = 500 I on (x, y, sigma) (paper §IV)
+    q_f: float = 500.0  # Q_f = 500 I (paper §IV)
+    r: float = 1000.0  # R on successive control differences (paper §IV)
+    max_turn_rate: float = 2.0 * DEG  # |u| <= 2 deg/s (paper §IV)
+    slack_weight: float = 1.0  # weight of eps_k^2 (eq. (2) prints weight 1)
+    side_slack_weight: float = 1e7  # per km^2 of side-constraint slack (ours, not the paper's)
+    max_intruders: int = 4  # intruder slots in the NLP; unused slots are parked far away
+    ipopt_max_iter: int = 300
+    ipopt_tol: float = 1e-6
+
+
+@dataclass
+class MpcSolution:
+    u: np.ndarray  # (N,) rad/s
+    states: np.ndarray  # (N+1, 3) m, m, rad
+    slack_m2: np.ndarray  # (N,) disk slack eps_k in m^2
+    side_slack_m: np.ndarray  # (N,) side-constraint slack in m
+    cost: float
+    success: bool
+    status: str
+    iterations: int
+    solve_time_s: float
+
+
+class MpcSolver:
+    """Builds eq. (2) once, then solves it for given parameters with warm starts."""
+
+    def __init__(self, params: MpcParams, speed: float):
+        self.p = params
+        self.speed = float(speed)
+        self._build()
+        self._warm: dict | None = None
+
+    # -- construction -------------------------------------------------------------------------
+    def _build(self) -> None:
+        p, N, M = self.p, self.p.horizon, self.p.max_intruders
+        v_km = self.speed * p.dt / KM
+        rho_km = p.rho / KM
+        X = ca.SX.sym("X", 3, N + 1)  # x_km, y_km, sigma_rad
+        U = ca.SX.sym("U", N)  # deg/s
+        E = ca.SX.sym("E", N)  # disk slack, in units of rho^2
+        S = ca.SX.sym("S", N)  # side slack, km
+        x0 = ca.SX.sym("x0", 3)
+        ref = ca.SX.sym("ref", 3, N + 1)  # reference s_bar_k (km, km, rad); column N = target
+        q = ca.SX.sym("q", 2 * M, N + 1)  # intruder predicted positions (km)
+        nrm = ca.SX.sym("n", 2 * M)  # side normals
+        h = ca.SX.sym("h", M, N + 1)  # side offsets (km); SIDE_OFF_KM = inactive
+        u_prev = ca.SX.sym("u_prev")  # command before u_0 (deg/s), for the smoothness term at k=0
+
+        s_pos = KM * KM / OBJ_SCALE  # km^2 -> m^2, then / OBJ_SCALE
+        s_ang = 1.0 / OBJ_SCALE
+        s_u = (DEG * DEG) / OBJ_SCALE  # (deg/s)^2 -> (rad/s)^2
+        s_eps = (p.rho ** 4) / OBJ_SCALE  # eps in rho^2 units -> m^2, squared
+
+        J = 0
+        for k in range(N):
+            dx = X[:, k] - ref[:, k]
+            J += p.q * (s_pos * (dx[0] ** 2 + dx[1] ** 2) + s_ang * dx[2] ** 2)
+            if k >= 1:
+                J += p.r * s_u * (U[k] - U[k - 1]) ** 2
+            J += p.slack_weight * s_eps * E[k] ** 2
+            J += p.side_slack_weight * S[k] ** 2
+        dN = X[:, N] - ref[:, N]
+        J += p.q_f * (s_pos * (dN[0] ** 2 + dN[1] ** 2) + s_ang * dN[2] ** 2)
+
+        g, lbg, ubg = [], [], []
+        g.append(X[:, 0] - x0)
+        lbg += [0.0] * 3
+        ubg += [0.0] * 3
+        for k in range(N):
+            nxt = X[:, k] + ca.vertcat(v_km * ca.cos(X[2, k]), v_km * ca.sin(X[2, k]), U[k] * DEG * p.dt)
+            g.append(X[:, k + 1] - nxt)
+            lbg += [0.0] * 3
+            ubg += [0.0] * 3
+        # eq. (2c) for k = 1..N (the k = 0 position is the measured state: no decision there)
+        for j in range(M):
+            for k in range(1, N + 1):
+                dxj = X[0, k] - q[2 * j, k]
+                dyj = X[1, k] - q[2 * j + 1, k]
+                g.append(dxj * dxj + dyj * dyj - rho_km * rho_km * (1.0 - E[k - 1]))
+                lbg.append(0.0)
+                ubg.append(ca.inf)
+        for j in range(M):
+            for k in range(1, N + 1):
+                side = nrm[2 * j] * (X[0, k] - q[2 * j, k]) + nrm[2 * j + 1] * (X[1, k] - q[2 * j + 1, k])
+                g.append(side - h[j, k] + S[k - 1])
+                lbg.append(0.0)
+                ubg.append(ca.inf)
+
+        w = ca.vertcat(ca.reshape(X, -1, 1), U, E, S)
+        par = ca.vertcat(x0, ca.reshape(ref, -1, 1), ca.reshape(q, -1, 1), nrm, ca.reshape(h, -1, 1), u_prev)
+        # J does not use u_prev directly in eq. (2) (sum starts at k=1); kept as a parameter so
+        # the layout can carry it without a rebuild.
+        J += 0 * u_prev
+        nlp = {"x": w, "p": par, "f": J, "g": ca.vertcat(*g)}
+        opts = {
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": p.ipopt_max_iter,
+            "ipopt.tol": p.ipopt_tol,
+            "ipopt.acceptable_tol": 1e-4,
+            "ipopt.acceptable_iter": 5,
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.warm_start_bound_push": 1e-6,
+            "ipopt.warm_start_mult_bound_push": 1e-6,
+            "ipopt.mu_init": 1e-3,
+            "ipopt.linear_solver": "mumps",
+        }
+        self._solver = ca.nlpsol("mpc", "ipopt", nlp, opts)
+        self._lbg = np.array(lbg, dtype=float)
+        self._ubg = np.array(ubg, dtype=float)
+        self._nx = 3 * (N + 1)
+        self._nw = self._nx + 3 * N
+        umax = p.max_turn_rate / DEG
+        self._lbw = np.concatenate([np.full(self._nx, -np.inf), np.full(N, -umax), np.zeros(N), np.zeros(N)])
+        self._ubw = np.concatenate([np.full(self._nx, np.inf), np.full(N, umax), np.full(N, np.inf), np.full(N, np.inf)])
+
+    # -- solving ------------------------------------------------------------------------------
+    def reset(self) -> None:
+        self._warm = None
+
+    def save_warm(self) -> dict | None:
+        return self._warm
+
+    def restore_warm(self, warm: dict | None) -> None:
+        self._warm = warm
+
+    def solve(
+        self,
+        x0: np.ndarray,
+        ref: np.ndarray,
+        intruders: np.ndarray,
+        normals: np.ndarray | None = None,
+        offsets: np.ndarray | None = None,
+        fixed_u: np.ndarray | None = None,
+        init_u: np.ndarray | None = None,
+    ) -> MpcSolution:
+        """Solve eq. (2) from state ``x0`` (m, m, rad).
+
+        ref: (N+1, 3) reference; row N is the terminal target. intruders: (m, N+1, 2) predicted
+        positions (m), m <= max_intruders. normals: (m, 2) unit side normals; offsets: (m, N+1)
+        side offsets in m (NaN = inactive). fixed_u: leading controls (rad/s) held fixed.
+        init_u: initial guess for the controls when there is no warm start (rad/s).
+        """
+        p, N, M = self.p, self.p.horizon, self.p.max_intruders
+        m = 0 if intruders is None else len(intruders)
+        if m > M:
+            raise ValueError(f"{m} intruders exceed the NLP's {M} slots (MpcParams.max_intruders)")
+        q = np.zeros((2 * M, N + 1))
+        # Unused slots are parked 10^4 km away from the own position: their rows never bind.
+        q[0::2, :] = x0[0] / KM + 1e4
+        q[1::2, :] = x0[1] / KM + 1e4
+        nrm = np.zeros(2 * M)
+        nrm[0::2] = 1.0
+        h = np.full((M, N + 1), SIDE_OFF_KM)
+        for j in range(m):
+            q[2 * j] = intruders[j][:, 0] / KM
+            q[2 * j + 1] = intruders[j][:, 1] / KM
+            if normals is not None and offsets is not None:
+                nrm[2 * j : 2 * j + 2] = normals[j]
+                hj = np.asarray(offsets[j], dtype=float) / KM
+                h[j] = np.where(np.isfinite(hj), hj, SIDE_OFF_KM)
+        refk = np.array(ref, dtype=float).copy()
+        refk[:, :2] /= KM
+        x0k = np.array([x0[0] / KM, x0[1] / KM, x0[2]])
+        par = np.concatenate([x0k, refk.T.reshape(-1, order="F"), q.reshape(-1, order="F"), nrm,
+                              h.reshape(-1, order="F"), [0.0]])
+
+        lbw, ubw = self._lbw.copy(), self._ubw.copy()
+        nfix = 0
+        if fixed_u is not None and len(fixed_u):
+            nfix = min(len(fixed_u), N)
+            fu = np.clip(np.asarray(fixed_u[:nfix]) / DEG, -p.max_turn_rate / DEG, p.max_turn_rate / DEG)
+            lbw[self._nx : self._nx + nfix] = fu
+            ubw[self._nx : self._nx + nfix] = fu
+
+        w0, lam_x0, lam_g0 = self._initial_guess(x0k, init_u, lbw, ubw)
+        args = dict(x0=w0, p=par, lbx=lbw, ubx=ubw, lbg=self._lbg, ubg=self._ubg)
+        if lam_x0 is not None:
+            args.update(lam_x0=lam_x0, lam_g0=lam_g0)
+        t0 = time.perf_counter()
+        sol = self._solver(**args)
+        dt_solve = time.perf_counter() - t0
+        stats = self._solver.stats()
+        w = np.array(sol["x"]).ravel()
+        self._warm = {"w": w, "lam_x": np.array(sol["lam_x"]).ravel(), "lam_g": np.array(sol["lam_g"]).ravel()}
+        X = w[: self._nx].reshape(N + 1, 3).copy()
+        X[:, :2] *= KM
+        U = w[self._nx : self._nx + N] * DEG
+        E = w[self._nx + N : self._nx + 2 * N] * p.rho ** 2
+        S = w[self._nx + 2 * N :] * KM
+        return MpcSolution(
+            u=U, states=X, slack_m2=E, side_slack_m=S, cost=float(sol["f"]) * OBJ_SCALE,
+            success=bool(stats.get("success", False)), status=str(stats.get("return_status", "")),
+            iterations=int(stats.get("iter_count", -1)), solve_time_s=dt_solve,
+        )
+
+    def _initial_guess(self, x0k, init_u, lbw, ubw):
+        """Warm start: the previous solution shifted by one step; else roll out ``init_u``."""
+        p, N = self.p, self.p.horizon
+        umax = p.max_turn_rate / DEG
+        if self._warm is not None:
+            w = self._warm["w"]
+            U = np.append(w[self._nx + 1 : self._nx + N], w[self._nx + N - 1])
+            E = np.append(w[self._nx + N + 1 : self._nx + 2 * N], 0.0)
+            S = np.append(w[self._nx + 2 * N + 1 :], 0.0)
+            lam_x, lam_g = self._warm["lam_x"], self._warm["lam_g"]
+        else:
+            U = np.zeros(N) if init_u is None else np.asarray(init_u, dtype=float)[:N] / DEG
+            E = np.zeros(N)
+            S = np.zeros(N)
+            lam_x = lam_g = None
+        U = np.clip(U, lbw[self._nx : self._nx + N], ubw[self._nx : self._nx + N])
+        U = np.clip(U, -umax, umax)
+        X = rollout(x0k * np.array([KM, KM, 1.0]), U * DEG, self.speed, p.dt)
+        X[:, :2] /= KM
+        w0 = np.concatenate([X.reshape(-1), U, E, S])
+        return w0, lam_x, lam_g
+
+
+def rollout(x0: np.ndarray, u: np.ndarray, speed: float, dt: float = 1.0) -> np.ndarray:
+    """States (len(u)+1, 3) of the paper's unicycle from ``x0`` under turn rates ``u`` (rad/s).
+
+    Vectorised: sigma_k is a cumulative sum; positions are cumulative sums of the Euler steps.
+    """
+    x0 = np.asarray(x0, dtype=float)
+    u = np.asarray(u, dtype=float)
+    sig = x0[2] + np.concatenate([[0.0], np.cumsum(u * dt)])
+    step = speed * dt
+    xs = x0[0] + np.concatenate([[0.0], np.cumsum(step * np.cos(sig[:-1]))])
+    ys = x0[1] + np.concatenate([[0.0], np.cumsum(step * np.sin(sig[:-1]))])
+    return np.stack([xs, ys, sig], axis=1)

@@ -1,0 +1,176 @@
+"""The intent-aware MPC logic: estimator output in, one turn-rate command out, once a second.
+
+Variants
+- ``paper``: eq. (2) as printed. Own reference and every neighbour come from Dubins intent paths;
+  the solver is warm-started from the previous solution. Shows the passing-side problem.
+- ``sided`` (default): eq. (2) plus a passing side per intruder kept with hysteresis
+  (``agent.passing_side``), neighbours predicted from their published plans (plan exchange),
+  and the own plan started from the commands already on their way.
+
+Delay policies (paper §III-B, with delta the nominal delay in whole steps)
+- ``common``:  issue u_{0|t}; it acts at t+delta, so the aircraft flies u_{0|t-delta}.
+- ``delay``:   issue u_{delta|t}; the aircraft flies u_{delta|t-delta} (the paper's proposal).
+- ``predict``: the first delta controls are fixed to the queued commands (the reference starts
+  from the state at which the new command will act); issue u_{delta|t}.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from agent import passing_side as ps
+from agent.mpc import MpcParams, MpcSolver, rollout
+from agent.prediction import intent_path, predict_track
+from agent.route import RouteTracker
+from agent.types import Decision, OwnState, Pose, Track
+
+VARIANTS = ("sided", "paper")
+POLICIES = ("common", "delay", "predict")
+NEIGHBOUR_RANGE = 40_000.0  # m: neighbours beyond this cannot matter within N=120 s (2*72 m/s*120 s < 20 km, doubled)
+SKIP_MARGIN = 2_000.0  # m beyond rho: no neighbour this close to the reference -> reference is the plan
+
+
+@dataclass(frozen=True)
+class MpcLogicConfig:
+    variant: str = "sided"
+    policy: str = "predict"
+    nominal_delay_s: float = 1.0
+    mpc: MpcParams = field(default_factory=MpcParams)
+
+    def __post_init__(self):
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
+        if self.policy not in POLICIES:
+            raise ValueError(f"policy must be one of {POLICIES}, got {self.policy!r}")
+        if not (self.nominal_delay_s >= 0.0 and math.isfinite(self.nominal_delay_s)):
+            raise ValueError(f"nominal_delay_s must be finite and >= 0, got {self.nominal_delay_s}")
+
+
+class MpcLogic:
+    """One aircraft's MPC: keeps its route, side memory, command queue and warm starts."""
+
+    def __init__(self, ac_id: int, speed: float, route: list[Pose], config: MpcLogicConfig):
+        self.ac_id = ac_id
+        self.speed = float(speed)
+        self.cfg = config
+        self.p = config.mpc
+        self.route = RouteTracker(route)
+        self.delay_steps = int(round(config.nominal_delay_s / self.p.dt))
+        # Commands issued but not yet acting; the world's delay line starts wings-level (0).
+        self.queue: deque[float] = deque([0.0] * self.delay_steps)
+        self.sides = ps.PassingSideMemory(self.p.rho)
+        self._solvers: dict[int, MpcSolver] = {}
+        self._sigma: float | None = None
+        self._last_plan: tuple[float, np.ndarray] | None = None
+
+    # -- helpers ------------------------------------------------------------------------------
+    def _solver(self, m: int) -> MpcSolver:
+        if m not in self._solvers:
+            self._solvers[m] = MpcSolver(replace(self.p, max_intruders=m), self.speed)
+        return self._solvers[m]
+
+    def _unwrapped(self, sigma: float) -> float:
+        if self._sigma is not None:
+            sigma = self._sigma + math.remainder(sigma - self._sigma, 2 * math.pi)
+        self._sigma = sigma
+        return sigma
+
+    def _reference(self, pose: Pose, waypoint: Pose | None, fixed: np.ndarray):
+        """Reference states (N+1, 3) and controls (N,): the queued commands, then the intent path."""
+        N, dt, umax = self.p.horizon, self.p.dt, self.p.max_turn_rate
+        lead = rollout(pose.as_array(), fixed, self.speed, dt)
+        start = Pose(*lead[-1])
+        states, u = intent_path(start, waypoint, self.speed, umax, N - len(fixed), dt)
+        return np.vstack([lead[:-1], states]), np.concatenate([fixed, u])
+
+    def _previous_plan(self, t: float) -> np.ndarray | None:
+        if self._last_plan is None:
+            return None
+        t0, plan = self._last_plan
+        shift = int(round((t - t0) / self.p.dt))
+        if shift < 0 or shift >= len(plan) - 1:
+            return None
+        tail = plan[shift:]
+        step = tail[-1, :2] - tail[-2, :2]
+        extra = tail[-1, :2] + np.arange(1, shift + 1)[:, None] * step
+        return np.vstack([tail[:, :2], extra])
+
+    # -- the decision -------------------------------------------------------------------------
+    def decide(self, own: OwnState, tracks: list[Track]) -> Decision:
+        p, N = self.p, self.p.horizon
+        sided = self.cfg.variant == "sided"
+        pose = Pose(own.x, own.y, self._unwrapped(own.sigma))
+        waypoint = self.route.update(own)
+        if waypoint is not None:  # unwrap the waypoint heading next to the own heading
+            waypoint = Pose(waypoint.x, waypoint.y, pose.sigma + math.remainder(waypoint.sigma - pose.sigma, 2 * math.pi))
+        fixed = np.array(self.queue if self.cfg.policy == "predict" else [], dtype=float)
+        ref, ref_u = self._reference(pose, waypoint, fixed)
+        target = ref[N].copy()
+        if not sided and waypoint is not None and np.hypot(waypoint.x - ref[N, 0], waypoint.y - ref[N, 1]) > 0 \
+                and np.hypot(waypoint.x - pose.x, waypoint.y - pose.y) > N * self.speed * p.dt:
+            target = waypoint.as_array()  # eq. (2): s_f is the waypoint while it lies beyond the horizon
+        ref_cost = ref.copy()
+        ref_cost[N] = target
+
+        near = [tr for tr in tracks if math.hypot(tr.x - own.x, tr.y - own.y) < NEIGHBOUR_RANGE]
+        preds = {tr.ac_id: predict_track(tr, own.t, p.max_turn_rate, N, p.dt, use_plan=sided) for tr in near}
+        threats = [tr for tr in near
+                   if ps.closest_approach(ref, preds[tr.ac_id])[1] < p.rho + SKIP_MARGIN
+                   or tr.ac_id in self.sides.choices]
+
+        info: dict = {"solve_time_s": 0.0, "status": "reference", "threats": [t.ac_id for t in threats]}
+        if not threats:
+            for sol in self._solvers.values():
+                sol.reset()
+            for tr in near:
+                self.sides.update(own.t, tr.ac_id, ref, preds[tr.ac_id], True)
+            plan_u, plan_states = ref_u, ref
+        else:
+            plan_u, plan_states, info = self._solve(own, pose, ref_cost, ref_u, fixed, threats, preds, info)
+
+        k = 0 if self.cfg.policy == "common" else min(self.delay_steps, N - 1)
+        cmd = float(np.clip(plan_u[k], -p.max_turn_rate, p.max_turn_rate))
+        if self.delay_steps:
+            self.queue.append(cmd)
+            self.queue.popleft()
+        self._last_plan = (own.t, plan_states)
+        return Decision(turn_rate=cmd, plan_u=plan_u, plan_states=plan_states, info=info)
+
+    def _solve(self, own, pose, ref, ref_u, fixed, threats, preds, info):
+        p = self.p
+        sided = self.cfg.variant == "sided"
+        q = np.stack([preds[tr.ac_id] for tr in threats])
+        solver = self._solver(len(threats))
+        normals = offsets = None
+        if sided:
+            window = self._previous_plan(own.t)
+            window = ref if window is None else window
+            normals, offsets = np.zeros((len(threats), 2)), np.full((len(threats), p.horizon + 1), np.nan)
+            for j, tr in enumerate(threats):
+                give_way = tr.plan is None or ps.gives_way(
+                    (own.x, own.y), (math.cos(own.sigma), math.sin(own.sigma)), (tr.x, tr.y), (tr.vx, tr.vy),
+                    self.ac_id, tr.ac_id)
+                choice = self.sides.update(own.t, tr.ac_id, ref, q[j], give_way)
+                if choice is not None:
+                    normals[j], offsets[j] = ps.side_rows(window, q[j], choice.orientation, p.rho)
+        sol = solver.solve(pose.as_array(), ref, q, normals, offsets, fixed_u=fixed, init_u=ref_u)
+        if sided and sol.side_slack_m.max() > ps.INFEASIBLE_SLACK and len(threats) == 1 \
+                and threats[0].ac_id in self.sides.choices:
+            # The kept side is infeasible: switch only if the other side is feasible.
+            flipped_n, flipped_h = ps.side_rows(ref, q[0], -self.sides.choices[threats[0].ac_id].orientation, p.rho)
+            saved = solver.save_warm()
+            solver.reset()
+            alt = solver.solve(pose.as_array(), ref, q, flipped_n[None], flipped_h[None], fixed_u=fixed, init_u=ref_u)
+            if alt.side_slack_m.max() <= ps.INFEASIBLE_SLACK and alt.slack_m2.max() <= sol.slack_m2.max() + 1.0:
+                self.sides.flip(threats[0].ac_id, own.t)
+                info["side_switch"] = True
+                sol = alt
+            else:
+                solver.restore_warm(saved)
+        info.update(solve_time_s=sol.solve_time_s, status=sol.status, iterations=sol.iterations,
+                    max_slack_m2=float(sol.slack_m2.max()), max_side_slack_m=float(sol.side_slack_m.max()),
+                    sides={k: v.orientation for k, v in self.sides.choices.items()})
+        return sol.u, sol.states, info

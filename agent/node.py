@@ -1,0 +1,64 @@
+"""The agent on a bus: subscribes to what its aircraft is told, publishes intent and commands.
+
+Transport-agnostic: works on any ``bus_schemas.bus.Bus`` (the in-memory bus or Zenoh).
+Each tick the world sends this aircraft its observations of the neighbours, then its own state;
+the state is the trigger to decide. Corrupt messages are counted and dropped, never fatal.
+"""
+from __future__ import annotations
+
+import logging
+
+from agent.core import AgentCore
+from bus_schemas import codec, keys
+from bus_schemas import messages as msg
+
+log = logging.getLogger("daa.agent")
+
+
+class AgentNode:
+    def __init__(self, bus, run: str, ac_id: int, config: msg.AgentConfig | None = None):
+        self.bus, self.run, self.ac_id = bus, run, ac_id
+        self.stats = codec.DecodeStats()
+        self.core: AgentCore | None = AgentCore(config) if config is not None else None
+        self._obs: dict[int, msg.Observation] = {}
+        self._subs = [
+            bus.subscribe(keys.config(run, ac_id), self._on_config),
+            bus.subscribe(keys.intent_all(run), self._on_intent),
+            bus.subscribe(keys.obs(run, ac_id), self._on_obs),
+            bus.subscribe(keys.state(run, ac_id), self._on_state),
+        ]
+
+    def _decode(self, payload: bytes, kind: type):
+        return codec.safe_decode(payload, kind, self.stats, log)
+
+    def _on_config(self, key: str, payload: bytes) -> None:
+        cfg = self._decode(payload, msg.AgentConfig)
+        if cfg is not None and cfg.ac_id == self.ac_id:
+            self.core = AgentCore(cfg)
+
+    def _on_intent(self, key: str, payload: bytes) -> None:
+        it = self._decode(payload, msg.Intent)
+        if it is not None and self.core is not None:
+            self.core.on_intent(it)
+
+    def _on_obs(self, key: str, payload: bytes) -> None:
+        o = self._decode(payload, msg.Observation)
+        if o is not None:
+            self._obs[o.target] = o
+
+    def _on_state(self, key: str, payload: bytes) -> None:
+        st = self._decode(payload, msg.AircraftState)
+        if st is None or self.core is None:
+            return
+        obs = [o for o in self._obs.values() if o.t == st.t]
+        try:
+            cmd, intent = self.core.step(st, obs)
+        except Exception:  # a failed decision must not kill the agent: the world holds the last command
+            log.exception("aircraft %d: decision failed at t=%.1f", self.ac_id, st.t)
+            return
+        self.bus.publish(keys.intent(self.run, self.ac_id), codec.encode(intent))
+        self.bus.publish(keys.cmd(self.run, self.ac_id), codec.encode(cmd))
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()

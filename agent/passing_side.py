@@ -1,0 +1,143 @@
+"""Choosing a passing side per intruder, and keeping it.
+
+Eq. (2) as printed has no notion of side: its separation constraint is a non-convex disk, and a
+warm-started solver can settle on flying alongside the intruder (see domain-notes, "Passing side").
+This module picks the side once per conflict and turns it into straight-line (half-plane)
+constraints that the MPC adds to eq. (2).
+
+Geometry, in the relative frame r = p_own - p_intruder: at the closest approach r is normal to the
+relative velocity, so the side is the sign of r along the normal n of the relative track. The
+constraint ``n . r_k >= rho + SIDE_BUFFER`` is applied at the steps where the planned along-track
+coordinate ``t . r_k`` lies within ``rho + WINDOW_MARGIN`` of the closest approach (the only steps
+where the disk can be entered), and, while the closest approach is still beyond the horizon, at the
+last step (so the plan cannot push the conflict out of sight instead of resolving it).
+
+Rules (ours, after the measurements in domain-notes):
+- head-on (tracks within HEAD_ON_DEG of opposite): pass so that the own aircraft turns right, so
+  two equipped aircraft turn the same way;
+- otherwise the give-way aircraft passes behind the other; with both equipped, the stand-on one
+  passes in front. Give way = the other aircraft is on your right (rules of the air, ICAO Annex 2
+  3.2.2.3); if both or neither see the other on the right, the higher id gives way.
+Both aircraft evaluate the same rule on the same pair geometry, so their sides agree.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+DETECT_MARGIN = 300.0  # m: conflict starts when the reference comes within rho + this (domain-notes)
+RELEASE_MARGIN = 600.0  # m: conflict ends when the reference stays beyond rho + this (hysteresis)
+WINDOW_MARGIN = 0.5  # fraction of rho added to the along-track band of active side rows (ours)
+SIDE_BUFFER = 30.0  # m beyond rho: absorbs 1 s discretisation between samples (ours)
+HEAD_ON_DEG = 160.0  # track difference above which a conflict is treated as head-on (ours)
+INFEASIBLE_SLACK = 50.0  # m of side slack above which the kept side counts as infeasible (ours)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = float(np.hypot(v[0], v[1]))
+    return v / n if n > 1e-9 else np.array([1.0, 0.0])
+
+
+def _left_normal(v: np.ndarray) -> np.ndarray:
+    return np.array([-v[1], v[0]])
+
+
+def gives_way(own_xy, own_vel, other_xy, other_vel, own_id: int, other_id: int) -> bool:
+    """True if the own aircraft gives way to the other (it has the other on its right)."""
+    def on_right(p, v, q):
+        d = np.asarray(q, float) - np.asarray(p, float)
+        return float(v[0] * d[1] - v[1] * d[0]) < 0.0  # cross(v, d) < 0: d is clockwise of v
+
+    mine = on_right(own_xy, own_vel, other_xy)
+    theirs = on_right(other_xy, other_vel, own_xy)
+    if mine != theirs:
+        return mine
+    return own_id > other_id
+
+
+@dataclass
+class SideChoice:
+    orientation: int  # +1: r on the left of the relative track, -1: on the right
+    since: float  # time the side was chosen
+
+
+def closest_approach(own: np.ndarray, other: np.ndarray) -> tuple[int, float]:
+    """Index and distance of the closest sample pair of two (K, 2+) trajectories."""
+    d = np.hypot(own[:, 0] - other[:, 0], own[:, 1] - other[:, 1])
+    k = int(np.argmin(d))
+    return k, float(d[k])
+
+
+def relative_track(own: np.ndarray, other: np.ndarray, k: int) -> np.ndarray:
+    """Unit relative velocity (own - other) around sample k."""
+    k1 = min(k + 1, len(own) - 1)
+    k0 = k1 - 1
+    return _unit((own[k1, :2] - own[k0, :2]) - (other[k1, :2] - other[k0, :2]))
+
+
+def choose_orientation(own_ref: np.ndarray, other: np.ndarray, k: int, give_way: bool,
+                       head_on_deg: float = HEAD_ON_DEG) -> int:
+    """Side (+1 left / -1 right of the relative track) by the head-on and give-way rules."""
+    k1 = min(k + 1, len(own_ref) - 1)
+    k0 = k1 - 1
+    v_own = own_ref[k1, :2] - own_ref[k0, :2]
+    v_oth = other[k1, :2] - other[k0, :2]
+    t_hat = relative_track(own_ref, other, k)
+    n_left = _left_normal(t_hat)
+    cosang = float(np.dot(_unit(v_own), _unit(v_oth)))
+    if cosang <= math.cos(math.radians(head_on_deg)):
+        want = -_left_normal(_unit(v_own))  # own ends up to its own right: a right turn
+    elif give_way:
+        want = -v_oth  # behind the other: r . v_other < 0
+    else:
+        want = v_own  # stand-on passes in front: r . v_own > 0
+    return 1 if float(np.dot(n_left, want)) >= 0.0 else -1
+
+
+def side_rows(plan: np.ndarray, other: np.ndarray, orientation: int, rho: float,
+              window_margin: float = WINDOW_MARGIN, buffer: float = SIDE_BUFFER
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Normal (2,) and per-step offsets (K,) (NaN = inactive) for the chosen side.
+
+    ``plan`` is the own trajectory the window is measured on (the previous plan, shifted, or the
+    reference); ``other`` the intruder prediction, both (K, 2+).
+    """
+    k, _ = closest_approach(plan, other)
+    t_hat = relative_track(plan, other, k)
+    n = orientation * _left_normal(t_hat)
+    rel = plan[:, :2] - other[:, :2]
+    along = rel @ t_hat
+    band = rho * (1.0 + window_margin)
+    offsets = np.full(len(plan), np.nan)
+    active = np.abs(along) <= band
+    offsets[active] = rho + buffer
+    if along[-1] < -band:  # closest approach still beyond the horizon: hold the offset at the end
+        offsets[-1] = rho + buffer
+    return n, offsets
+
+
+class PassingSideMemory:
+    """Per-intruder side choices with hysteresis (start, keep, release)."""
+
+    def __init__(self, rho: float):
+        self.rho = rho
+        self.choices: dict[int, SideChoice] = {}
+
+    def update(self, t: float, intruder_id: int, own_ref: np.ndarray, other: np.ndarray,
+               give_way: bool) -> SideChoice | None:
+        k, d = closest_approach(own_ref, other)
+        choice = self.choices.get(intruder_id)
+        if choice is None:
+            if d < self.rho + DETECT_MARGIN:
+                choice = SideChoice(choose_orientation(own_ref, other, k, give_way), t)
+                self.choices[intruder_id] = choice
+        elif d > self.rho + RELEASE_MARGIN:
+            del self.choices[intruder_id]
+            choice = None
+        return choice
+
+    def flip(self, intruder_id: int, t: float) -> None:
+        c = self.choices[intruder_id]
+        self.choices[intruder_id] = SideChoice(-c.orientation, t)

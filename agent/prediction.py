@@ -1,0 +1,65 @@
+"""Predicted trajectories: the own reference and the neighbours' intent paths.
+
+The paper predicts every aircraft by the Dubins path from its current state to its next waypoint,
+sampled at 1 s and continued straight past the waypoint (paper §III-A). A neighbour that publishes
+its planned trajectory (plan exchange) is predicted by that plan instead, extended straight.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from agent.dubins import dubins_shortest, dubins_trajectory, turn_radius, turn_rates_along
+from agent.types import Pose, Track
+
+
+def straight(x: float, y: float, sigma: float, speed: float, n_steps: int, dt: float = 1.0) -> np.ndarray:
+    """States (n_steps+1, 3) of straight flight."""
+    k = np.arange(n_steps + 1) * dt * speed
+    return np.stack([x + k * np.cos(sigma), y + k * np.sin(sigma), np.full(n_steps + 1, sigma)], axis=1)
+
+
+def intent_path(pose: Pose, waypoint: Pose | None, speed: float, max_turn_rate: float, n_steps: int,
+                dt: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Dubins path to the waypoint (straight without one): states (n+1, 3) and turn rates (n,)."""
+    if waypoint is None:
+        return straight(pose.x, pose.y, pose.sigma, speed, n_steps, dt), np.zeros(n_steps)
+    r = turn_radius(speed, max_turn_rate)
+    q0 = (pose.x, pose.y, pose.sigma)
+    q1 = (waypoint.x, waypoint.y, waypoint.sigma)
+    states = dubins_trajectory(q0, q1, r, speed, n_steps, dt)
+    u = turn_rates_along(dubins_shortest(q0, q1, r), speed, n_steps, dt)
+    return states, np.clip(u, -max_turn_rate, max_turn_rate)
+
+
+def predict_track(track: Track, t: float, max_turn_rate: float, n_steps: int, dt: float = 1.0,
+                  use_plan: bool = True) -> np.ndarray:
+    """Predicted positions (n_steps+1, 2) of a neighbour at times t, t+dt, ...
+
+    With ``use_plan`` and a published plan, the plan is used (interpolated in time, extended
+    straight with its last velocity); otherwise the Dubins intent path from the estimated state,
+    propagated from the estimate's time to t.
+    """
+    times = t + np.arange(n_steps + 1) * dt
+    if use_plan and track.plan is not None and len(track.plan.xy) >= 2:
+        return _plan_positions(track.plan.t0, track.plan.dt, np.asarray(track.plan.xy, float), times)
+    speed = max(track.speed, 1e-3)
+    lead = max(0.0, t - track.t)
+    nlead = int(round(lead / dt))
+    states, _ = intent_path(Pose(track.x, track.y, track.sigma), track.waypoint, speed, max_turn_rate,
+                            n_steps + nlead, dt)
+    return states[nlead:, :2]
+
+
+def _plan_positions(t0: float, pdt: float, xy: np.ndarray, times: np.ndarray) -> np.ndarray:
+    s = (times - t0) / pdt
+    n = len(xy)
+    out = np.empty((len(times), 2))
+    inside = s <= n - 1
+    si = np.clip(s, 0.0, n - 1)
+    i0 = np.minimum(np.floor(si).astype(int), n - 2)
+    f = (si - i0)[:, None]
+    out[:] = xy[i0] * (1 - f) + xy[i0 + 1] * f
+    vel = xy[-1] - xy[-2]
+    beyond = ~inside
+    out[beyond] = xy[-1] + (s[beyond] - (n - 1))[:, None] * vel
+    return out

@@ -1,0 +1,127 @@
+"""Key expressions: where each message lives on the bus. One function per key.
+
+Layout (``run`` matches messages.RUN_ID_PATTERN, ``ac`` is an ac_id 0..65535)::
+
+    daa/{run}/ac/{ac}/state     AircraftState   world -> aircraft ac (its true state)
+    daa/{run}/ac/{ac}/obs       Observation     world -> aircraft ac (what ac perceives of others)
+    daa/{run}/ac/{ac}/intent    Intent          aircraft ac -> everyone
+    daa/{run}/ac/{ac}/cmd       Command         aircraft ac -> world
+    daa/{run}/ac/{ac}/config    AgentConfig     world -> aircraft ac
+    daa/{run}/ac/{ac}/alive     (liveliness token of aircraft ac's agent)
+    daa/{run}/tick              Tick            world -> everyone
+    daa/{run}/control           RunControl      world -> everyone
+    daa/{run}/events            Event           anyone -> loggers
+
+Arguments are validated, so a bad run id can never inject '/' or wildcards into a key.
+"""
+from __future__ import annotations
+
+import re
+
+from .messages import AC_ID_MAX, RUN_ID_PATTERN
+
+__all__ = [
+    "ROOT",
+    "state",
+    "obs",
+    "intent",
+    "intent_all",
+    "cmd",
+    "cmd_all",
+    "config",
+    "tick",
+    "control",
+    "events",
+    "alive",
+    "alive_all",
+    "run_all",
+    "parse_ac",
+]
+
+ROOT = "daa"
+_RUN = re.compile(RUN_ID_PATTERN)
+_AC_KEY = re.compile(rf"{ROOT}/({RUN_ID_PATTERN})/ac/(0|[1-9]\d{{0,4}})/[A-Za-z_]+")
+
+
+def _run(run: str) -> str:
+    if not isinstance(run, str) or _RUN.fullmatch(run) is None:
+        raise ValueError(f"invalid run id {run!r}: must match {RUN_ID_PATTERN}")
+    return run
+
+
+def _ac(ac: int) -> int:
+    if isinstance(ac, bool) or not isinstance(ac, int) or not 0 <= ac <= AC_ID_MAX:
+        raise ValueError(f"invalid ac_id {ac!r}: must be an int in 0..{AC_ID_MAX}")
+    return int(ac)
+
+
+def _per_ac(run: str, ac: int, leaf: str) -> str:
+    return f"{ROOT}/{_run(run)}/ac/{_ac(ac)}/{leaf}"
+
+
+def _all_ac(run: str, leaf: str) -> str:
+    return f"{ROOT}/{_run(run)}/ac/*/{leaf}"
+
+
+def state(run: str, ac: int) -> str:
+    return _per_ac(run, ac, "state")
+
+
+def obs(run: str, ac: int) -> str:
+    """Observations delivered to aircraft ``ac`` (of the other aircraft)."""
+    return _per_ac(run, ac, "obs")
+
+
+def intent(run: str, ac: int) -> str:
+    return _per_ac(run, ac, "intent")
+
+
+def intent_all(run: str) -> str:
+    return _all_ac(run, "intent")
+
+
+def cmd(run: str, ac: int) -> str:
+    return _per_ac(run, ac, "cmd")
+
+
+def cmd_all(run: str) -> str:
+    return _all_ac(run, "cmd")
+
+
+def config(run: str, ac: int) -> str:
+    return _per_ac(run, ac, "config")
+
+
+def tick(run: str) -> str:
+    return f"{ROOT}/{_run(run)}/tick"
+
+
+def control(run: str) -> str:
+    return f"{ROOT}/{_run(run)}/control"
+
+
+def events(run: str) -> str:
+    return f"{ROOT}/{_run(run)}/events"
+
+
+def alive(run: str, ac: int) -> str:
+    """Liveliness token key of aircraft ``ac``'s agent."""
+    return _per_ac(run, ac, "alive")
+
+
+def alive_all(run: str) -> str:
+    return _all_ac(run, "alive")
+
+
+def run_all(run: str) -> str:
+    """Everything of one run (for recorders)."""
+    return f"{ROOT}/{_run(run)}/**"
+
+
+def parse_ac(key: str) -> int | None:
+    """The ac_id in a per-aircraft key (e.g. one matched by ``intent_all``), else None."""
+    m = _AC_KEY.fullmatch(key)
+    if m is None:
+        return None
+    ac = int(m.group(2))
+    return ac if ac <= AC_ID_MAX else None

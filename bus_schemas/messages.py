@@ -1,0 +1,279 @@
+"""The wire messages: every message exchanged over the bus is defined here and nowhere else.
+
+Like PX4 uORB or ROS .msg files, this module is the single definition of the wire formats. Each
+message is a frozen dataclass; ``bus_schemas.codec`` encodes it as a msgpack map and validates it
+on decode against the field types declared here plus the ``RULES`` range table below.
+
+Conventions: all floats are SI (m, m/s, s, rad) in the local ENU frame: x east, y north, z up;
+``sigma`` is the heading in rad counter-clockwise from +x (east); turn rates are rad/s,
+positive = left (counter-clockwise). Convert aviation units at the edges (``bus_schemas.units``).
+
+Changing a message (adding, removing, renaming or retyping a field, tightening a rule, adding a
+kind) is a wire-format change: bump ``SCHEMA_VERSION``. Decoders reject every other version.
+
+This module must not import from the ``agent`` or ``world`` packages.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Mapping
+
+SCHEMA_VERSION = 1
+
+# --- limits ------------------------------------------------------------------------------------
+AC_ID_MAX = 65535  # ac_id is in 0..AC_ID_MAX
+RUN_ID_PATTERN = r"[A-Za-z0-9_-]{1,64}"  # run ids; also safe to embed in key expressions
+MAX_STR_LEN = 256  # characters, for every string without a tighter rule
+MAX_PLAN_POINTS = 1000
+MAX_WAYPOINTS = 100
+MAX_QUEUED = 100
+MAX_PARAMS = 64
+MAX_SPEED = 400.0  # m/s
+MAX_TURN_RATE = 1.0  # rad/s
+MAX_ABS_XY = 1.0e7  # m: beyond this a local ENU frame is meaningless (Earth radius ~6.4e6 m)
+MIN_Z, MAX_Z = -1.0e3, 1.0e5  # m
+MAX_ABS_SIGMA = 1.0e6  # rad: any finite angle is allowed (receivers wrap); this bounds garbage
+MAX_OBS_SPEED = 1000.0  # m/s per velocity component of an observation (noise included)
+SEED_MAX = 2**64 - 1
+SEQ_MAX = 2**63 - 1
+
+RUN_CONTROL_KINDS = frozenset({"start", "stop", "abort"})
+EVENT_KINDS = frozenset(
+    {
+        "agent_joined",
+        "agent_left",
+        "command_missed",
+        "decode_error",
+        "run_started",
+        "run_finished",
+        "run_aborted",
+        "loss_of_separation",
+        "nmac",
+        "info",
+        "warning",
+        "error",
+    }
+)
+
+
+# --- messages ----------------------------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class Waypoint:
+    """A waypoint: position (m) and heading sigma (rad)."""
+
+    x: float
+    y: float
+    sigma: float
+
+
+@dataclass(frozen=True, slots=True)
+class Plan:
+    """Planned positions (m) at t0, t0+dt, t0+2dt, ... (s); at most MAX_PLAN_POINTS points."""
+
+    t0: float
+    dt: float
+    xy: list[tuple[float, float]]
+
+
+@dataclass(frozen=True, slots=True)
+class AircraftState:
+    """The true state the world reports to the aircraft itself; turn_rate is the command in effect."""
+
+    run: str
+    ac_id: int
+    t: float
+    x: float
+    y: float
+    z: float
+    sigma: float
+    speed: float
+    turn_rate: float
+
+
+@dataclass(frozen=True, slots=True)
+class Observation:
+    """What ``observer`` perceives of ``target`` at time t (noise already applied by the world)."""
+
+    run: str
+    observer: int
+    target: int
+    t: float
+    x: float
+    y: float
+    z: float
+    vx: float
+    vy: float
+
+
+@dataclass(frozen=True, slots=True)
+class Intent:
+    """The aircraft's published intent: its route, the next waypoint index, plan and queued commands.
+
+    ``next_wp`` indexes ``route``; ``next_wp == len(route)`` means the route is complete.
+    ``queued_turn_rates`` are commands already issued but not yet in effect (response delay).
+    """
+
+    run: str
+    ac_id: int
+    t: float
+    speed: float
+    route: list[Waypoint]
+    next_wp: int
+    plan: Plan | None
+    queued_turn_rates: list[float]
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """The command an agent issues at tick t: turn rate (rad/s, positive = left)."""
+
+    run: str
+    ac_id: int
+    t: float
+    turn_rate: float
+    solve_time_s: float
+    status: str
+
+
+@dataclass(frozen=True, slots=True)
+class Tick:
+    """The clock: simulation time t (s) and a sequence number."""
+
+    run: str
+    t: float
+    seq: int
+
+
+@dataclass(frozen=True, slots=True)
+class AgentConfig:
+    """What the world tells an agent at the start of a run."""
+
+    run: str
+    ac_id: int
+    speed: float
+    z: float
+    initial: Waypoint
+    route: list[Waypoint]
+    equipped: bool
+    logic: str
+    policy: str
+    nominal_delay_s: float
+    max_turn_rate: float
+    params: dict[str, float | int | str | bool]
+
+
+@dataclass(frozen=True, slots=True)
+class RunControl:
+    """Run control from the world: kind is one of RUN_CONTROL_KINDS."""
+
+    run: str
+    kind: str
+    t_end: float
+    dt: float
+    seed: int
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """Something worth logging: kind is one of EVENT_KINDS; ac_id is None for run-wide events."""
+
+    run: str
+    t: float
+    kind: str
+    ac_id: int | None
+    detail: str
+
+
+MESSAGE_TYPES: tuple[type, ...] = (
+    Waypoint,
+    Plan,
+    AircraftState,
+    Observation,
+    Intent,
+    Command,
+    Tick,
+    AgentConfig,
+    RunControl,
+    Event,
+)
+
+
+# --- validation rules --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Rule:
+    """A constraint on one field (or on the elements of a list field, key suffixed with "[]").
+
+    Numbers: lo/hi bounds, open or closed (floats must also be finite, always).
+    Strings, lists and maps: min_len/max_len (characters or elements). Strings: a full-match
+    regex ``pattern`` and/or a set of allowed ``choices``.
+    """
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    min_len: int = 0
+    max_len: int | None = None
+    pattern: str | None = None
+    choices: frozenset[str] | None = None
+
+
+_TIME = Rule(lo=0.0)
+_AC_ID = Rule(lo=0, hi=AC_ID_MAX)
+_SPEED = Rule(lo=0.0, lo_open=True, hi=MAX_SPEED)
+_TURN_RATE = Rule(lo=-MAX_TURN_RATE, hi=MAX_TURN_RATE)
+_XY = Rule(lo=-MAX_ABS_XY, hi=MAX_ABS_XY)
+_STEP = Rule(lo=0.0, lo_open=True)
+
+# Looked up as "Class.field" first, then "field"; element rules add "[]" per list/tuple level,
+# map keys use ".key". Strings without a rule get max_len=MAX_STR_LEN; every list and map must
+# have a max_len here (the codec refuses to build a spec otherwise). Floats are always finite.
+RULES: Mapping[str, Rule] = {
+    "run": Rule(pattern=RUN_ID_PATTERN),
+    "ac_id": _AC_ID,
+    "observer": _AC_ID,
+    "target": _AC_ID,
+    "t": _TIME,
+    "t0": _TIME,
+    "dt": _STEP,
+    "x": _XY,
+    "y": _XY,
+    "z": Rule(lo=MIN_Z, hi=MAX_Z),
+    "sigma": Rule(lo=-MAX_ABS_SIGMA, hi=MAX_ABS_SIGMA),
+    "speed": _SPEED,
+    "vx": Rule(lo=-MAX_OBS_SPEED, hi=MAX_OBS_SPEED),
+    "vy": Rule(lo=-MAX_OBS_SPEED, hi=MAX_OBS_SPEED),
+    "turn_rate": _TURN_RATE,
+    "Plan.xy": Rule(min_len=1, max_len=MAX_PLAN_POINTS),
+    "Plan.xy[][]": _XY,
+    "route": Rule(max_len=MAX_WAYPOINTS),
+    "Intent.next_wp": Rule(lo=0, hi=MAX_WAYPOINTS),
+    "Intent.queued_turn_rates": Rule(max_len=MAX_QUEUED),
+    "Intent.queued_turn_rates[]": _TURN_RATE,
+    "Command.solve_time_s": Rule(lo=0.0),
+    "Command.status": Rule(max_len=MAX_STR_LEN),
+    "Tick.seq": Rule(lo=0, hi=SEQ_MAX),
+    "AgentConfig.logic": Rule(min_len=1, max_len=MAX_STR_LEN),
+    "AgentConfig.policy": Rule(min_len=1, max_len=MAX_STR_LEN),
+    "AgentConfig.nominal_delay_s": Rule(lo=0.0),
+    "AgentConfig.max_turn_rate": Rule(lo=0.0, lo_open=True, hi=MAX_TURN_RATE),
+    "AgentConfig.params": Rule(max_len=MAX_PARAMS),
+    "AgentConfig.params.key": Rule(pattern=r"[A-Za-z_][A-Za-z0-9_.]{0,63}"),
+    "AgentConfig.params[]": Rule(max_len=MAX_STR_LEN),
+    "RunControl.kind": Rule(choices=RUN_CONTROL_KINDS),
+    "RunControl.t_end": Rule(lo=0.0),
+    "RunControl.seed": Rule(lo=0, hi=SEED_MAX),
+    "Event.kind": Rule(choices=EVENT_KINDS),
+    "Event.detail": Rule(max_len=MAX_STR_LEN),
+}
+
+# Cross-field checks, run after every field has passed: (field named in the reason, problem,
+# predicate over the decoded field values).
+CHECKS: Mapping[str, tuple[tuple[str, str, Callable[[Mapping[str, object]], bool]], ...]] = {
+    "Intent": (
+        ("next_wp", "beyond end of route", lambda f: f["next_wp"] <= len(f["route"])),
+    ),
+    "Observation": (
+        ("target", "equals observer", lambda f: f["target"] != f["observer"]),
+    ),
+}

@@ -1,0 +1,37 @@
+"""The composition root: wires agents and the world together for in-process runs.
+
+This is the only module that imports both ``agent`` and ``world``. Messages still go through the
+bus and the codec, exactly as they would over Zenoh, so an in-process run and a distributed
+lock-step run see the same bytes.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+from agent.node import AgentNode
+from bus_schemas.bus import InMemoryBus
+from world.engine import RunResult, World
+from world.node import WorldNode
+from world.scenario import Scenario
+
+
+def run_inprocess(scenario: Scenario, run_id: str = "local",
+                  on_step: Callable[[World, dict], None] | None = None) -> RunResult:
+    """Run one scenario to its end in this process (lock-step, deterministic)."""
+    bus = InMemoryBus()
+    world = World(scenario, run_id)
+    wnode = WorldNode(bus, world)
+    agents = {i: AgentNode(bus, run_id, i) for i in sorted(world.ac)}
+    wnode.send_configs()
+    try:
+        while not world.done:
+            wnode.tick()
+            if on_step is not None:
+                on_step(world, {i: a.core.last_decision for i, a in agents.items() if a.core})
+            wnode.advance()
+    finally:
+        for a in agents.values():
+            a.close()
+        wnode.close()
+        bus.close()
+    return world.result()

@@ -1,0 +1,219 @@
+"""What is true: the aircraft's dynamics, their response delays, what each sees of the others.
+
+The world owns the truth. Agents send it turn-rate commands; each command acts after the
+aircraft's response delay (a per-aircraft delay line); the world advances the paper's unicycle
+model (paper §II-A) and reports each aircraft its own state and noisy observations of the others.
+It records the true trajectories and scores them at the end.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bus_schemas import messages as msg
+from world import metrics
+from world.delays import DELAY_PRESETS, LOGNORMAL_MEAN, draw_delay, quantize_delay
+from world.scenario import Scenario, to_toml_dict
+from world.sensor_noise import NoSensorErrors, SensorErrorModel
+
+DELAY_STREAM = 1  # SeedSequence spawn key of the delay draws (the sensor model uses its own keys)
+
+
+def nominal_delay(spec) -> float:
+    """The delay an agent assumes: the fixed delay, or the mean for a lognormal one (paper §III-B)."""
+    d = DELAY_PRESETS.get(spec, spec) if isinstance(spec, str) else spec
+    return LOGNORMAL_MEAN if isinstance(d, str) else float(d)
+
+
+def planned_trajectory(x0: float, y0: float, speed: float, route: list[tuple[float, float, float]],
+                       n_steps: int, dt: float) -> np.ndarray:
+    """Planned horizontal positions (n+1, 2): the polyline through the route at constant speed,
+    continued straight along the last waypoint's heading. (For the paper grid this is exact.)"""
+    pts = [(x0, y0)] + [(w[0], w[1]) for w in route]
+    seg = np.diff(np.array(pts), axis=0)
+    seglen = np.hypot(seg[:, 0], seg[:, 1])
+    cum = np.concatenate([[0.0], np.cumsum(seglen)])
+    s = np.arange(n_steps + 1) * dt * speed
+    out = np.empty((n_steps + 1, 2))
+    last = route[-1]
+    for k, sk in enumerate(s):
+        if sk >= cum[-1]:
+            extra = sk - cum[-1]
+            out[k] = (last[0] + extra * math.cos(last[2]), last[1] + extra * math.sin(last[2]))
+        else:
+            i = int(np.searchsorted(cum, sk, side="right") - 1)
+            f = (sk - cum[i]) / seglen[i] if seglen[i] > 0 else 0.0
+            out[k] = np.array(pts[i]) + f * seg[i]
+    return out
+
+
+@dataclass
+class AircraftTruth:
+    ac_id: int
+    x: float
+    y: float
+    z: float
+    sigma: float
+    speed: float
+    delay_s: float
+    delay_steps: int
+    line: deque = field(default_factory=deque)  # commands issued, not yet acting
+    last_issued: float = 0.0
+    in_effect: float = 0.0
+
+
+@dataclass
+class RunResult:
+    """Everything a run produced; ``to_dict`` is what goes into the result files."""
+
+    scenario: dict
+    seed: int
+    delays_s: dict[int, float]
+    times: np.ndarray
+    states: dict[int, np.ndarray]  # (T+1, 4): x, y, z, sigma
+    planned: dict[int, np.ndarray]  # (T+1, 3)
+    issued: dict[int, np.ndarray]  # (T,) command issued at t
+    applied: dict[int, np.ndarray]  # (T,) command in effect over [t, t+1)
+    metrics: metrics.RunMetrics
+    solve_times: dict[int, list[float]]
+    events: list[dict]
+
+    def summary(self) -> dict:
+        return {"scenario": self.scenario["name"], "seed": self.seed,
+                "delays_s": {str(k): v for k, v in self.delays_s.items()},
+                **self.metrics.to_dict(),
+                "solve_time_s": {str(k): _stats(v) for k, v in self.solve_times.items()},
+                "events": self.events}
+
+
+def _stats(v: list[float]) -> dict:
+    if not v:
+        return {"n": 0}
+    a = np.asarray(v)
+    return {"n": int(a.size), "median": float(np.median(a)), "p95": float(np.percentile(a, 95)),
+            "max": float(a.max()), "total": float(a.sum())}
+
+
+class World:
+    """The simulator for one scenario. Step it with the commands issued at the current tick."""
+
+    def __init__(self, scenario: Scenario, run_id: str = "run"):
+        self.scenario = scenario
+        self.run_id = run_id
+        self.dt = scenario.dt_s
+        self.n_steps = scenario.n_steps
+        self.k = 0
+        seq = np.random.SeedSequence(scenario.seed)
+        delay_rng = np.random.Generator(np.random.PCG64(seq.spawn(DELAY_STREAM + 1)[DELAY_STREAM]))
+        self.ac: dict[int, AircraftTruth] = {}
+        for spec in scenario.aircraft:
+            d = draw_delay(delay_rng, scenario.aircraft_delay(spec))  # one draw per aircraft per run
+            steps = quantize_delay(d, self.dt)
+            self.ac[spec.id] = AircraftTruth(spec.id, spec.x_m, spec.y_m, spec.z, spec.sigma, spec.speed, d,
+                                             steps, deque([0.0] * steps))
+        ids = sorted(self.ac)
+        pairs = [(i, j) for i in ids for j in ids if i != j]
+        self.noise = SensorErrorModel(scenario.seed, pairs) if scenario.sensor_errors else NoSensorErrors(None, pairs)
+        T = self.n_steps
+        self._states = {i: np.zeros((T + 1, 4)) for i in ids}
+        self._issued = {i: np.zeros(T) for i in ids}
+        self._applied = {i: np.zeros(T) for i in ids}
+        self.solve_times: dict[int, list[float]] = {i: [] for i in ids}
+        self.events: list[dict] = []
+        self._record()
+
+    @property
+    def t(self) -> float:
+        return self.k * self.dt
+
+    @property
+    def done(self) -> bool:
+        return self.k >= self.n_steps
+
+    # -- what the agents are told ---------------------------------------------------------------
+    def agent_config(self, ac_id: int) -> msg.AgentConfig:
+        spec = next(a for a in self.scenario.aircraft if a.id == ac_id)
+        s = self.scenario
+        route = [msg.Waypoint(w.x_m, w.y_m, w.sigma) for w in spec.route]
+        return msg.AgentConfig(
+            run=self.run_id, ac_id=ac_id, speed=spec.speed, z=spec.z,
+            initial=msg.Waypoint(spec.x_m, spec.y_m, spec.sigma), route=route, equipped=spec.equipped,
+            logic=s.aircraft_logic(spec), policy=s.policy, nominal_delay_s=nominal_delay(s.aircraft_delay(spec)),
+            max_turn_rate=math.radians(2.0), params={"variant": s.variant},
+        )
+
+    def own_state(self, ac_id: int) -> msg.AircraftState:
+        a = self.ac[ac_id]
+        return msg.AircraftState(self.run_id, ac_id, self.t, a.x, a.y, a.z, a.sigma, a.speed, a.in_effect)
+
+    def observations(self, observer: int) -> list[msg.Observation]:
+        """What ``observer`` sees of every other aircraft (sensor errors applied)."""
+        out = []
+        for j, b in sorted(self.ac.items()):
+            if j == observer:
+                continue
+            dp, dv = self.noise.errors(observer, j)
+            vx, vy = b.speed * math.cos(b.sigma), b.speed * math.sin(b.sigma)
+            out.append(msg.Observation(self.run_id, observer, j, self.t, b.x + dp[0], b.y + dp[1], b.z,
+                                       vx + dv[0], vy + dv[1]))
+        return out
+
+    # -- advancing the truth --------------------------------------------------------------------
+    def step(self, commands: dict[int, float], solve_times: dict[int, float] | None = None) -> None:
+        """Issue the commands of tick t, apply what the delay lines release, advance to t+dt.
+
+        An aircraft with no command this tick keeps its last issued command (recorded as an event).
+        A non-finite or out-of-range command is refused the same way, never applied.
+        """
+        for i, a in self.ac.items():
+            c = commands.get(i)
+            if c is None or not math.isfinite(c) or abs(c) > msg.MAX_TURN_RATE:
+                if c is not None:
+                    self.event("warning", i, f"refused command {c!r}; keeping {a.last_issued}")
+                c = a.last_issued
+            a.last_issued = float(c)
+            a.line.append(float(c))
+            a.in_effect = a.line.popleft()
+            self._issued[i][self.k] = a.last_issued
+            self._applied[i][self.k] = a.in_effect
+            if solve_times and i in solve_times:
+                self.solve_times[i].append(solve_times[i])
+        for a in self.ac.values():  # paper §II-A: Euler step of the unicycle, t_e = dt
+            a.x += self.dt * a.speed * math.cos(a.sigma)
+            a.y += self.dt * a.speed * math.sin(a.sigma)
+            a.sigma += self.dt * a.in_effect
+        self.k += 1
+        self._record()
+
+    def _record(self) -> None:
+        for i, a in self.ac.items():
+            self._states[i][self.k] = (a.x, a.y, a.z, a.sigma)
+
+    def event(self, kind: str, ac_id: int | None, detail: str) -> None:
+        self.events.append({"t": self.t, "kind": kind, "ac_id": ac_id, "detail": detail})
+
+    # -- scoring --------------------------------------------------------------------------------
+    def result(self) -> RunResult:
+        T = self.k
+        times = np.arange(T + 1) * self.dt
+        pos, vel, plan = {}, {}, {}
+        for spec in self.scenario.aircraft:
+            i = spec.id
+            st = self._states[i][: T + 1]
+            pos[i] = st[:, :3]
+            vel[i] = np.stack([spec.speed * np.cos(st[:, 3]), spec.speed * np.sin(st[:, 3]), np.zeros(T + 1)], 1)
+            route = [(w.x_m, w.y_m, w.sigma) for w in spec.route]
+            pl = planned_trajectory(spec.x_m, spec.y_m, spec.speed, route, T, self.dt)
+            plan[i] = np.column_stack([pl, np.full(T + 1, spec.z)])
+        m = metrics.score_run(pos, vel, plan)
+        return RunResult(
+            scenario=to_toml_dict(self.scenario), seed=self.scenario.seed,
+            delays_s={i: a.delay_s for i, a in self.ac.items()}, times=times,
+            states={i: s[: T + 1].copy() for i, s in self._states.items()}, planned=plan,
+            issued={i: v[:T].copy() for i, v in self._issued.items()},
+            applied={i: v[:T].copy() for i, v in self._applied.items()},
+            metrics=m, solve_times=self.solve_times, events=self.events,
+        )

@@ -1,0 +1,57 @@
+"""The paper's encounter grid (paper §IV): 4 relative tracks x 2 speeds, planned HMD 0.
+
+Our choices, where the paper is silent:
+- The planned tracks cross at the origin at T_CPA_S = 300 s, the middle of the 600 s run, so each
+  aircraft has 300 s to see the conflict and 300 s to get back to its route.
+- Each aircraft's route is one waypoint: its planned position at the end of the run, with its
+  planned track. AC1 flies track 000 (north); AC2's track is the relative track, clockwise.
+- Positions are ENU metres with the conflict point at the origin, co-altitude at 8000 ft.
+"""
+from __future__ import annotations
+
+import math
+
+from bus_schemas.units import KT
+from world.scenario import Scenario, scenario_from_dict
+
+RELATIVE_TRACKS_DEG = (45.0, 90.0, 135.0, 180.0)  # AC2 track relative to AC1 (paper §IV)
+AC2_SPEEDS_KT = (120.0, 140.0)  # AC1 flies 120 kt (paper §IV)
+AC1_SPEED_KT = 120.0
+ALTITUDE_FT = 8000.0  # co-altitude (paper §IV)
+DURATION_S = 600.0  # simulated flight per encounter (paper §IV, computation-time figure)
+T_CPA_S = 300.0  # planned closest approach (ours: mid-run)
+EQUIPAGES = ("partial", "all")  # partial: only AC2 runs the logic (paper §IV)
+
+
+def _aircraft(ac_id: int, track_deg: float, speed_kt: float, equipped: bool, t_cpa: float, duration: float) -> dict:
+    sigma = math.radians(90.0 - track_deg)
+    v = speed_kt * KT
+    ux, uy = math.cos(sigma), math.sin(sigma)
+    x0, y0 = -v * t_cpa * ux, -v * t_cpa * uy
+    xe, ye = x0 + v * duration * ux, y0 + v * duration * uy
+    return {"id": ac_id, "x_m": x0, "y_m": y0, "alt_ft": ALTITUDE_FT, "track_deg": track_deg,
+            "speed_kt": speed_kt, "equipped": equipped,
+            "route": [{"x_m": xe, "y_m": ye, "track_deg": track_deg}]}
+
+
+def paper_encounter(rel_track_deg: float, ac2_speed_kt: float, equipage: str = "partial", *,
+                    delay="auto", sensor_errors: bool = False, seed: int = 0, logic: str = "mpc",
+                    variant: str = "sided", policy: str = "predict", t_cpa: float = T_CPA_S,
+                    duration: float = DURATION_S) -> Scenario:
+    if equipage not in EQUIPAGES:
+        raise ValueError(f"equipage must be one of {EQUIPAGES}, got {equipage!r}")
+    name = f"paper-{int(rel_track_deg)}deg-{int(ac2_speed_kt)}kt-{equipage}"
+    data = {
+        "name": name, "duration_s": duration, "seed": seed, "delay": delay,
+        "sensor_errors": sensor_errors, "logic": logic, "variant": variant, "policy": policy,
+        "aircraft": [
+            _aircraft(1, 0.0, AC1_SPEED_KT, equipage == "all", t_cpa, duration),
+            _aircraft(2, rel_track_deg, ac2_speed_kt, True, t_cpa, duration),
+        ],
+    }
+    return scenario_from_dict(data, name)
+
+
+def paper_grid(equipage: str, **kw) -> list[Scenario]:
+    """The 8 encounters of one table row."""
+    return [paper_encounter(h, v, equipage, **kw) for h in RELATIVE_TRACKS_DEG for v in AC2_SPEEDS_KT]

@@ -1,0 +1,57 @@
+"""The world on a bus: publishes configs, observations and states; collects commands.
+
+Lock-step clock: ``tick()`` publishes tick t to every aircraft and returns; the caller waits for
+the commands (in-process they have arrived when ``tick()`` returns), then calls ``advance()``.
+"""
+from __future__ import annotations
+
+import logging
+
+from bus_schemas import codec, keys
+from bus_schemas import messages as msg
+from world.engine import World
+
+log = logging.getLogger("daa.world")
+
+
+class WorldNode:
+    def __init__(self, bus, world: World):
+        self.bus, self.world, self.run = bus, world, world.run_id
+        self.stats = codec.DecodeStats()
+        self.commands: dict[int, msg.Command] = {}
+        self.on_command = None  # optional hook(Command), e.g. for recording
+        self._sub = bus.subscribe(keys.cmd_all(self.run), self._on_cmd)
+
+    def send_configs(self) -> None:
+        for i in sorted(self.world.ac):
+            self.bus.publish(keys.config(self.run, i), codec.encode(self.world.agent_config(i)))
+
+    def _on_cmd(self, key: str, payload: bytes) -> None:
+        c = codec.safe_decode(payload, msg.Command, self.stats, log)
+        if c is None:
+            return
+        if c.ac_id not in self.world.ac or c.t != self.world.t:
+            self.stats.record("Command.t: not for this tick")
+            return
+        self.commands[c.ac_id] = c
+        if self.on_command is not None:
+            self.on_command(c)
+
+    def tick(self) -> None:
+        self.commands = {}
+        w = self.world
+        for i in sorted(w.ac):
+            for o in w.observations(i):
+                self.bus.publish(keys.obs(self.run, i), codec.encode(o))
+            self.bus.publish(keys.state(self.run, i), codec.encode(w.own_state(i)))
+
+    def advance(self) -> None:
+        w = self.world
+        for i in sorted(w.ac):
+            if i not in self.commands:
+                w.event("command_missed", i, f"no command for t={w.t:.1f}; last command kept")
+        w.step({i: c.turn_rate for i, c in self.commands.items()},
+               {i: c.solve_time_s for i, c in self.commands.items()})
+
+    def close(self) -> None:
+        self._sub.undeclare()

@@ -1,0 +1,182 @@
+"""Scenarios: what is true at the start of a run, read from TOML and validated.
+
+A scenario file is a user-facing edge, so it is written in the units pilots and analysts use
+(metres for positions, aviation track in degrees clockwise from north, knots) and converted to SI
+here, once. Example (``scenarios/paper_90deg.toml``)::
+
+    name = "paper-90deg-120kt"
+    duration_s = 600
+    seed = 1
+    delay = "auto"            # auto | quick | slow | stoch | seconds
+    sensor_errors = false
+
+    [[aircraft]]
+    id = 1
+    x_m = 0.0
+    y_m = -18520.0
+    alt_ft = 8000
+    track_deg = 0             # aviation: clockwise from north
+    speed_kt = 120
+    equipped = false
+    route = [ { x_m = 0.0, y_m = 18520.0, track_deg = 0 } ]
+
+Validation refuses unknown keys, NaN and infinities, non-positive speeds, missing routes, and
+duplicate ids, with a message that names the field.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from bus_schemas.units import FT, KT, aviation_heading_deg_to_sigma
+
+LOGICS = ("mpc", "acasxu", "none")
+VARIANTS = ("sided", "paper")
+POLICIES = ("common", "delay", "predict")
+DELAY_NAMES = ("auto", "quick", "slow", "stoch")
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be run; the message names the file and the field."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+class WaypointSpec(_Strict):
+    x_m: float
+    y_m: float
+    track_deg: float = Field(ge=-360.0, le=720.0)
+
+    @property
+    def sigma(self) -> float:
+        return aviation_heading_deg_to_sigma(self.track_deg)
+
+
+class AircraftSpec(_Strict):
+    id: int = Field(ge=0, le=65535)
+    x_m: float
+    y_m: float
+    alt_ft: float = Field(default=8000.0, ge=-1000.0, le=60000.0)
+    track_deg: float = Field(ge=-360.0, le=720.0)
+    speed_kt: float = Field(gt=0.0, le=700.0)
+    equipped: bool = True
+    logic: Literal["mpc", "acasxu", "none"] | None = None  # None: the scenario's logic if equipped
+    route: list[WaypointSpec] = Field(min_length=1)
+    delay: float | Literal["auto", "quick", "slow", "stoch"] | None = None  # None: scenario's delay
+
+    @field_validator("delay")
+    @classmethod
+    def _delay_nonneg(cls, v):
+        if isinstance(v, float) and not (v >= 0.0):
+            raise ValueError("delay in seconds must be >= 0")
+        return v
+
+    @property
+    def speed(self) -> float:
+        return self.speed_kt * KT
+
+    @property
+    def z(self) -> float:
+        return self.alt_ft * FT
+
+    @property
+    def sigma(self) -> float:
+        return aviation_heading_deg_to_sigma(self.track_deg)
+
+
+class Scenario(_Strict):
+    name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
+    duration_s: float = Field(default=600.0, gt=0.0, le=86400.0)
+    dt_s: float = Field(default=1.0, gt=0.0, le=10.0)
+    seed: int = Field(default=0, ge=0, lt=2**63)
+    delay: float | Literal["auto", "quick", "slow", "stoch"] = "auto"
+    sensor_errors: bool = False
+    logic: Literal["mpc", "acasxu", "none"] = "mpc"
+    variant: Literal["sided", "paper"] = "sided"
+    policy: Literal["common", "delay", "predict"] = "predict"
+    aircraft: list[AircraftSpec] = Field(min_length=1, max_length=1000)
+
+    @field_validator("delay")
+    @classmethod
+    def _delay_nonneg(cls, v):
+        if isinstance(v, float) and not (v >= 0.0):
+            raise ValueError("delay in seconds must be >= 0")
+        return v
+
+    @model_validator(mode="after")
+    def _unique_ids(self):
+        ids = [a.id for a in self.aircraft]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"aircraft ids must be unique, got {ids}")
+        return self
+
+    def aircraft_logic(self, ac: AircraftSpec) -> str:
+        if not ac.equipped:
+            return "none"
+        return ac.logic or self.logic
+
+    def aircraft_delay(self, ac: AircraftSpec):
+        return self.delay if ac.delay is None else ac.delay
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration_s / self.dt_s))
+
+
+def _describe(err: ValidationError) -> str:
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"] if not (isinstance(p, str) and p.startswith("function-")))
+        lines.append(f"  {loc or '<root>'}: {e['msg']}")
+    return "\n".join(lines)
+
+
+def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as err:
+        raise ScenarioError(f"{source}: invalid scenario\n{_describe(err)}") from None
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as err:
+        raise ScenarioError(f"{path}: cannot read scenario file ({err.strerror})") from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise ScenarioError(f"{path}: not valid TOML ({err})") from None
+    # TOML has nan/inf literals: refuse them here too, naming the field.
+    bad = _non_finite(data)
+    if bad:
+        raise ScenarioError(f"{path}: invalid scenario\n  {bad}: NaN or infinity is not allowed")
+    return scenario_from_dict(data, str(path))
+
+
+def _non_finite(obj, prefix: str = "") -> str | None:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return prefix or "<root>"
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            hit = _non_finite(v, f"{prefix}.{k}" if prefix else str(k))
+            if hit:
+                return hit
+    if isinstance(obj, list):
+        for i, v in enumerate(obj):
+            hit = _non_finite(v, f"{prefix}.{i}")
+            if hit:
+                return hit
+    return None
+
+
+def to_toml_dict(s: Scenario) -> dict:
+    """The scenario as plain data (for writing TOML and for recording the run settings)."""
+    return s.model_dump(mode="json", exclude_none=True)
