@@ -20,6 +20,9 @@ from agent.types import Decision, OwnState, Pose, Track, TrackPlan
 from bus_schemas import messages as msg
 
 
+SIDED_CROSS_RATIO = 0.2  # cross-track share of Q in the default variant (ours, tuned on the paper grid)
+
+
 class RouteFollower:
     """An unequipped aircraft: it flies its route (Dubins path to the next waypoint)."""
 
@@ -43,8 +46,11 @@ def make_logic(cfg: msg.AgentConfig):
 
         mc = MpcLogicConfig(variant=str(cfg.params.get("variant", "sided")), policy=cfg.policy,
                             nominal_delay_s=cfg.nominal_delay_s,
-                            mpc=replace(MpcParams(), max_turn_rate=cfg.max_turn_rate))
-        return MpcLogic(cfg.ac_id, cfg.speed, route, mc)
+                            reference=str(cfg.params.get("reference", "route" if cfg.params.get("variant", "sided") == "sided" else "intent")),
+                            mpc=replace(MpcParams(), max_turn_rate=cfg.max_turn_rate,
+                                        cross_ratio=float(cfg.params.get("cross_ratio", SIDED_CROSS_RATIO if
+                                                                  cfg.params.get("variant", "sided") == "sided" else 1.0))))
+        return MpcLogic(cfg.ac_id, cfg.speed, route, mc, Pose(cfg.initial.x, cfg.initial.y, cfg.initial.sigma))
     if cfg.logic == "acasxu":
         from agent.acasxu.logic import AcasXuLogic
 

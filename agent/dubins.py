@@ -111,7 +111,9 @@ def dubins_word(q0: Sequence[float], q1: Sequence[float], radius: float, word: s
                  mod2pi(float(q0[2]) - theta), mod2pi(float(q1[2]) - theta))
     if sol is None:
         return None
-    return DubinsPath(word, tuple(max(0.0, v) * radius for v in sol), float(radius))
+    # Lengths are >= 0 by construction: arcs come from mod2pi, straights from a norm or a
+    # sqrt of p^2 whose round-off negatives were clipped above.
+    return DubinsPath(word, tuple(v * radius for v in sol), float(radius))
 
 
 def dubins_shortest(q0: Sequence[float], q1: Sequence[float], radius: float) -> DubinsPath:
@@ -138,7 +140,10 @@ def _segment_table(q0: Sequence[float], path: DubinsPath) -> np.ndarray:
     for ch, ell in zip(path.word, path.lengths):
         k = _CURV[ch] / path.radius
         rows.append((s, x, y, h, k))
-        x, y, h = (float(v) for v in _advance(x, y, h, k, ell))
+        # Same chord form as _advance, in scalar math: numpy on scalars would dominate the cost.
+        half = 0.5 * k * ell
+        chord = ell * math.sin(half) / half if half else ell
+        x, y, h = x + chord * math.cos(h + half), y + chord * math.sin(h + half), h + 2.0 * half
         s += ell
     rows.append((s, x, y, h, 0.0))
     return np.array(rows)

@@ -35,6 +35,7 @@ class MpcParams:
     rho: float = 1.8 * NM  # soft separation radius (paper §IV), 3333.6 m
     q: float = 500.0  # Q = 500 I on (x, y, sigma) (paper §IV)
     q_f: float = 500.0  # Q_f = 500 I (paper §IV)
+    cross_ratio: float = 1.0  # cross-track share of Q on position; 1 = eq. (2)'s isotropic Q (ours)
     r: float = 1000.0  # R on successive control differences (paper §IV)
     max_turn_rate: float = 2.0 * DEG  # |u| <= 2 deg/s (paper §IV)
     slack_weight: float = 1.0  # weight of eps_k^2 (eq. (2) prints weight 1)
@@ -87,16 +88,26 @@ class MpcSolver:
         s_u = (DEG * DEG) / OBJ_SCALE  # (deg/s)^2 -> (rad/s)^2
         s_eps = (p.rho ** 4) / OBJ_SCALE  # eps in rho^2 units -> m^2, squared
 
+        def pos_err(k):
+            # Position error split along and across the reference track: along-track error (lag)
+            # cannot be recovered at constant speed, so it is what additional flight distance costs.
+            dx = X[0, k] - ref[0, k]
+            dy = X[1, k] - ref[1, k]
+            if p.cross_ratio == 1.0:
+                return dx ** 2 + dy ** 2
+            c, s = ca.cos(ref[2, k]), ca.sin(ref[2, k])
+            return (c * dx + s * dy) ** 2 + p.cross_ratio * (c * dy - s * dx) ** 2
+
         J = 0
         for k in range(N):
             dx = X[:, k] - ref[:, k]
-            J += p.q * (s_pos * (dx[0] ** 2 + dx[1] ** 2) + s_ang * dx[2] ** 2)
+            J += p.q * (s_pos * pos_err(k) + s_ang * dx[2] ** 2)
             if k >= 1:
                 J += p.r * s_u * (U[k] - U[k - 1]) ** 2
             J += p.slack_weight * s_eps * E[k] ** 2
             J += p.side_slack_weight * S[k] ** 2
         dN = X[:, N] - ref[:, N]
-        J += p.q_f * (s_pos * (dN[0] ** 2 + dN[1] ** 2) + s_ang * dN[2] ** 2)
+        J += p.q_f * (s_pos * pos_err(N) + s_ang * dN[2] ** 2)
 
         g, lbg, ubg = [], [], []
         g.append(X[:, 0] - x0)

@@ -30,6 +30,8 @@ from agent.types import Decision, OwnState, Pose, Track
 VARIANTS = ("sided", "paper")
 POLICIES = ("common", "delay", "predict")
 NEIGHBOUR_RANGE = 40_000.0  # m: neighbours beyond this cannot matter within N=120 s (2*72 m/s*120 s < 20 km, doubled)
+ON_REFERENCE_M = 1.0  # m: closer than this to the reference, with no threat, the reference is the plan
+ON_REFERENCE_RAD = 1e-4  # rad: same, for the heading
 SKIP_MARGIN = 2_000.0  # m beyond rho: no neighbour this close to the reference -> reference is the plan
 
 
@@ -37,6 +39,7 @@ SKIP_MARGIN = 2_000.0  # m beyond rho: no neighbour this close to the reference 
 class MpcLogicConfig:
     variant: str = "sided"
     policy: str = "predict"
+    reference: str = "route"  # "route": the flight plan in time (ours); "intent": Dubins from now (paper)
     nominal_delay_s: float = 1.0
     mpc: MpcParams = field(default_factory=MpcParams)
 
@@ -49,10 +52,29 @@ class MpcLogicConfig:
             raise ValueError(f"nominal_delay_s must be finite and >= 0, got {self.nominal_delay_s}")
 
 
+def flight_plan(initial: Pose, route: list[Pose], speed: float, max_turn_rate: float, dt: float = 1.0
+                ) -> np.ndarray:
+    """The planned 4-D trajectory (K, 3) from the initial pose through every waypoint by Dubins
+    paths at constant speed, sampled every dt; straight past the last waypoint."""
+    from agent.dubins import dubins_shortest, turn_radius
+
+    r = turn_radius(speed, max_turn_rate)
+    pieces, start = [], initial
+    for wp in route:
+        length = dubins_shortest((start.x, start.y, start.sigma), (wp.x, wp.y, wp.sigma), r).length
+        n = max(1, int(math.ceil(length / (speed * dt))))
+        seg, _ = intent_path(start, wp, speed, max_turn_rate, n, dt)
+        pieces.append(seg[:-1])
+        start = Pose(*seg[-1])
+    pieces.append(np.array([start.as_array()]))
+    return np.vstack(pieces)
+
+
 class MpcLogic:
     """One aircraft's MPC: keeps its route, side memory, command queue and warm starts."""
 
-    def __init__(self, ac_id: int, speed: float, route: list[Pose], config: MpcLogicConfig):
+    def __init__(self, ac_id: int, speed: float, route: list[Pose], config: MpcLogicConfig,
+                 initial: Pose | None = None):
         self.ac_id = ac_id
         self.speed = float(speed)
         self.cfg = config
@@ -65,6 +87,8 @@ class MpcLogic:
         self._solvers: dict[int, MpcSolver] = {}
         self._sigma: float | None = None
         self._last_plan: tuple[float, np.ndarray] | None = None
+        self.plan_t0 = 0.0
+        self.plan4d = flight_plan(initial, route, speed, self.p.max_turn_rate, self.p.dt) if initial else None
 
     # -- helpers ------------------------------------------------------------------------------
     def _solver(self, m: int) -> MpcSolver:
@@ -77,6 +101,24 @@ class MpcLogic:
             sigma = self._sigma + math.remainder(sigma - self._sigma, 2 * math.pi)
         self._sigma = sigma
         return sigma
+
+    def _flight_plan(self, t: float, sigma_now: float) -> tuple[np.ndarray, np.ndarray]:
+        """The route as a 4-D trajectory: where the aircraft should be at t, t+dt, ..., t+N dt."""
+        N, dt = self.p.horizon, self.p.dt
+        k0 = int(round((t - self.plan_t0) / dt))
+        need = k0 + N + 1
+        if need > len(self.plan4d):
+            last = self.plan4d[-1]
+            more = np.arange(1, need - len(self.plan4d) + 1) * dt * self.speed
+            ext = np.stack([last[0] + more * np.cos(last[2]), last[1] + more * np.sin(last[2]),
+                            np.full(len(more), last[2])], axis=1)
+            self.plan4d = np.vstack([self.plan4d, ext])
+        ref = self.plan4d[k0:need].copy()
+        # headings next to the own (unwrapped) heading, so the cost never sees a 2 pi jump
+        ref[:, 2] = sigma_now + np.remainder(ref[:, 2] - sigma_now + np.pi, 2 * np.pi) - np.pi
+        ref[:, 2] = ref[0, 2] + np.concatenate([[0.0], np.cumsum(np.remainder(np.diff(ref[:, 2]) + np.pi, 2 * np.pi) - np.pi)])
+        u = np.diff(ref[:, 2]) / dt
+        return ref, u
 
     def _reference(self, pose: Pose, waypoint: Pose | None, fixed: np.ndarray):
         """Reference states (N+1, 3) and controls (N,): the queued commands, then the intent path."""
@@ -107,7 +149,10 @@ class MpcLogic:
         if waypoint is not None:  # unwrap the waypoint heading next to the own heading
             waypoint = Pose(waypoint.x, waypoint.y, pose.sigma + math.remainder(waypoint.sigma - pose.sigma, 2 * math.pi))
         fixed = np.array(self.queue if self.cfg.policy == "predict" else [], dtype=float)
-        ref, ref_u = self._reference(pose, waypoint, fixed)
+        if self.cfg.reference == "route" and self.plan4d is not None:
+            ref, ref_u = self._flight_plan(own.t, pose.sigma)
+        else:
+            ref, ref_u = self._reference(pose, waypoint, fixed)
         target = ref[N].copy()
         if not sided and waypoint is not None and np.hypot(waypoint.x - ref[N, 0], waypoint.y - ref[N, 1]) > 0 \
                 and np.hypot(waypoint.x - pose.x, waypoint.y - pose.y) > N * self.speed * p.dt:
@@ -122,7 +167,12 @@ class MpcLogic:
                    or tr.ac_id in self.sides.choices]
 
         info: dict = {"solve_time_s": 0.0, "status": "reference", "threats": [t.ac_id for t in threats]}
-        if not threats:
+        on_ref = (math.hypot(pose.x - ref[0, 0], pose.y - ref[0, 1]) < ON_REFERENCE_M
+                  and abs(pose.sigma - ref[0, 2]) < ON_REFERENCE_RAD and not len(fixed) or
+                  (len(fixed) and np.allclose(fixed, ref_u[:len(fixed)], atol=1e-9)
+                   and math.hypot(pose.x - ref[0, 0], pose.y - ref[0, 1]) < ON_REFERENCE_M
+                   and abs(pose.sigma - ref[0, 2]) < ON_REFERENCE_RAD))
+        if not threats and on_ref:
             for sol in self._solvers.values():
                 sol.reset()
             for tr in near:
@@ -142,7 +192,7 @@ class MpcLogic:
     def _solve(self, own, pose, ref, ref_u, fixed, threats, preds, info):
         p = self.p
         sided = self.cfg.variant == "sided"
-        q = np.stack([preds[tr.ac_id] for tr in threats])
+        q = np.stack([preds[tr.ac_id] for tr in threats]) if threats else np.zeros((0, p.horizon + 1, 2))
         solver = self._solver(len(threats))
         normals = offsets = None
         if sided:
@@ -155,12 +205,13 @@ class MpcLogic:
                     self.ac_id, tr.ac_id)
                 choice = self.sides.update(own.t, tr.ac_id, ref, q[j], give_way)
                 if choice is not None:
-                    normals[j], offsets[j] = ps.side_rows(window, q[j], choice.orientation, p.rho)
+                    normals[j], offsets[j] = ps.side_rows(window, q[j], choice, p.rho)
         sol = solver.solve(pose.as_array(), ref, q, normals, offsets, fixed_u=fixed, init_u=ref_u)
         if sided and sol.side_slack_m.max() > ps.INFEASIBLE_SLACK and len(threats) == 1 \
                 and threats[0].ac_id in self.sides.choices:
             # The kept side is infeasible: switch only if the other side is feasible.
-            flipped_n, flipped_h = ps.side_rows(ref, q[0], -self.sides.choices[threats[0].ac_id].orientation, p.rho)
+            kept = self.sides.choices[threats[0].ac_id]
+            flipped_n, flipped_h = ps.side_rows(ref, q[0], ps.SideChoice(-kept.orientation, own.t, kept.t_hat), p.rho)
             saved = solver.save_warm()
             solver.reset()
             alt = solver.solve(pose.as_array(), ref, q, flipped_n[None], flipped_h[None], fixed_u=fixed, init_u=ref_u)

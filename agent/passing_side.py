@@ -61,6 +61,7 @@ def gives_way(own_xy, own_vel, other_xy, other_vel, own_id: int, other_id: int) 
 class SideChoice:
     orientation: int  # +1: r on the left of the relative track, -1: on the right
     since: float  # time the side was chosen
+    t_hat: np.ndarray  # unit relative track at the choice, kept fixed: a stable half-plane
 
 
 def closest_approach(own: np.ndarray, other: np.ndarray) -> tuple[int, float]:
@@ -96,7 +97,7 @@ def choose_orientation(own_ref: np.ndarray, other: np.ndarray, k: int, give_way:
     return 1 if float(np.dot(n_left, want)) >= 0.0 else -1
 
 
-def side_rows(plan: np.ndarray, other: np.ndarray, orientation: int, rho: float,
+def side_rows(plan: np.ndarray, other: np.ndarray, choice: SideChoice, rho: float,
               window_margin: float = WINDOW_MARGIN, buffer: float = SIDE_BUFFER
               ) -> tuple[np.ndarray, np.ndarray]:
     """Normal (2,) and per-step offsets (K,) (NaN = inactive) for the chosen side.
@@ -104,9 +105,8 @@ def side_rows(plan: np.ndarray, other: np.ndarray, orientation: int, rho: float,
     ``plan`` is the own trajectory the window is measured on (the previous plan, shifted, or the
     reference); ``other`` the intruder prediction, both (K, 2+).
     """
-    k, _ = closest_approach(plan, other)
-    t_hat = relative_track(plan, other, k)
-    n = orientation * _left_normal(t_hat)
+    t_hat = choice.t_hat
+    n = choice.orientation * _left_normal(t_hat)
     rel = plan[:, :2] - other[:, :2]
     along = rel @ t_hat
     band = rho * (1.0 + window_margin)
@@ -131,7 +131,8 @@ class PassingSideMemory:
         choice = self.choices.get(intruder_id)
         if choice is None:
             if d < self.rho + DETECT_MARGIN:
-                choice = SideChoice(choose_orientation(own_ref, other, k, give_way), t)
+                choice = SideChoice(choose_orientation(own_ref, other, k, give_way), t,
+                                    relative_track(own_ref, other, k))
                 self.choices[intruder_id] = choice
         elif d > self.rho + RELEASE_MARGIN:
             del self.choices[intruder_id]
@@ -140,4 +141,4 @@ class PassingSideMemory:
 
     def flip(self, intruder_id: int, t: float) -> None:
         c = self.choices[intruder_id]
-        self.choices[intruder_id] = SideChoice(-c.orientation, t)
+        self.choices[intruder_id] = SideChoice(-c.orientation, t, c.t_hat)

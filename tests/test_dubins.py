@@ -105,6 +105,56 @@ def test_shortest_is_min_over_verified_words():
     assert seen == set(WORDS), f"random cases should exercise every word, got {seen}"
 
 
+@pytest.mark.parametrize("word", WORDS)
+def test_word_recovers_constructed_path(word):
+    # Fly a known path of this word, then ask the solver for the same word: given the word,
+    # CSC is unique and CCC is unique once the middle arc exceeds pi, so it must return the
+    # same lengths. Most cases zero one segment: a zero outer arc is where round-off lands
+    # on 2pi - eps unless snapped to 0; a zero straight is where p^2 is ~0 or just below.
+    rng = np.random.default_rng(7)
+    worst = 0.0
+    for i in range(500):
+        q0 = (*rng.uniform(-2e4, 2e4, 2), rng.uniform(-4.0, 4.0))
+        ells = list(rng.uniform(0.0, 2 * math.pi - 1e-3, 3) * R)
+        if word[1] == "S":
+            ells[1] = rng.uniform(0.0, 2e4)
+        else:
+            ells[1] = rng.uniform(math.pi + 1e-3, 2 * math.pi - 1e-3) * R
+        no_straight = i % 4 == 2 and word[1] == "S"
+        if i % 4 < 2 or no_straight:
+            ells[(0, 2, 1)[i % 4]] = 0.0  # no first arc / no last arc / no straight
+        q1 = dubins_pose_at(q0, DubinsPath(word, tuple(ells), R), sum(ells))
+        got = dubins_word(q0, q1, R, word)
+        assert got is not None and got.word == word
+        assert end_errors(q0, got, q1)[0] < POS_TOL
+        if no_straight and word in ("LSL", "RSR"):
+            # Coincident circles: any split of the turn works; the solver flies it all at the end.
+            assert got.lengths[0] == 0.0 and got.lengths[1] == 0.0
+            assert got.length <= sum(ells) + 1e-6
+        elif no_straight:
+            # Tangent circles: p = sqrt(p^2) turns ~1e-15 round-off in p^2 into ~3e-8 r, the
+            # tangency being ill-conditioned itself; the end pose above is still exact.
+            assert np.max(np.abs(np.array(got.lengths) - ells)) < 1e-3
+        else:
+            worst = max(worst, float(np.max(np.abs(np.array(got.lengths) - ells))))
+    assert worst < 1e-6
+
+
+def test_poses_on_one_turning_circle():
+    # Both poses on the same turning circle: the LSL/RSR centres coincide and the chord
+    # direction is pure round-off; the answer must still be the single arc between them.
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        x0, h = rng.uniform(-2e4, 2e4, 2), rng.uniform(-4.0, 4.0)
+        side, ang = rng.choice([-1.0, 1.0]), rng.uniform(1e-3, 2 * math.pi - 1e-3)
+        c = x0 + side * R * np.array([-math.sin(h), math.cos(h)])
+        h1 = h + side * ang
+        q1 = (c[0] + side * R * math.sin(h1), c[1] - side * R * math.cos(h1), h1)
+        p = dubins_shortest((*x0, h), q1, R)
+        assert p.length <= ang * R + 1e-6
+        assert end_errors((*x0, h), p, q1)[0] < POS_TOL
+
+
 @pytest.mark.parametrize("h", [0.0, 0.3, math.pi / 2, math.pi, -2.0, 5.0])
 def test_straight_ahead(h):
     q0, q1 = (100.0, -50.0, h), (100.0 + 1e4 * math.cos(h), -50.0 + 1e4 * math.sin(h), h)

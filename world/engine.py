@@ -142,7 +142,7 @@ class World:
             run=self.run_id, ac_id=ac_id, speed=spec.speed, z=spec.z,
             initial=msg.Waypoint(spec.x_m, spec.y_m, spec.sigma), route=route, equipped=spec.equipped,
             logic=s.aircraft_logic(spec), policy=s.policy, nominal_delay_s=nominal_delay(s.aircraft_delay(spec)),
-            max_turn_rate=math.radians(2.0), params={"variant": s.variant},
+            max_turn_rate=math.radians(2.0), params={**s.logic_params, "variant": s.variant},
         )
 
     def own_state(self, ac_id: int) -> msg.AircraftState:

@@ -37,13 +37,14 @@ def _aircraft(ac_id: int, track_deg: float, speed_kt: float, equipped: bool, t_c
 def paper_encounter(rel_track_deg: float, ac2_speed_kt: float, equipage: str = "partial", *,
                     delay="auto", sensor_errors: bool = False, seed: int = 0, logic: str = "mpc",
                     variant: str = "sided", policy: str = "predict", t_cpa: float = T_CPA_S,
-                    duration: float = DURATION_S) -> Scenario:
+                    duration: float = DURATION_S, logic_params: dict | None = None) -> Scenario:
     if equipage not in EQUIPAGES:
         raise ValueError(f"equipage must be one of {EQUIPAGES}, got {equipage!r}")
     name = f"paper-{int(rel_track_deg)}deg-{int(ac2_speed_kt)}kt-{equipage}"
     data = {
         "name": name, "duration_s": duration, "seed": seed, "delay": delay,
         "sensor_errors": sensor_errors, "logic": logic, "variant": variant, "policy": policy,
+        "logic_params": dict(logic_params or {}),
         "aircraft": [
             _aircraft(1, 0.0, AC1_SPEED_KT, equipage == "all", t_cpa, duration),
             _aircraft(2, rel_track_deg, ac2_speed_kt, True, t_cpa, duration),

@@ -101,6 +101,7 @@ class Scenario(_Strict):
     variant: Literal["sided", "paper"] = "sided"
     policy: Literal["common", "delay", "predict"] = "predict"
     aircraft: list[AircraftSpec] = Field(min_length=1, max_length=1000)
+    logic_params: dict[str, float | bool | str] = Field(default_factory=dict, max_length=32)  # tuning, passed to agents
 
     @field_validator("delay")
     @classmethod

@@ -1,0 +1,115 @@
+"""Paper-style figures: trajectory panels (2x2 geometries) and separation against time."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: works on headless machines
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+RHO_M = 1.8 * 1852.0  # the MPC's soft separation, drawn as a reference line (paper §IV)
+KM = 1000.0
+
+
+def _traj_axes(ax, res, title: str) -> None:
+    for i, st in sorted(res.states.items()):
+        line, = ax.plot(st[:, 0] / KM, st[:, 1] / KM, lw=1.4, label=f"AC{i}")
+        pl = res.planned[i]
+        ax.plot(pl[:, 0] / KM, pl[:, 1] / KM, ":", color=line.get_color(), lw=0.8)
+        ax.plot(st[0, 0] / KM, st[0, 1] / KM, "o", color=line.get_color(), ms=3)
+    # mark the closest approach
+    ids = sorted(res.states)
+    if len(ids) >= 2:
+        a, b = res.states[ids[0]], res.states[ids[1]]
+        k = int(np.argmin(np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])))
+        ax.plot([a[k, 0] / KM, b[k, 0] / KM], [a[k, 1] / KM, b[k, 1] / KM], "k--", lw=0.8)
+    ax.set_title(title, fontsize=9)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("east (km)", fontsize=8)
+    ax.set_ylabel("north (km)", fontsize=8)
+    ax.tick_params(labelsize=7)
+    ax.grid(alpha=0.3)
+
+
+def trajectory_panels(results: list, titles: list[str], path: Path, suptitle: str = "") -> Path:
+    """Up to four runs as the paper's 2x2 panels (45, 90, 135, 180 deg)."""
+    fig, axes = plt.subplots(2, 2, figsize=(9, 8))
+    for ax, res, title in zip(axes.flat, results, titles):
+        _traj_axes(ax, res, title)
+    for ax in list(axes.flat)[len(results):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=8)
+    if suptitle:
+        fig.suptitle(suptitle, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def separation_plot(results: list, labels: list[str], path: Path) -> Path:
+    """Horizontal separation against time for each run, with the minimum, the mean and rho."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    seps = []
+    for res, lab in zip(results, labels):
+        ids = sorted(res.states)
+        a, b = res.states[ids[0]], res.states[ids[1]]
+        sep = np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])
+        seps.append(sep)
+        ax.plot(res.times, sep / 1852.0, lw=0.8, alpha=0.7, label=lab)
+    if len(seps) > 1:
+        n = min(len(s) for s in seps)
+        stack = np.stack([s[:n] for s in seps])
+        ax.plot(results[0].times[:n], stack.min(0) / 1852.0, "r-", lw=1.8, label="minimum")
+        ax.plot(results[0].times[:n], stack.mean(0) / 1852.0, "k-", lw=1.8, label="mean")
+    ax.axhline(RHO_M / 1852.0, color="k", ls="--", lw=1, label="rho = 1.8 NM")
+    ax.set_ylim(0, 8)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("horizontal separation (NM)")
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def run_figure(res, path: Path, title: str = "") -> Path:
+    """One run on one page: map, a zoom on the closest approach, commands, separation."""
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8.5))
+    _traj_axes(axes[0, 0], res, "trajectories (dotted: planned)")
+    ids = sorted(res.states)
+    a, b = res.states[ids[0]], res.states[ids[-1]]
+    sep = np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])
+    k = int(np.argmin(sep))
+    _traj_axes(axes[0, 1], res, f"closest approach {sep[k]:.0f} m at t = {res.times[k]:.0f} s")
+    cx, cy = (a[k, 0] + b[k, 0]) / 2 / KM, (a[k, 1] + b[k, 1]) / 2 / KM
+    axes[0, 1].set_xlim(cx - 8, cx + 8)
+    axes[0, 1].set_ylim(cy - 8, cy + 8)
+    ax = axes[1, 0]
+    for i in ids:
+        line, = ax.step(res.times[:-1], np.degrees(res.issued[i]), where="post", lw=0.8, alpha=0.6,
+                        label=f"AC{i} issued")
+        ax.step(res.times[:-1], np.degrees(res.applied[i]), where="post", lw=1.4, color=line.get_color(),
+                label=f"AC{i} in effect")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("turn rate (deg/s, + = left)")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    ax = axes[1, 1]
+    ax.plot(res.times, sep / 1852.0, "k-", lw=1.2)
+    ax.axhline(RHO_M / 1852.0, color="b", ls="--", lw=1, label="rho = 1.8 NM (MPC)")
+    ax.axhline(1219.2 / 1852.0, color="r", ls=":", lw=1, label="DMOD 4000 ft (DO-365)")
+    ax.set_ylim(0, max(8.0, float(sep.max() / 1852.0) * 0.3))
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("horizontal separation (NM)")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)
