@@ -48,6 +48,7 @@ def make_logic(cfg: msg.AgentConfig):
                             nominal_delay_s=cfg.nominal_delay_s,
                             reference=str(cfg.params.get("reference", "route" if cfg.params.get("variant", "sided") == "sided" else "intent")),
                             mpc=replace(MpcParams(), max_turn_rate=cfg.max_turn_rate,
+                                        disk_constraints=bool(cfg.params.get("disk", cfg.params.get("variant", "sided") != "sided")),
                                         cross_ratio=float(cfg.params.get("cross_ratio", SIDED_CROSS_RATIO if
                                                                   cfg.params.get("variant", "sided") == "sided" else 1.0))))
         return MpcLogic(cfg.ac_id, cfg.speed, route, mc, Pose(cfg.initial.x, cfg.initial.y, cfg.initial.sigma))

@@ -41,6 +41,7 @@ class MpcParams:
     slack_weight: float = 1.0  # weight of eps_k^2 (eq. (2) prints weight 1)
     side_slack_weight: float = 1e7  # per km^2 of side-constraint slack (ours, not the paper's)
     max_intruders: int = 4  # intruder slots in the NLP; unused slots are parked far away
+    disk_constraints: bool = True  # eq. (2c); the sided variant replaces them by half-planes
     ipopt_max_iter: int = 300
     ipopt_tol: float = 1e-6
 
@@ -119,7 +120,7 @@ class MpcSolver:
             lbg += [0.0] * 3
             ubg += [0.0] * 3
         # eq. (2c) for k = 1..N (the k = 0 position is the measured state: no decision there)
-        for j in range(M):
+        for j in range(M if p.disk_constraints else 0):
             for k in range(1, N + 1):
                 dxj = X[0, k] - q[2 * j, k]
                 dyj = X[1, k] - q[2 * j + 1, k]

@@ -88,6 +88,7 @@ class MpcLogic:
         self._sigma: float | None = None
         self._last_plan: tuple[float, np.ndarray] | None = None
         self.plan_t0 = 0.0
+        self._route_index = 0
         self.plan4d = flight_plan(initial, route, speed, self.p.max_turn_rate, self.p.dt) if initial else None
 
     # -- helpers ------------------------------------------------------------------------------
@@ -102,23 +103,40 @@ class MpcLogic:
         self._sigma = sigma
         return sigma
 
-    def _flight_plan(self, t: float, sigma_now: float) -> tuple[np.ndarray, np.ndarray]:
-        """The route as a 4-D trajectory: where the aircraft should be at t, t+dt, ..., t+N dt."""
+    def _flight_plan(self, t: float, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+        """The route reference: the flight plan re-timed to where the aircraft is along it.
+
+        The aircraft's along-route position is its projection on the planned 4-D trajectory; the
+        reference runs from there at the aircraft's speed. Lag already accumulated is sunk (at
+        constant speed it cannot be recovered), so the cost only sees the lag a manoeuvre adds.
+        """
         N, dt = self.p.horizon, self.p.dt
-        k0 = int(round((t - self.plan_t0) / dt))
-        need = k0 + N + 1
+        k_time = int(round((t - self.plan_t0) / dt))
+        self._extend_plan(k_time + N + 2)
+        lo = max(0, self._route_index - 2)
+        hi = min(len(self.plan4d) - 1, k_time + 2)
+        seg = self.plan4d[lo:hi + 1, :2]
+        d = np.hypot(seg[:, 0] - pose.x, seg[:, 1] - pose.y)
+        i = lo + int(np.argmin(d))
+        i = min(i, len(self.plan4d) - 2)
+        a, b = self.plan4d[i, :2], self.plan4d[i + 1, :2]
+        f = float(np.clip(np.dot([pose.x - a[0], pose.y - a[1]], b - a) / max(np.dot(b - a, b - a), 1e-9), 0.0, 1.0))
+        s0 = i + f
+        self._route_index = i
+        idx = s0 + np.arange(N + 1)
+        base = np.arange(len(self.plan4d))
+        ref = np.stack([np.interp(idx, base, self.plan4d[:, c]) for c in range(3)], axis=1)
+        # headings next to the own (unwrapped) heading, so the cost never sees a 2 pi jump
+        ref[:, 2] += pose.sigma - ref[0, 2] + math.remainder(ref[0, 2] - pose.sigma, 2 * math.pi)
+        return ref, np.diff(ref[:, 2]) / dt
+
+    def _extend_plan(self, need: int) -> None:
         if need > len(self.plan4d):
             last = self.plan4d[-1]
-            more = np.arange(1, need - len(self.plan4d) + 1) * dt * self.speed
+            more = np.arange(1, need - len(self.plan4d) + 1) * self.p.dt * self.speed
             ext = np.stack([last[0] + more * np.cos(last[2]), last[1] + more * np.sin(last[2]),
                             np.full(len(more), last[2])], axis=1)
             self.plan4d = np.vstack([self.plan4d, ext])
-        ref = self.plan4d[k0:need].copy()
-        # headings next to the own (unwrapped) heading, so the cost never sees a 2 pi jump
-        ref[:, 2] = sigma_now + np.remainder(ref[:, 2] - sigma_now + np.pi, 2 * np.pi) - np.pi
-        ref[:, 2] = ref[0, 2] + np.concatenate([[0.0], np.cumsum(np.remainder(np.diff(ref[:, 2]) + np.pi, 2 * np.pi) - np.pi)])
-        u = np.diff(ref[:, 2]) / dt
-        return ref, u
 
     def _reference(self, pose: Pose, waypoint: Pose | None, fixed: np.ndarray):
         """Reference states (N+1, 3) and controls (N,): the queued commands, then the intent path."""
@@ -150,7 +168,7 @@ class MpcLogic:
             waypoint = Pose(waypoint.x, waypoint.y, pose.sigma + math.remainder(waypoint.sigma - pose.sigma, 2 * math.pi))
         fixed = np.array(self.queue if self.cfg.policy == "predict" else [], dtype=float)
         if self.cfg.reference == "route" and self.plan4d is not None:
-            ref, ref_u = self._flight_plan(own.t, pose.sigma)
+            ref, ref_u = self._flight_plan(own.t, pose)
         else:
             ref, ref_u = self._reference(pose, waypoint, fixed)
         target = ref[N].copy()
@@ -162,9 +180,10 @@ class MpcLogic:
 
         near = [tr for tr in tracks if math.hypot(tr.x - own.x, tr.y - own.y) < NEIGHBOUR_RANGE]
         preds = {tr.ac_id: predict_track(tr, own.t, p.max_turn_rate, N, p.dt, use_plan=sided) for tr in near}
+        f = ps.DETECT_HORIZON_FACTOR if sided else 1.0
         threats = [tr for tr in near
-                   if ps.closest_approach(ref, preds[tr.ac_id])[1] < p.rho + SKIP_MARGIN
-                   or tr.ac_id in self.sides.choices]
+                   if ps.closest_approach(ps.extend_straight(ref, f), ps.extend_straight(preds[tr.ac_id], f))[1]
+                   < p.rho + SKIP_MARGIN or tr.ac_id in self.sides.choices]
 
         info: dict = {"solve_time_s": 0.0, "status": "reference", "threats": [t.ac_id for t in threats]}
         on_ref = (math.hypot(pose.x - ref[0, 0], pose.y - ref[0, 1]) < ON_REFERENCE_M
@@ -176,7 +195,8 @@ class MpcLogic:
             for sol in self._solvers.values():
                 sol.reset()
             for tr in near:
-                self.sides.update(own.t, tr.ac_id, ref, preds[tr.ac_id], True)
+                self.sides.update(own.t, tr.ac_id, ps.extend_straight(ref, ps.DETECT_HORIZON_FACTOR),
+                                  ps.extend_straight(preds[tr.ac_id], ps.DETECT_HORIZON_FACTOR), True)
             plan_u, plan_states = ref_u, ref
         else:
             plan_u, plan_states, info = self._solve(own, pose, ref_cost, ref_u, fixed, threats, preds, info)
@@ -203,7 +223,8 @@ class MpcLogic:
                 give_way = tr.plan is None or ps.gives_way(
                     (own.x, own.y), (math.cos(own.sigma), math.sin(own.sigma)), (tr.x, tr.y), (tr.vx, tr.vy),
                     self.ac_id, tr.ac_id)
-                choice = self.sides.update(own.t, tr.ac_id, ref, q[j], give_way)
+                choice = self.sides.update(own.t, tr.ac_id, ps.extend_straight(ref, ps.DETECT_HORIZON_FACTOR),
+                                           ps.extend_straight(q[j], ps.DETECT_HORIZON_FACTOR), give_way)
                 if choice is not None:
                     normals[j], offsets[j] = ps.side_rows(window, q[j], choice, p.rho)
         sol = solver.solve(pose.as_array(), ref, q, normals, offsets, fixed_u=fixed, init_u=ref_u)

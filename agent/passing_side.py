@@ -32,6 +32,8 @@ RELEASE_MARGIN = 600.0  # m: conflict ends when the reference stays beyond rho +
 WINDOW_MARGIN = 0.5  # fraction of rho added to the along-track band of active side rows (ours)
 SIDE_BUFFER = 30.0  # m beyond rho: absorbs 1 s discretisation between samples (ours)
 HEAD_ON_DEG = 160.0  # track difference above which a conflict is treated as head-on (ours)
+FUNNEL = 1.0  # length of the entry funnel, in rho, before the band (ours)
+DETECT_HORIZON_FACTOR = 2.0  # conflicts are detected on predictions extended straight to this x N (ours)
 INFEASIBLE_SLACK = 50.0  # m of side slack above which the kept side counts as infeasible (ours)
 
 
@@ -62,6 +64,16 @@ class SideChoice:
     orientation: int  # +1: r on the left of the relative track, -1: on the right
     since: float  # time the side was chosen
     t_hat: np.ndarray  # unit relative track at the choice, kept fixed: a stable half-plane
+
+
+def extend_straight(traj: np.ndarray, factor: float) -> np.ndarray:
+    """A (K, 2+) trajectory continued straight with its last step, to factor x its length."""
+    n_more = int(round((factor - 1.0) * (len(traj) - 1)))
+    if n_more <= 0:
+        return traj[:, :2]
+    step = traj[-1, :2] - traj[-2, :2]
+    more = traj[-1, :2] + np.arange(1, n_more + 1)[:, None] * step
+    return np.vstack([traj[:, :2], more])
 
 
 def closest_approach(own: np.ndarray, other: np.ndarray) -> tuple[int, float]:
@@ -98,13 +110,14 @@ def choose_orientation(own_ref: np.ndarray, other: np.ndarray, k: int, give_way:
 
 
 def side_rows(plan: np.ndarray, other: np.ndarray, choice: SideChoice, rho: float,
-              window_margin: float = WINDOW_MARGIN, buffer: float = SIDE_BUFFER
+              window_margin: float = WINDOW_MARGIN, buffer: float = SIDE_BUFFER, funnel: float = None
               ) -> tuple[np.ndarray, np.ndarray]:
     """Normal (2,) and per-step offsets (K,) (NaN = inactive) for the chosen side.
 
     ``plan`` is the own trajectory the window is measured on (the previous plan, shifted, or the
     reference); ``other`` the intruder prediction, both (K, 2+).
     """
+    funnel = FUNNEL if funnel is None else funnel
     t_hat = choice.t_hat
     n = choice.orientation * _left_normal(t_hat)
     rel = plan[:, :2] - other[:, :2]
@@ -113,8 +126,12 @@ def side_rows(plan: np.ndarray, other: np.ndarray, choice: SideChoice, rho: floa
     offsets = np.full(len(plan), np.nan)
     active = np.abs(along) <= band
     offsets[active] = rho + buffer
-    if along[-1] < -band:  # closest approach still beyond the horizon: hold the offset at the end
-        offsets[-1] = rho + buffer
+    # The funnel before the band: the required offset grows linearly from 0 to rho over
+    # FUNNEL_LENGTH of relative approach, so a slow encounter starts turning early and gently
+    # instead of finding the band unreachable when it enters the horizon.
+    funnel_len = rho * funnel
+    ramp = (along >= -band - funnel_len) & (along < -band)
+    offsets[ramp] = (rho + buffer) * (along[ramp] + band + funnel_len) / funnel_len
     return n, offsets
 
 
@@ -130,7 +147,7 @@ class PassingSideMemory:
         k, d = closest_approach(own_ref, other)
         choice = self.choices.get(intruder_id)
         if choice is None:
-            if d < self.rho + DETECT_MARGIN:
+            if d < self.rho + DETECT_MARGIN and k < len(own_ref) - 1:
                 choice = SideChoice(choose_orientation(own_ref, other, k, give_way), t,
                                     relative_track(own_ref, other, k))
                 self.choices[intruder_id] = choice

@@ -119,7 +119,7 @@ def _at_index(e: DecodeError, elem_path: str, index: int) -> DecodeError:
     return DecodeError(e.reason.replace(elem_path, f"{elem_path[:-2]}[{index}]", 1), e.detail)
 
 
-_BIG = float("inf")
+_INF = float("inf")
 
 
 class _Float(_Node):
@@ -129,7 +129,7 @@ class _Float(_Node):
         self.rule = rule
 
     def check(self, value: Any, path: str) -> float:
-        if type(value) is float and -_BIG < value < _BIG:  # fast path: finite plain float
+        if type(value) is float and -_INF < value < _INF:  # fast path: finite plain float
             rule = self.rule
             if (rule.lo is None or value > rule.lo or (value == rule.lo and not rule.lo_open)) and (
                 rule.hi is None or value < rule.hi or (value == rule.hi and not rule.hi_open)

@@ -1,8 +1,10 @@
 """Fuzzing the decoder: for ANY payload, decode returns a valid message or raises DecodeError.
 
 Deterministic: hypothesis runs with derandomize=True and no example database, and the seed corpus
-of valid messages is built from a fixed random seed. Payload counts per test are in EXAMPLES;
-together they exceed 10,000 random and mutated payloads:
+of valid messages is built from a fixed random seed. Hypothesis examples per test are in
+EXAMPLES (10,500 fuzz examples); the mutation tests also check the payload after every
+intermediate mutation, so about 16,600 payloads are checked in all (test_zz_fuzz_volume asserts
+at least 10,000):
 
 - random bytes;
 - random msgpack objects (scalars, lists, maps, some with message-like keys);
@@ -13,8 +15,10 @@ together they exceed 10,000 random and mutated payloads:
 
 Mutations start from CORPUS, valid messages of every type with edge values (bounds, -0.0,
 subnormals, maximal lengths); drawing from it is much cheaper than generating a message per
-example, which keeps the file well under 30 s. The round-trip property runs over both CORPUS and
-hypothesis-generated valid messages.
+example, and the mutators read their decisions off one drawn byte string ("tape") instead of
+making many small draws, because hypothesis' per-draw overhead dominates here. That keeps the file
+at about 15 s of CPU. The round-trip property runs over both CORPUS and hypothesis-generated valid
+messages.
 """
 from __future__ import annotations
 
@@ -74,8 +78,12 @@ FIELD_NAMES = sorted({f.name for cls in MESSAGE_TYPES for f in dataclasses.field
 EXPECTED = st.sampled_from([None, *MESSAGE_TYPES])
 
 
+CHECKED = {"payloads": 0, "accepted": 0}
+
+
 def check_payload(data: bytes, expected=None):
     """The property: a valid message of a known (and the expected) type, or a DecodeError with a reason."""
+    CHECKED["payloads"] += 1
     try:
         msg = decode(data, expected)
     except DecodeError as e:
@@ -87,6 +95,7 @@ def check_payload(data: bytes, expected=None):
         assert type(msg) is expected
     # Accepted means valid: it re-encodes under full validation and decodes to the same thing.
     assert decode(encode(msg)) == msg
+    CHECKED["accepted"] += 1
     return msg
 
 
@@ -168,9 +177,9 @@ def build_corpus(per_type: int = 30, seed: int = 20240601) -> list:
         return rng.choice([num(-1e12, 1e12), rng.randint(-(2**63), 2**64 - 1), text(0, 40), rng.random() < 0.5])
 
     def params():
-        keys = {rng.choice(string.ascii_letters + "_") + "".join(rng.choice(PARAM_CHARS) for _ in range(rng.randint(0, 63)))
-                for _ in range(length(64))}
-        return {k: param() for k in keys}
+        keys = [rng.choice(string.ascii_letters + "_") + "".join(rng.choice(PARAM_CHARS) for _ in range(rng.randint(0, 63)))
+                for _ in range(length(64))]
+        return {k: param() for k in dict.fromkeys(keys)}  # ordered dedupe: no set, no hash-seed dependence
 
     def observation():
         observer = ac()
@@ -344,7 +353,7 @@ class Tape:
         return seq[min(int(self.fraction() * len(seq)), len(seq) - 1)]
 
 
-tapes = st.binary(min_size=1, max_size=32)
+tapes = st.binary(min_size=8, max_size=40)
 
 
 def build_wild_pool(n: int = 400, seed: int = 7) -> list:
@@ -413,7 +422,8 @@ TYPE_BYTES = [0x00, 0x7F, 0x80, 0x8F, 0x90, 0x9F, 0xA0, 0xBF, 0xC0, 0xC1, 0xC2, 
 BYTE_OPS = ["flip", "truncate", "insert", "delete", "overwrite", "splice"]
 
 
-def byte_mutate(data: bytes, tape: Tape) -> bytes:
+def byte_mutate(data: bytes, tape: Tape):
+    """Yield the payload after each of 1..4 mutations (each one is checked)."""
     data = bytearray(data)
     for _ in range(1 + tape.byte() % 4):
         if not data:
@@ -435,13 +445,14 @@ def byte_mutate(data: bytes, tape: Tape) -> bytes:
             chunk = data[pos : pos + 1 + arg]
             where = int(tape.fraction() * (len(data) + 1))
             data[where:where] = chunk
-    return bytes(data)
+        yield bytes(data)
 
 
 @fuzz_settings(EXAMPLES["byte_mutations"])
 @given(corpus_payloads, tapes, EXPECTED)
 def test_byte_mutations(data, tape, expected):
-    check_payload(byte_mutate(data, Tape(tape)), expected)
+    for payload in byte_mutate(data, Tape(tape)):
+        check_payload(payload, expected)
 
 
 def all_paths(node, prefix=()):
@@ -471,10 +482,17 @@ HUGE = [1e308, -1e308, 1.7976931348623157e308, 5e-324, 2**64 - 1, -(2**63), 2**5
         "x" * 5000, "é" * 300, b"\x00" * 5000, [0.0] * 2000, [[0.0, 0.0]] * 1200, {str(i): i for i in range(300)},
         [0.0] * 40_000]  # the last one exceeds the payload size limit
 VERSIONS = [0, 2, -1, 255, 2**32, 2**64 - 1, "1", 1.0, True, None, [1]]
-STRUCT_OPS = ["delete", "swap", "nonfinite", "huge", "version", "type", "extra", "grow", "numeric"]
+# Field-level ops weighted up: a broken header hides everything after it.
+STRUCT_OPS = ["delete", "swap", "swap", "nonfinite", "nonfinite", "huge", "extra", "grow", "numeric", "numeric",
+              "version", "type"]
 
 
-def structural_mutate(data: bytes, tape: Tape) -> bytes:
+def msgpack_int(v: int) -> bool:
+    return -(2**63) <= v <= 2**64 - 1
+
+
+def structural_mutate(data: bytes, tape: Tape):
+    """Yield the payload after each of 1..3 mutations (each one is checked)."""
     wire = msgpack.unpackb(data)  # a fresh copy every time
     for _ in range(1 + tape.byte() % 3):
         op = tape.choice(STRUCT_OPS)
@@ -512,16 +530,19 @@ def structural_mutate(data: bytes, tape: Tape) -> bytes:
                 if isinstance(v, bool):
                     parent[key] = int(v)
                 elif isinstance(v, int):
-                    parent[key] = tape.choice([float(v), v > 0, -v, v + 1])
+                    parent[key] = tape.choice([x for x in (float(v), v > 0, -v, v + 1) if not isinstance(x, int) or msgpack_int(x)])
                 elif isinstance(v, float) and math.isfinite(v):
                     parent[key] = tape.choice([int(v), -v, v * 1e300, math.nextafter(v, math.inf)])
-    return msgpack.packb(wire, use_bin_type=True)
+                    if isinstance(parent[key], int) and not msgpack_int(parent[key]):
+                        parent[key] = v
+        yield msgpack.packb(wire, use_bin_type=True)
 
 
 @fuzz_settings(EXAMPLES["structural_mutations"])
 @given(corpus_payloads, tapes, EXPECTED)
 def test_structural_mutations(data, tape, expected):
-    check_payload(structural_mutate(data, Tape(tape)), expected)
+    for payload in structural_mutate(data, Tape(tape)):
+        check_payload(payload, expected)
 
 
 @pytest.mark.parametrize("data", [b for b in CORPUS_BYTES if len(b) < 1500][::10])
@@ -530,3 +551,11 @@ def test_every_truncation_of_some_valid_payloads(data):
     for n in range(len(data)):
         with pytest.raises(DecodeError):
             decode(data[:n])
+
+
+def test_zz_fuzz_volume():
+    """Runs last (file order): when the whole file ran, at least 10,000 fuzz payloads were checked."""
+    if CHECKED["payloads"] < 5_000:
+        pytest.skip("only part of the fuzz file was selected")
+    print(f"\nfuzz: {CHECKED['payloads']} payloads checked, {CHECKED['accepted']} accepted as valid")
+    assert CHECKED["payloads"] >= 10_000

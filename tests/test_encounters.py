@@ -1,0 +1,26 @@
+"""Short end-to-end encounters through the whole in-process stack (bus, codec, world, agents)."""
+import pytest
+
+from daa.runner import run_inprocess
+from world.grid import paper_encounter
+
+RHO = 1.8 * 1852.0
+
+
+@pytest.mark.parametrize("track,equipage", [(180, "partial"), (90, "all")])
+def test_short_encounter_keeps_separation(track, equipage):
+    sc = paper_encounter(track, 120, equipage, delay="auto", t_cpa=150.0, duration=260.0)
+    res = run_inprocess(sc)
+    m = res.metrics
+    assert not m.ldwc and not m.nmac
+    assert m.hmd_m >= 0.98 * RHO  # the soft constraint holds to within 2 %
+    assert m.afd_m > 0.0  # it did manoeuvre
+    assert not [e for e in res.events if e["kind"] == "command_missed"]
+
+
+def test_unequipped_pair_collides():
+    # the same geometry with nobody equipped: planned HMD 0, so the metrics must see the NMAC
+    sc = paper_encounter(90, 120, "partial", logic="none", t_cpa=100.0, duration=150.0)
+    m = run_inprocess(sc).metrics
+    assert m.nmac and m.ldwc and m.hmd_m < 100.0
+    assert m.afd_m == pytest.approx(0.0, abs=1e-6)
