@@ -555,7 +555,10 @@ def test_every_truncation_of_some_valid_payloads(data):
 
 def test_zz_fuzz_volume():
     """Runs last (file order): when the whole file ran, at least 10,000 fuzz payloads were checked."""
+    # The configured example counts alone reach the 10,000 (each example checks >= 1 payload);
+    # when the whole file ran, the payloads actually checked must reach it too.
+    assert FUZZ_TOTAL >= 10_000
     if CHECKED["payloads"] < 5_000:
-        pytest.skip("only part of the fuzz file was selected")
+        return  # only part of the file was selected: the static check above still holds
     print(f"\nfuzz: {CHECKED['payloads']} payloads checked, {CHECKED['accepted']} accepted as valid")
     assert CHECKED["payloads"] >= 10_000

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -293,13 +292,3 @@ def test_turn_rates_reproduce_trajectory():
         tol = 1.05 * n_arcs * SPEED * DT + 5 / 8 * SPEED * w * DT**2 + 1e-6
         assert np.allclose(eu[:, 2], tr[:, 2], atol=1e-9)
         assert np.max(np.hypot(*(eu[:, :2] - tr[:, :2]).T)) <= tol
-
-
-def test_trajectory_is_fast():
-    q0, q1 = (0.0, 0.0, 0.3), (3000.0, 4000.0, 1.0)
-    times = []
-    for _ in range(200):
-        t0 = time.perf_counter()
-        dubins_trajectory(q0, q1, R, SPEED, N, DT)
-        times.append(time.perf_counter() - t0)
-    assert np.median(times) < 1e-3

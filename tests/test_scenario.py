@@ -1,0 +1,59 @@
+"""Scenario files: good ones load, bad ones are refused naming the field, with exit code 2."""
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from daa.cli import app
+from world.grid import paper_encounter
+from world.scenario import ScenarioError, load_scenario
+
+SCEN = Path(__file__).resolve().parents[1] / "scenarios"
+GOOD = (SCEN / "paper_90deg_120kt_partial.toml").read_text()
+
+
+def test_shipped_scenario_matches_the_grid():
+    sc = load_scenario(SCEN / "paper_90deg_120kt_partial.toml")
+    ref = paper_encounter(90, 120, "partial")
+    for a, b in zip(sc.aircraft, ref.aircraft):
+        assert (a.x_m, a.y_m, a.speed, a.sigma) == pytest.approx((b.x_m, b.y_m, b.speed, b.sigma), abs=1e-6)
+    assert sc.aircraft[0].speed == pytest.approx(61.7333, abs=1e-3)  # 120 kt in m/s
+
+
+@pytest.mark.parametrize("edit,field", [
+    (lambda s: s.replace("seed = 0", "seed = 0\ncolour = 3"), "colour"),
+    (lambda s: s.replace("speed_kt = 120.0", "speed_kt = -120.0", 1), "aircraft.0.speed_kt"),
+    (lambda s: s.replace("x_m = 0.0", "x_m = nan", 1), "aircraft.0.x_m"),
+    (lambda s: s.replace("y_m = -18520.0", "y_m = inf", 1), "aircraft.0.y_m"),
+    (lambda s: s.replace("""route = [
+    { x_m = 18520.0, y_m = 0.0, track_deg = 90.0 },
+]""", "route = []"), "aircraft.1.route"),
+    (lambda s: s.replace("delay = \"auto\"", "delay = \"sometimes\""), "delay"),
+    (lambda s: s.replace("track_deg = 90.0\nspeed_kt", "speed_kt"), "aircraft.1.track_deg"),
+])
+def test_bad_file_names_the_field(tmp_path, edit, field):
+    bad = edit(GOOD)
+    assert bad != GOOD
+    p = tmp_path / "bad.toml"
+    p.write_text(bad)
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(p)
+    assert field in str(err.value) and "bad.toml" in str(err.value)
+    res = CliRunner().invoke(app, ["run", "--scenario", str(p)])
+    assert res.exit_code == 2
+    assert field in res.output
+
+
+def test_missing_file_and_broken_toml(tmp_path):
+    res = CliRunner().invoke(app, ["run", "--scenario", str(tmp_path / "nope.toml")])
+    assert res.exit_code == 2 and "nope.toml" in res.output
+    p = tmp_path / "broken.toml"
+    p.write_text("name = [unclosed")
+    res = CliRunner().invoke(app, ["run", "--scenario", str(p)])
+    assert res.exit_code == 2 and "not valid TOML" in res.output
+
+
+def test_bad_cli_values_exit_2():
+    assert CliRunner().invoke(app, ["run", "--logic", "magic"]).exit_code == 2
+    assert CliRunner().invoke(app, ["run", "--delay", "-3"]).exit_code == 2
+    assert CliRunner().invoke(app, ["table", "--rows", "some"]).exit_code == 2
