@@ -20,7 +20,8 @@ from agent.types import Decision, OwnState, Pose, Track, TrackPlan
 from bus_schemas import messages as msg
 
 
-SIDED_CROSS_RATIO = 0.2  # cross-track share of Q in the default variant (ours, tuned on the paper grid)
+SIDED_R = 1e9  # control-difference weight of the default variant (ours, tuned on the paper grid)
+SIDED_CROSS_RATIO = 0.01  # cross-track share of Q in the default variant (ours, tuned on the paper grid)
 
 
 class RouteFollower:
@@ -48,6 +49,7 @@ def make_logic(cfg: msg.AgentConfig):
                             nominal_delay_s=cfg.nominal_delay_s,
                             reference=str(cfg.params.get("reference", "route" if cfg.params.get("variant", "sided") == "sided" else "intent")),
                             mpc=replace(MpcParams(), max_turn_rate=cfg.max_turn_rate,
+                                        r=float(cfg.params.get("r", SIDED_R if cfg.params.get("variant", "sided") == "sided" else MpcParams().r)),
                                         disk_constraints=bool(cfg.params.get("disk", cfg.params.get("variant", "sided") != "sided")),
                                         cross_ratio=float(cfg.params.get("cross_ratio", SIDED_CROSS_RATIO if
                                                                   cfg.params.get("variant", "sided") == "sided" else 1.0))))
