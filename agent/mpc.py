@@ -23,6 +23,7 @@ NM = 1852.0
 KM = 1000.0
 DEG = math.pi / 180.0
 OBJ_SCALE = 1e6  # objective divisor (m^2 -> km^2): leaves the optimum unchanged
+ACCEPTABLE = ("Solve_Succeeded", "Solved_To_Acceptable_Level")  # IPOPT statuses with a usable plan
 SIDE_OFF_KM = -1e3  # h_jk for an inactive side-constraint row (a half-plane 1000 km away)
 
 
@@ -39,7 +40,8 @@ class MpcParams:
     r: float = 1000.0  # R on successive control differences (paper §IV)
     max_turn_rate: float = 2.0 * DEG  # |u| <= 2 deg/s (paper §IV)
     slack_weight: float = 1.0  # weight of eps_k^2 (eq. (2) prints weight 1)
-    side_slack_weight: float = 1e7  # per km^2 of side-constraint slack (ours, not the paper's)
+    side_slack_weight: float = 1e3  # per km^2 of side-constraint slack (ours, not the paper's)
+    side_slack_l1: float = 1e4  # per km of side-constraint slack: an exact penalty, well conditioned (ours)
     max_intruders: int = 4  # intruder slots in the NLP; unused slots are parked far away
     disk_constraints: bool = True  # eq. (2c); the sided variant replaces them by half-planes
     ipopt_max_iter: int = 300
@@ -106,7 +108,7 @@ class MpcSolver:
             if k >= 1:
                 J += p.r * s_u * (U[k] - U[k - 1]) ** 2
             J += p.slack_weight * s_eps * E[k] ** 2
-            J += p.side_slack_weight * S[k] ** 2
+            J += p.side_slack_weight * S[k] ** 2 + p.side_slack_l1 * S[k]
         dN = X[:, N] - ref[:, N]
         J += p.q_f * (s_pos * pos_err(N) + s_ang * dN[2] ** 2)
 
@@ -239,7 +241,8 @@ class MpcSolver:
         S = w[self._nx + 2 * N :] * KM
         return MpcSolution(
             u=U, states=X, slack_m2=E, side_slack_m=S, cost=float(sol["f"]) * OBJ_SCALE,
-            success=bool(stats.get("success", False)), status=str(stats.get("return_status", "")),
+            success=bool(stats.get("success", False)) or stats.get("return_status") in ACCEPTABLE,
+            status=str(stats.get("return_status", "")),
             iterations=int(stats.get("iter_count", -1)), solve_time_s=dt_solve,
         )
 

@@ -32,6 +32,7 @@ POLICIES = ("common", "delay", "predict")
 NEIGHBOUR_RANGE = 40_000.0  # m: neighbours beyond this cannot matter within N=120 s (2*72 m/s*120 s < 20 km, doubled)
 ON_REFERENCE_M = 1.0  # m: closer than this to the reference, with no threat, the reference is the plan
 ON_REFERENCE_RAD = 1e-4  # rad: same, for the heading
+SHARE = 0.5  # share of rho each of two equipped aircraft takes on (ours)
 SKIP_MARGIN = 2_000.0  # m beyond rho: no neighbour this close to the reference -> reference is the plan
 
 
@@ -87,6 +88,7 @@ class MpcLogic:
         self._solvers: dict[int, MpcSolver] = {}
         self._sigma: float | None = None
         self._last_plan: tuple[float, np.ndarray] | None = None
+        self._last_u: np.ndarray | None = None
         self.plan_t0 = 0.0
         self._route_index = 0
         self.plan4d = flight_plan(initial, route, speed, self.p.max_turn_rate, self.p.dt) if initial else None
@@ -179,13 +181,19 @@ class MpcLogic:
         ref_cost[N] = target
 
         near = [tr for tr in tracks if math.hypot(tr.x - own.x, tr.y - own.y) < NEIGHBOUR_RANGE]
+        # what each neighbour will fly (its plan, when it publishes one) and what it intends to fly
         preds = {tr.ac_id: predict_track(tr, own.t, p.max_turn_rate, N, p.dt, use_plan=sided) for tr in near}
+        intents = {tr.ac_id: (predict_track(tr, own.t, p.max_turn_rate, N, p.dt, use_plan=False)
+                              if sided and tr.plan is not None else preds[tr.ac_id]) for tr in near}
         f = ps.DETECT_HORIZON_FACTOR if sided else 1.0
+        ext_ref = ps.extend_straight(ref, f)
         threats = [tr for tr in near
-                   if ps.closest_approach(ps.extend_straight(ref, f), ps.extend_straight(preds[tr.ac_id], f))[1]
+                   if min(ps.closest_approach(ext_ref, ps.extend_straight(preds[tr.ac_id], f))[1],
+                          ps.closest_approach(ext_ref, ps.extend_straight(intents[tr.ac_id], f))[1])
                    < p.rho + SKIP_MARGIN or tr.ac_id in self.sides.choices]
 
-        info: dict = {"solve_time_s": 0.0, "status": "reference", "threats": [t.ac_id for t in threats]}
+        info: dict = {"solve_time_s": 0.0, "status": "reference", "threats": [t.ac_id for t in threats],
+                      "predictions": preds}  # neighbour id -> predicted positions (N+1, 2), for recording
         on_ref = (math.hypot(pose.x - ref[0, 0], pose.y - ref[0, 1]) < ON_REFERENCE_M
                   and abs(pose.sigma - ref[0, 2]) < ON_REFERENCE_RAD and not len(fixed) or
                   (len(fixed) and np.allclose(fixed, ref_u[:len(fixed)], atol=1e-9)
@@ -196,10 +204,11 @@ class MpcLogic:
                 sol.reset()
             for tr in near:
                 self.sides.update(own.t, tr.ac_id, ps.extend_straight(ref, ps.DETECT_HORIZON_FACTOR),
-                                  ps.extend_straight(preds[tr.ac_id], ps.DETECT_HORIZON_FACTOR), True)
+                                  ps.extend_straight(intents[tr.ac_id], ps.DETECT_HORIZON_FACTOR), True,
+                                  np.array([own.x - tr.x, own.y - tr.y]))
             plan_u, plan_states = ref_u, ref
         else:
-            plan_u, plan_states, info = self._solve(own, pose, ref_cost, ref_u, fixed, threats, preds, info)
+            plan_u, plan_states, info = self._solve(own, pose, ref_cost, ref_u, fixed, threats, preds, info, intents)
 
         k = 0 if self.cfg.policy == "common" else min(self.delay_steps, N - 1)
         cmd = float(np.clip(plan_u[k], -p.max_turn_rate, p.max_turn_rate))
@@ -207,29 +216,55 @@ class MpcLogic:
             self.queue.append(cmd)
             self.queue.popleft()
         self._last_plan = (own.t, plan_states)
+        self._last_u = np.asarray(plan_u, dtype=float)
         return Decision(turn_rate=cmd, plan_u=plan_u, plan_states=plan_states, info=info)
 
-    def _solve(self, own, pose, ref, ref_u, fixed, threats, preds, info):
+    def _solve(self, own, pose, ref, ref_u, fixed, threats, preds, info, intents):
+        """Solve eq. (2) against the threats.
+
+        Sided variant, one or two rows sets ("slots") per threat. An intruder without a plan gets
+        one: the full rho against its intent path. An equipped intruder (it publishes its plan)
+        gets two: its share, SHARE * rho, against its intent path (what it would fly without
+        avoiding), and the full rho against its plan. When both aircraft do their share the two
+        sets agree; when the other does less, the second set makes up for it. Predicting an
+        equipped neighbour by its plan alone oscillates (each plans to let the other avoid).
+        """
         p = self.p
         sided = self.cfg.variant == "sided"
-        q = np.stack([preds[tr.ac_id] for tr in threats]) if threats else np.zeros((0, p.horizon + 1, 2))
-        solver = self._solver(len(threats))
-        normals = offsets = None
-        if sided:
-            window = self._previous_plan(own.t)
-            window = ref if window is None else window
-            normals, offsets = np.zeros((len(threats), 2)), np.full((len(threats), p.horizon + 1), np.nan)
-            for j, tr in enumerate(threats):
-                give_way = tr.plan is None or ps.gives_way(
-                    (own.x, own.y), (math.cos(own.sigma), math.sin(own.sigma)), (tr.x, tr.y), (tr.vx, tr.vy),
-                    self.ac_id, tr.ac_id)
-                choice = self.sides.update(own.t, tr.ac_id, ps.extend_straight(ref, ps.DETECT_HORIZON_FACTOR),
-                                           ps.extend_straight(q[j], ps.DETECT_HORIZON_FACTOR), give_way)
-                if choice is not None:
-                    normals[j], offsets[j] = ps.side_rows(window, q[j], choice, p.rho)
+        if not sided:
+            q = np.stack([preds[tr.ac_id] for tr in threats]) if threats else np.zeros((0, p.horizon + 1, 2))
+            sol = self._solver(len(threats)).solve(pose.as_array(), ref, q, fixed_u=fixed, init_u=ref_u)
+            return self._finish(sol, pose, info)
+        window = self._previous_plan(own.t)
+        window = ref if window is None else window
+        qs, ns, hs = [], [], []
+        for tr in threats:
+            give_way = tr.plan is None or ps.gives_way(
+                (own.x, own.y), (math.cos(own.sigma), math.sin(own.sigma)), (tr.x, tr.y), (tr.vx, tr.vy),
+                self.ac_id, tr.ac_id)
+            choice = self.sides.update(own.t, tr.ac_id, ps.extend_straight(ref, ps.DETECT_HORIZON_FACTOR),
+                                       ps.extend_straight(intents[tr.ac_id], ps.DETECT_HORIZON_FACTOR), give_way,
+                                       np.array([own.x - tr.x, own.y - tr.y]))
+            slots = [(preds[tr.ac_id], p.rho)]
+            if tr.plan is not None:
+                slots.append((intents[tr.ac_id], SHARE * p.rho))
+            for q_j, required in slots:
+                qs.append(q_j)
+                if choice is None:
+                    ns.append(np.zeros(2))
+                    hs.append(np.full(p.horizon + 1, np.nan))
+                else:
+                    n, h = ps.side_rows(window, q_j, choice, p.rho, required=required)
+                    ns.append(n)
+                    hs.append(h)
+        q = np.stack(qs) if qs else np.zeros((0, p.horizon + 1, 2))
+        normals, offsets = (np.stack(ns), np.stack(hs)) if qs else (None, None)
+        solver = self._solver(len(qs))
         sol = solver.solve(pose.as_array(), ref, q, normals, offsets, fixed_u=fixed, init_u=ref_u)
-        if sided and sol.side_slack_m.max() > ps.INFEASIBLE_SLACK and len(threats) == 1 \
-                and threats[0].ac_id in self.sides.choices:
+        # Switch sides only against an intruder that does not publish a plan: an equipped pair
+        # agrees on its sides by the shared rule, and a one-sided switch would break the agreement.
+        if sol.side_slack_m.max() > ps.INFEASIBLE_SLACK and len(threats) == 1 \
+                and threats[0].ac_id in self.sides.choices and threats[0].plan is None:
             # The kept side is infeasible: switch only if the other side is feasible.
             kept = self.sides.choices[threats[0].ac_id]
             flipped_n, flipped_h = ps.side_rows(ref, q[0], ps.SideChoice(-kept.orientation, own.t, kept.t_hat), p.rho)
@@ -242,6 +277,15 @@ class MpcLogic:
                 sol = alt
             else:
                 solver.restore_warm(saved)
+        return self._finish(sol, pose, info)
+
+    def _finish(self, sol, pose, info):
+        p = self.p
+        if not sol.success and self._last_plan is not None and self._last_u is not None:
+            # A failed solve returns no usable plan: keep flying the previous one, shifted.
+            info["fallback"] = sol.status
+            u = np.append(self._last_u[1:], self._last_u[-1])
+            sol.u, sol.states = u, rollout(pose.as_array(), u, self.speed, p.dt)
         info.update(solve_time_s=sol.solve_time_s, status=sol.status, iterations=sol.iterations,
                     max_slack_m2=float(sol.slack_m2.max()), max_side_slack_m=float(sol.side_slack_m.max()),
                     sides={k: v.orientation for k, v in self.sides.choices.items()})

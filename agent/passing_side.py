@@ -110,8 +110,8 @@ def choose_orientation(own_ref: np.ndarray, other: np.ndarray, k: int, give_way:
 
 
 def side_rows(plan: np.ndarray, other: np.ndarray, choice: SideChoice, rho: float,
-              window_margin: float = WINDOW_MARGIN, buffer: float = SIDE_BUFFER, funnel: float = None
-              ) -> tuple[np.ndarray, np.ndarray]:
+              window_margin: float = WINDOW_MARGIN, buffer: float = SIDE_BUFFER, funnel: float = None,
+              required: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Normal (2,) and per-step offsets (K,) (NaN = inactive) for the chosen side.
 
     ``plan`` is the own trajectory the window is measured on (the previous plan, shifted, or the
@@ -125,13 +125,14 @@ def side_rows(plan: np.ndarray, other: np.ndarray, choice: SideChoice, rho: floa
     band = rho * (1.0 + window_margin)
     offsets = np.full(len(plan), np.nan)
     active = np.abs(along) <= band
-    offsets[active] = rho + buffer
+    need = (rho if required is None else required) + buffer
+    offsets[active] = need
     # The funnel before the band: the required offset grows linearly from 0 to rho over
     # FUNNEL_LENGTH of relative approach, so a slow encounter starts turning early and gently
     # instead of finding the band unreachable when it enters the horizon.
     funnel_len = rho * funnel
     ramp = (along >= -band - funnel_len) & (along < -band)
-    offsets[ramp] = (rho + buffer) * (along[ramp] + band + funnel_len) / funnel_len
+    offsets[ramp] = need * (along[ramp] + band + funnel_len) / funnel_len
     return n, offsets
 
 
@@ -143,7 +144,14 @@ class PassingSideMemory:
         self.choices: dict[int, SideChoice] = {}
 
     def update(self, t: float, intruder_id: int, own_ref: np.ndarray, other: np.ndarray,
-               give_way: bool) -> SideChoice | None:
+               give_way: bool, rel_now: np.ndarray | None = None) -> SideChoice | None:
+        """Start, keep or end the conflict with one intruder.
+
+        ``own_ref`` and ``other`` are the unmodified intent paths (own route reference, the
+        intruder's Dubins intent), not the plans: they do not react to either aircraft's
+        avoidance, so both aircraft of a pair see the same conflict start and end, and an
+        avoidance that works does not end its own conflict. ``rel_now`` = p_own - p_intruder now.
+        """
         k, d = closest_approach(own_ref, other)
         choice = self.choices.get(intruder_id)
         if choice is None:
@@ -151,9 +159,11 @@ class PassingSideMemory:
                 choice = SideChoice(choose_orientation(own_ref, other, k, give_way), t,
                                     relative_track(own_ref, other, k))
                 self.choices[intruder_id] = choice
-        elif d > self.rho + RELEASE_MARGIN:
-            del self.choices[intruder_id]
-            choice = None
+        else:
+            passed = rel_now is not None and float(np.dot(rel_now, choice.t_hat)) > self.rho * (1.0 + WINDOW_MARGIN)
+            if passed or d > self.rho + RELEASE_MARGIN:
+                del self.choices[intruder_id]
+                choice = None
         return choice
 
     def flip(self, intruder_id: int, t: float) -> None:

@@ -8,6 +8,7 @@ Layout (``run`` matches messages.RUN_ID_PATTERN, ``ac`` is an ac_id 0..65535)::
     daa/{run}/ac/{ac}/cmd       Command         aircraft ac -> world
     daa/{run}/ac/{ac}/config    AgentConfig     world -> aircraft ac
     daa/{run}/ac/{ac}/alive     (liveliness token of aircraft ac's agent)
+    daa/{run}/world/alive       (liveliness token of the world hosting the run)
     daa/{run}/tick              Tick            world -> everyone
     daa/{run}/control           RunControl      world -> everyone
     daa/{run}/events            Event           anyone -> loggers
@@ -34,6 +35,7 @@ __all__ = [
     "events",
     "alive",
     "alive_all",
+    "world_alive",
     "run_all",
     "parse_ac",
 ]
@@ -111,6 +113,11 @@ def alive(run: str, ac: int) -> str:
 
 def alive_all(run: str) -> str:
     return _all_ac(run, "alive")
+
+
+def world_alive(run: str) -> str:
+    """Liveliness token key of the world hosting the run."""
+    return f"{ROOT}/{_run(run)}/world/alive"
 
 
 def run_all(run: str) -> str:

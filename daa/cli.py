@@ -53,6 +53,7 @@ def run(
     seed: int = typer.Option(0, help="seed of every random draw (recorded with the results)"),
     plot: Optional[Path] = typer.Option(None, help="write the run's figure (PNG) to this file"),
     out: Optional[Path] = typer.Option(None, help="write the run's results (JSON) to this file"),
+    record: Optional[Path] = typer.Option(None, help="record the run in Rerun to this .rrd file (see `daa review`)"),
 ) -> None:
     """Run one encounter and print its metrics."""
     from daa.runner import run_inprocess
@@ -79,7 +80,12 @@ def run(
         except ScenarioError as err:
             _fail(str(err))
     t0 = time.perf_counter()
-    res = run_inprocess(sc)
+    if record is not None:
+        from daa.recording import record_run
+
+        res = record_run(sc, record)
+    else:
+        res = run_inprocess(sc)
     wall = time.perf_counter() - t0
     typer.echo(f"{sc.name}  logic={sc.logic}/{sc.variant}  policy={sc.policy}  delay={sc.delay}  seed={sc.seed}")
     typer.echo(_metrics_line(res.metrics) + f"  ({wall:.1f} s wall)")
@@ -96,18 +102,33 @@ def run(
         run_figure(res, plot, f"{sc.name}  {sc.logic}/{sc.variant}/{sc.policy}  delay {sc.delay}  —  "
                    + _metrics_line(res.metrics))
         typer.echo(f"figure: {plot}")
+    if record is not None:
+        typer.echo(f"recording: {record}  (open it with `daa review {record}`)")
 
 
 @app.command()
 def table(
     rows: str = typer.Option("deterministic", help="deterministic (6 rows) | all (16 rows)"),
     logic: str = typer.Option("mpc", help="comma-separated: mpc, mpc-paper, acasxu"),
-    out: Path = typer.Option(Path("results/table"), help="output folder (runs.jsonl, table.md/.csv/.json)"),
-    workers: int = typer.Option(2, min=1, help="parallel processes"),
+    out: Path = typer.Option(Path("results/table"), help="output folder (runs.jsonl, table.md/.csv/.tex/.json)"),
+    workers: int = typer.Option(2, min=1, help="worker processes of the embedded Dask LocalCluster"),
+    scheduler: Optional[str] = typer.Option(None, help="tcp://host:8786: run on this Dask cluster instead "
+                                            "(its workers need this package and, for acasxu, the networks)"),
+    encounters: Optional[str] = typer.Option(None, help="TRACK/SPEED pairs, e.g. 90/120,180/140 (default: the 8)"),
+    seeds: int = typer.Option(10, min=1, help="Monte Carlo runs (seeds 0..N-1) per encounter of a stochastic row"),
+    t_cpa: Optional[float] = typer.Option(None, "--t-cpa", help="planned CPA time, s (default 300; shorter runs for tests)"),
+    duration: Optional[float] = typer.Option(None, help="simulated time per run, s (default 600)"),
+    trajectories: bool = typer.Option(False, "--trajectories", help="also store each run's trajectories in "
+                                      "runs.jsonl (about 40 kB a run; `daa figures --results` reuses them)"),
     plot: bool = typer.Option(False, "--plot", help="also write the 2x2 trajectory panels per row"),
 ) -> None:
-    """Run the paper's Table 1 rows; print Markdown beside the paper's figures; write CSV/JSON."""
+    """Run the paper's Table 1 rows on Dask; print Markdown beside the paper's figures; write CSV/LaTeX/JSON.
+
+    Each finished run is appended to OUT/runs.jsonl at once (key, seed, settings, metrics); an
+    interrupted table (Ctrl-C, kill) resumes where it stopped when run again with the same OUT.
+    """
     from daa import table as tb
+    from daa.sweep import SweepError
 
     logics = [s.strip() for s in logic.split(",") if s.strip()]
     bad = [lg for lg in logics if lg not in tb.LOGICS]
@@ -115,27 +136,72 @@ def table(
         _fail(f"--logic: unknown {bad or logic!r}; choose from {', '.join(tb.LOGICS)}")
     try:
         row_keys = tb.rows_named(rows)
+        enc = tb.encounters_named(encounters)
     except ValueError as err:
         _fail(str(err))
-    specs = tb.specs_for(row_keys, logics)
+    for name, v in (("--t-cpa", t_cpa), ("--duration", duration)):
+        if v is not None and not (0 < v < float("inf")):
+            _fail(f"{name} must be a positive number of seconds, got {v}")
+    specs = tb.specs_for(row_keys, logics, seeds, encounters=enc, t_cpa=t_cpa, duration=duration)
     t0 = time.perf_counter()
-    last = [0]
-
-    def progress(done, total):
-        if done != last[0] or done == 0:
-            typer.echo(f"  runs {done}/{total}  ({time.perf_counter() - t0:.0f} s)", err=True)
-            last[0] = done
-
-    recs = tb.run_specs(specs, out, workers, progress)
+    try:
+        recs = tb.run_specs(specs, out, workers, progress=True, scheduler=scheduler, trajectories=trajectories)
+    except SweepError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(1)
     rows_out = tb.aggregate(specs, recs)
     settings = {"rows": rows, "logics": {lg: tb.LOGICS[lg] for lg in logics}, "workers": workers,
+                "scheduler": scheduler or "LocalCluster",
                 "grid": "paper §IV: AC2 relative track 45/90/135/180 deg x 120/140 kt, planned CPA at 300 s",
-                "seeds": "deterministic rows: seed 0; stochastic rows: seeds 0-9", "wall_s": time.perf_counter() - t0}
+                "encounters": encounters or "all 8", "t_cpa_s": t_cpa, "duration_s": duration,
+                "seeds": f"deterministic rows: seed 0; stochastic rows: seeds 0-{seeds - 1}",
+                "wall_s": time.perf_counter() - t0}
     md = tb.write_outputs(rows_out, recs, logics, out, settings)
     typer.echo(md)
-    typer.echo(f"\nwritten: {out}/table.md, table.csv, table.json, runs.jsonl")
+    typer.echo(f"\nwritten: {out}/table.md, table.csv, table.tex, table.json, runs.jsonl")
     if plot:
         _row_panels(specs, out)
+
+
+@app.command()
+def figures(
+    out: Path = typer.Option(Path("results/figures"), help="output folder (PNG files, and runs.jsonl of the runs made)"),
+    results: Optional[Path] = typer.Option(None, help="a `daa table` output folder: its runs time the MPC per "
+                                           "encounter, and its runs with trajectories are reused"),
+    configs: str = typer.Option("default", help="default (paper figs 4-5) | paper (figs 4-10) | all (32) | ids "
+                                "like auto-nosens-partial-120,slow-sens-all-140"),
+    logic: str = typer.Option("mpc,acasxu", help="comma-separated logics of the trajectory panels"),
+    policy_figure: bool = typer.Option(True, "--policy-figure/--no-policy-figure",
+                                       help="π_common vs π_delay (paper fig. 3; 8 runs of mpc-paper, the slowest part)"),
+    seed: int = typer.Option(0, help="seed of the runs drawn (matters for stochastic configurations)"),
+    workers: int = typer.Option(2, min=1, help="worker processes of the embedded Dask LocalCluster"),
+    scheduler: Optional[str] = typer.Option(None, help="tcp://host:8786: run on this Dask cluster instead"),
+) -> None:
+    """Write the paper's figures (PNG): trajectory panels per configuration (2x2 geometries), π_common
+    vs π_delay, separation against time, MPC computation time per encounter.
+
+    The encounters drawn are re-run (one seed each, with trajectories) in parallel through the same
+    Dask sweep as `daa table`, cached in OUT/runs.jsonl: a rerun only redraws, an interrupted one
+    resumes. Runs with trajectories in --results (`daa table --trajectories`) are reused. The
+    defaults take a few minutes on 2 cores (16 MPC runs, 8 ACAS Xu runs).
+    """
+    from daa.figures import configs_named, make_figures
+    from daa.sweep import SweepError
+
+    logics = [s.strip() for s in logic.split(",") if s.strip()]
+    try:
+        cfgs = configs_named(configs)
+        if results is not None and not (results / "runs.jsonl").is_file():
+            _fail(f"--results: no runs.jsonl in {results}")
+        paths = make_figures(out, results, cfgs, logics, seed, policy_figure, workers, scheduler,
+                             echo=lambda m: typer.echo(m, err=True))
+    except ValueError as err:
+        _fail(str(err))
+    except SweepError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(1)
+    for p in paths:
+        typer.echo(f"figure: {p}")
 
 
 def _row_panels(specs, out: Path) -> None:
@@ -153,6 +219,43 @@ def _row_panels(specs, out: Path) -> None:
                                 f"{r.metrics.afd_m:.0f} m" for s, r in zip(ss, res)], out / name,
                           f"{lg}, delay {d}, {eq} equipage")
         typer.echo(f"figure: {out / name}")
+
+
+@app.command()
+def review(
+    paths: list[Path] = typer.Argument(..., help=".rrd file(s); several files of one run open as one recording"),
+) -> None:
+    """Open a run's Rerun recording in the viewer (needs a screen; exit code 2 without one)."""
+    from daa.recording import has_screen, headless_hint, open_viewer
+
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        _fail(f"no such recording: {', '.join(missing)}")
+    if not has_screen():
+        _fail(headless_hint(paths))
+    try:
+        code = open_viewer(paths)
+    except OSError as err:
+        _fail(f"cannot start the Rerun viewer: {err}")
+    raise typer.Exit(code)
+
+
+@app.command("merge-recordings")
+def merge_recordings_cmd(
+    out: Path = typer.Argument(..., help="the merged .rrd to write"),
+    inputs: list[Path] = typer.Argument(..., help="the .rrd files of one run (world's and agents')"),
+) -> None:
+    """Merge the .rrd files of a distributed run (same recording id) into one, with `rerun rrd merge`."""
+    from daa.recording import merge_recordings
+
+    missing = [str(p) for p in inputs if not p.is_file()]
+    if missing:
+        _fail(f"no such recording: {', '.join(missing)}")
+    proc = merge_recordings(out, inputs)
+    if proc.returncode != 0:
+        typer.echo(proc.stderr.strip()[-2000:], err=True)
+        _fail(f"rerun rrd merge failed (exit code {proc.returncode})")
+    typer.echo(f"merged {len(inputs)} file(s) into {out}")
 
 
 def main() -> None:

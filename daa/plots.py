@@ -1,4 +1,8 @@
-"""Paper-style figures: trajectory panels (2x2 geometries) and separation against time."""
+"""Paper-style figures: trajectory panels (2x2 geometries), delay policies compared, separation
+against time, MPC computation time per encounter.
+
+The plotting functions take run results or anything with the same ``times``, ``states`` and
+``planned`` (per aircraft id, columns x, y in m), e.g. ``daa.figures.TrajView`` read from runs.jsonl."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -49,8 +53,9 @@ def trajectory_panels(results: list, titles: list[str], path: Path, suptitle: st
     return Path(path)
 
 
-def separation_plot(results: list, labels: list[str], path: Path) -> Path:
-    """Horizontal separation against time for each run, with the minimum, the mean and rho."""
+def separation_plot(results: list, labels: list[str], path: Path, title: str = "") -> Path:
+    """Horizontal separation against time for each run, with the minimum, the mean and rho.
+    (Runs are named in the legend only when there are at most 8 of them.)"""
     fig, ax = plt.subplots(figsize=(8, 4.5))
     seps = []
     for res, lab in zip(results, labels):
@@ -58,7 +63,7 @@ def separation_plot(results: list, labels: list[str], path: Path) -> Path:
         a, b = res.states[ids[0]], res.states[ids[1]]
         sep = np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])
         seps.append(sep)
-        ax.plot(res.times, sep / 1852.0, lw=0.8, alpha=0.7, label=lab)
+        ax.plot(res.times, sep / 1852.0, lw=0.8, alpha=0.7, label=lab if len(results) <= 8 else None)
     if len(seps) > 1:
         n = min(len(s) for s in seps)
         stack = np.stack([s[:n] for s in seps])
@@ -70,6 +75,8 @@ def separation_plot(results: list, labels: list[str], path: Path) -> Path:
     ax.set_ylabel("horizontal separation (NM)")
     ax.legend(fontsize=7, ncol=2)
     ax.grid(alpha=0.3)
+    if title:
+        ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -111,5 +118,64 @@ def run_figure(res, path: Path, title: str = "") -> Path:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)
+
+
+def policy_panels(first: list, second: list, titles: list[str], path: Path, suptitle: str = "",
+                  labels: tuple[str, str] = ("π_common", "π_delay")) -> Path:
+    """The paper's figure 3: per geometry (2x2), the runs of one policy dashed, the other solid."""
+    fig, axes = plt.subplots(2, 2, figsize=(9, 8))
+    for ax, ra, rb, title in zip(axes.flat, first, second, titles):
+        for n, i in enumerate(sorted(rb.states)):
+            color = f"C{n}"
+            a, b = ra.states[i], rb.states[i]
+            ax.plot(a[:, 0] / KM, a[:, 1] / KM, "--", color=color, lw=1.2, label=f"AC{i} {labels[0]}")
+            ax.plot(b[:, 0] / KM, b[:, 1] / KM, "-", color=color, lw=1.4, label=f"AC{i} {labels[1]}")
+            pl = rb.planned[i]
+            ax.plot(pl[:, 0] / KM, pl[:, 1] / KM, ":", color="0.5", lw=0.7)
+        ax.set_title(title, fontsize=9)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("east (km)", fontsize=8)
+        ax.set_ylabel("north (km)", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(first):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7)
+    if suptitle:
+        fig.suptitle(suptitle, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def solve_time_bars(groups: dict[str, dict[str, list[float]]], path: Path, simulated_s: float | None = None,
+                    title: str = "") -> Path:
+    """MPC computation time per encounter: ``groups[logic][encounter] = [seconds per aircraft-run]``;
+    bars are the means, whiskers min to max; the dashed line is the simulated time (real time)."""
+    encounters = sorted({e for g in groups.values() for e in g},
+                        key=lambda e: tuple(float(x) for x in e.replace(" deg", "").replace(" kt", "").split(", ")))
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    width = 0.8 / max(1, len(groups))
+    x = np.arange(len(encounters))
+    for n, (logic, g) in enumerate(sorted(groups.items())):
+        mean = np.array([np.mean(g[e]) if g.get(e) else np.nan for e in encounters])
+        lo = np.array([mean[k] - np.min(g[e]) if g.get(e) else 0.0 for k, e in enumerate(encounters)])
+        hi = np.array([np.max(g[e]) - mean[k] if g.get(e) else 0.0 for k, e in enumerate(encounters)])
+        runs = sum(len(v) for v in g.values())
+        ax.bar(x + (n - (len(groups) - 1) / 2) * width, mean, width, yerr=[lo, hi], capsize=3,
+               label=f"{logic} ({runs} aircraft-runs)")
+    if simulated_s:
+        ax.axhline(simulated_s, color="k", ls="--", lw=1, label=f"simulated time ({simulated_s:.0f} s)")
+    ax.set_xticks(x, encounters, rotation=20, fontsize=8)
+    ax.set_ylabel("computation time per aircraft for the run (s)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, axis="y")
+    if title:
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
     plt.close(fig)
     return Path(path)

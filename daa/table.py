@@ -1,20 +1,22 @@
-"""Table 1: run the paper's encounter grid per row and logic, aggregate, write Markdown/CSV/JSON.
+"""Table 1: run the paper's encounter grid per row and logic, aggregate, write Markdown/CSV/LaTeX/JSON.
 
-Each finished run is appended to ``runs.jsonl`` at once, so an interrupted table keeps what it
-computed and a rerun skips the runs already there.
+The runs go through the Dask sweep (``daa.sweep``): each finished run is appended to ``runs.jsonl``
+at once (with its key, seed and settings), so an interrupted table keeps what it computed and a
+rerun skips the runs already there.
 """
 from __future__ import annotations
 
 import csv
+import functools
 import json
-import multiprocessing as mp
-import os
+import math
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from daa.paper_table import PAPER, ROWS_ALL, ROWS_DETERMINISTIC
-from world.grid import AC2_SPEEDS_KT, RELATIVE_TRACKS_DEG, paper_encounter
+from daa.sweep import RUNS_FILE, load_done, run_sweep  # noqa: F401  (load_done: kept importable here)
+from world.grid import AC2_SPEEDS_KT, DURATION_S, RELATIVE_TRACKS_DEG, T_CPA_S, paper_encounter
 from world.metrics import RunMetrics, aggregate_row
 
 # Logic labels of the table: logic, MPC variant, delay policy
@@ -34,70 +36,76 @@ class RunSpec:
     rel_track: float
     speed_kt: float
     seed: int
+    policy: str | None = None  # None: the logic's own delay policy (LOGICS)
+    t_cpa: float | None = None  # None: the paper grid's T_CPA_S (300 s)
+    duration: float | None = None  # None: the paper grid's DURATION_S (600 s)
 
     @property
     def key(self) -> str:
-        return (f"{self.logic}|{self.delay}|{'sens' if self.sensor_errors else 'nosens'}|{self.equipage}|"
-                f"{int(self.rel_track)}|{int(self.speed_kt)}|{self.seed}")
+        k = (f"{self.logic}|{self.delay}|{'sens' if self.sensor_errors else 'nosens'}|{self.equipage}|"
+             f"{int(self.rel_track)}|{int(self.speed_kt)}|{self.seed}")
+        # the optional fields join the key only when set, so keys of the paper grid never change
+        for name in ("policy", "t_cpa", "duration"):
+            v = getattr(self, name)
+            if v is not None:
+                k += f"|{name}={v:g}" if isinstance(v, float) else f"|{name}={v}"
+        return k
 
     def scenario(self):
         logic, variant, policy = LOGICS[self.logic]
         return paper_encounter(self.rel_track, self.speed_kt, self.equipage, delay=self.delay,
                                sensor_errors=self.sensor_errors, seed=self.seed, logic=logic,
-                               variant=variant, policy=policy)
+                               variant=variant, policy=self.policy or policy,
+                               t_cpa=T_CPA_S if self.t_cpa is None else self.t_cpa,
+                               duration=DURATION_S if self.duration is None else self.duration)
 
 
-def specs_for(rows, logics, seeds_stochastic: int = 10) -> list[RunSpec]:
+def specs_for(rows, logics, seeds_stochastic: int = 10, encounters=None, t_cpa: float | None = None,
+              duration: float | None = None) -> list[RunSpec]:
+    """The runs of the given rows and logics: each encounter once (seed 0) in a deterministic row,
+    ``seeds_stochastic`` times (seeds 0..n-1) in a row with a stochastic delay or sensor errors.
+    ``encounters``: (relative track, AC2 speed) pairs, default the paper's 8."""
+    encounters = list(encounters) if encounters else [(h, v) for h in RELATIVE_TRACKS_DEG for v in AC2_SPEEDS_KT]
     out = []
     for (delay, sens, eq) in rows:
         stochastic = delay == "stoch" or sens
         seeds = range(seeds_stochastic) if stochastic else [0]
         for lg in logics:
-            for h in RELATIVE_TRACKS_DEG:
-                for v in AC2_SPEEDS_KT:
-                    for s in seeds:
-                        out.append(RunSpec(lg, delay, sens, eq, h, v, s))
+            for h, v in encounters:
+                for s in seeds:
+                    out.append(RunSpec(lg, delay, sens, eq, float(h), float(v), s, t_cpa=t_cpa, duration=duration))
     return out
 
 
-def run_one(spec: RunSpec) -> dict:
+def _round_xy(a) -> list:
+    return [[round(float(x), 1), round(float(y), 1)] for x, y in a[:, :2]]
+
+
+def run_one(spec: RunSpec, trajectory: bool = False) -> dict:
+    """One run: its key, spec, seed, settings (the whole scenario), metrics and solve-time stats;
+    with ``trajectory``, also the true and planned horizontal positions (m, 0.1 m) at every step."""
     from daa.runner import run_inprocess
 
     t0 = time.perf_counter()
     res = run_inprocess(spec.scenario())
-    out = {"key": spec.key, "spec": spec.__dict__, **res.summary(), "wall_s": time.perf_counter() - t0}
+    out = {"key": spec.key, "spec": asdict(spec), **res.summary(), "settings": res.scenario,
+           "wall_s": time.perf_counter() - t0}
+    if trajectory:
+        out["traj"] = {"dt": float(res.times[1] - res.times[0]) if len(res.times) > 1 else 1.0,
+                       "states": {str(i): _round_xy(st) for i, st in res.states.items()},
+                       "planned": {str(i): _round_xy(pl) for i, pl in res.planned.items()}}
     return out
 
 
-def load_done(path: Path) -> dict[str, dict]:
-    done = {}
-    if path.exists():
-        for line in path.read_text().splitlines():
-            try:
-                rec = json.loads(line)
-                done[rec["key"]] = rec
-            except (json.JSONDecodeError, KeyError):
-                continue  # a line cut by an interruption: that run is simply redone
-    return done
-
-
-def run_specs(specs: list[RunSpec], out_dir: Path, workers: int = 2, progress=None) -> dict[str, dict]:
+def run_specs(specs: list[RunSpec], out_dir: Path, workers: int = 2, progress=None, scheduler: str | None = None,
+              trajectories: bool = False, description: str = "table") -> dict[str, dict]:
+    """Run the specs not yet in ``out_dir/runs.jsonl`` on Dask (a LocalCluster of ``workers``
+    processes, or the cluster at ``scheduler``); return every spec's record by key.
+    ``progress``: True for a progress bar on stderr, or a callable ``(done, total)``."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "runs.jsonl"
-    done = load_done(path)
-    todo = [s for s in specs if s.key not in done]
-    if progress:
-        progress(len(specs) - len(todo), len(specs))
-    if todo:
-        ctx = mp.get_context("fork" if os.name == "posix" else "spawn")
-        with ctx.Pool(max(1, workers)) as pool, path.open("a") as f:
-            for rec in pool.imap_unordered(run_one, todo):
-                f.write(json.dumps(rec) + "\n")
-                f.flush()
-                done[rec["key"]] = rec
-                if progress:
-                    progress(len(done), len(specs))
-    return {s.key: done[s.key] for s in specs}
+    fn = functools.partial(run_one, trajectory=True) if trajectories else run_one
+    return run_sweep(specs, out_dir / RUNS_FILE, fn, workers=workers, scheduler=scheduler, progress=progress,
+                     description=description)
 
 
 def _metrics(rec: dict) -> RunMetrics:
@@ -150,6 +158,7 @@ def markdown(rows: list[dict], logics: list[str]) -> str:
 def write_outputs(rows: list[dict], recs: dict[str, dict], logics: list[str], out_dir: Path, settings: dict) -> str:
     md = markdown(rows, logics)
     (out_dir / "table.md").write_text(md + "\n")
+    (out_dir / "table.tex").write_text(latex(rows, logics) + "\n")
     with (out_dir / "table.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
         w.writeheader()
@@ -159,9 +168,95 @@ def write_outputs(rows: list[dict], recs: dict[str, dict], logics: list[str], ou
     return md
 
 
+def row_id(row) -> str:
+    """``auto-nosens-partial`` for the row (auto, False, partial)."""
+    d, s, e = row
+    return f"{d}-{'sens' if s else 'nosens'}-{e}"
+
+
 def rows_named(name: str):
+    """deterministic (6 rows) | stochastic (10) | all (16) | comma-separated row ids such as
+    ``stoch-sens-partial,auto-nosens-all`` (delay-sens|nosens-partial|all), in the paper's order."""
     if name == "deterministic":
         return ROWS_DETERMINISTIC
     if name == "all":
         return ROWS_ALL
-    raise ValueError(f"--rows must be 'deterministic' or 'all', got {name!r}")
+    if name == "stochastic":
+        return [r for r in ROWS_ALL if r not in ROWS_DETERMINISTIC]
+    ids = {row_id(r): r for r in ROWS_ALL}
+    wanted = [t.strip() for t in name.split(",") if t.strip()]
+    bad = [t for t in wanted if t not in ids]
+    if bad or not wanted:
+        raise ValueError(f"--rows must be deterministic, stochastic, all or row ids like auto-nosens-partial "
+                         f"(one of {', '.join(ids)}), got {name!r}")
+    return [r for r in ROWS_ALL if row_id(r) in wanted]
+
+
+def encounters_named(text: str | None):
+    """None or '' for the paper's 8; else comma-separated TRACK/SPEED pairs, e.g. ``90/120,180/140``."""
+    if not text:
+        return None
+    out = []
+    for tok in (t.strip() for t in text.split(",") if t.strip()):
+        try:
+            h, v = (float(x) for x in tok.split("/"))
+        except ValueError:
+            raise ValueError(f"--encounters: expected TRACK/SPEED pairs such as 90/120, got {tok!r}") from None
+        if not (math.isfinite(h) and math.isfinite(v) and v > 0):
+            raise ValueError(f"--encounters: track and speed must be finite, speed > 0, got {tok!r}")
+        out.append((h, v))
+    return out
+
+
+# -- LaTeX: the paper's Table 1 layout (booktabs), ours beside the paper's figures -----------------
+_COLOR = {"mpc": "blue", "mpc-paper": "teal", "acasxu": None}
+_PAPER_REF = {"mpc": "mpc_paper", "mpc-paper": "mpc_paper", "acasxu": "acasxu_caveat"}
+
+
+def _tex_cell(lines: list[tuple[str, str | None]]) -> str:
+    parts = [f"\\textcolor{{{c}}}{{{t}}}" if c else t for t, c in lines]
+    return parts[0] if len(parts) == 1 else "\\makecell{" + " \\\\ ".join(parts) + "}"
+
+
+def latex(rows: list[dict], logics: list[str]) -> str:
+    """Table 1 as LaTeX (booktabs, makecell, xcolor): one line per scenario as in the paper, each
+    figure stacked per logic (ACAS Xu black, MPC blue, as the paper colours them), ours beside the
+    paper's. The paper reports the MPC of its eq. (2) and ACAS Xu as evaluated in CAVEAT."""
+    order_lg = sorted(logics, key=lambda lg: 0 if lg == "acasxu" else 1)  # the paper: ACAS Xu above MPC
+    keyed = {(r["delay"], r["sensor_errors"], r["equipage"], r["logic"]): r for r in rows}
+    order = [k for k in ROWS_ALL if any((k[0], k[1], k[2], lg) in keyed for lg in logics)]
+    fields = [("ldwc_pct", "{:.2f}"), ("nmac_pct", "{:.2f}"), ("hmd_mean", "{:.0f}"), ("hmd_sd", "{:.0f}"),
+              ("afd_mean", "{:.0f}"), ("afd_sd", "{:.0f}")]
+    legend = ", ".join(f"{lg} {'black' if _COLOR[lg] is None else _COLOR[lg]}" for lg in order_lg)
+    out = [
+        "% Table 1: ours beside the paper's (Kordabad et al., Table 1). Needs \\usepackage{booktabs,makecell,xcolor}.",
+        f"% Each cell stacks the logics: {legend}. Paper columns: its MPC (eq. 2) and ACAS Xu in CAVEAT.",
+        "\\begin{table}",
+        "\\centering",
+        "\\caption{Statistics of the encounter scenarios: ours and the paper's "
+        f"({legend}).}}",
+        "\\label{tab:table1-ours}",
+        "\\tiny",
+        "\\setlength{\\tabcolsep}{3pt}",
+        "\\begin{tabular}{llll" + "rr" * len(fields) + "}",
+        "\\toprule",
+        "\\multicolumn{4}{c}{Scenario} & \\multicolumn{2}{c}{LDWC (\\%)} & \\multicolumn{2}{c}{NMAC (\\%)} & "
+        "\\multicolumn{2}{c}{HMD mean (m)} & \\multicolumn{2}{c}{HMD SD (m)} & \\multicolumn{2}{c}{AFD mean (m)} & "
+        "\\multicolumn{2}{c}{AFD SD (m)} \\\\",
+        "\\cmidrule(lr){1-4}" + "".join(f"\\cmidrule(lr){{{c}-{c + 1}}}" for c in range(5, 17, 2)),
+        "Delay & Sensor errors & DAA equipped & Type" + " & ours & paper" * len(fields) + " \\\\",
+        "\\midrule",
+    ]
+    for n, (d, s, e) in enumerate(order):
+        cells = [d, "yes" if s else "no", e, "stoch." if (d == "stoch" or s) else "det."]
+        for f, fmt in fields:
+            ours, paper = [], []
+            for lg in order_lg:
+                r = keyed.get((d, s, e, lg))
+                v = None if r is None else r.get(f)
+                ours.append(("--" if v is None or v != v else fmt.format(v), _COLOR[lg]))
+                paper.append((fmt.format(PAPER[(d, s, e)][_PAPER_REF[lg]][f]), _COLOR[lg]))
+            cells += [_tex_cell(ours), _tex_cell(paper)]
+        out.append(" & ".join(cells) + " \\\\" + ("" if n == len(order) - 1 else " \\addlinespace"))
+    out += ["\\bottomrule", "\\end{tabular}", "\\end{table}"]
+    return "\n".join(out)

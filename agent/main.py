@@ -1,0 +1,294 @@
+"""`daa-agent --id N`: one aircraft's agent in its own process, on Zenoh (see ``world.main``).
+
+Agent side only: this module never imports ``world``. It connects to the world's Zenoh router
+(``--connect tcp/HOST:PORT``, default tcp/127.0.0.1:7447), declares its subscriptions and then its
+liveliness token ``daa/{run}/ac/{id}/alive``, receives its ``AgentConfig`` from the world (sent
+whenever the token appears; if none comes within 5 s the token is declared again, which makes the
+world send it again), builds its logic, answers ``Event(agent_joined, "configured")`` and runs an
+``AgentNode``. It exits on ``RunControl`` stop/abort, on SIGTERM/SIGINT (exit code 0), or when the
+world's token ``daa/{run}/world/alive`` goes away (exit code 1).
+
+Threads. Zenoh calls the callbacks on its own threads; they only decode small messages and queue
+them. One worker thread handles config, observations and states in arrival order and runs the
+decision (the MPC solve), so Zenoh's threads -- and with them liveliness and keep-alives -- are
+never blocked by a solve.
+
+Lock-step determinism (the agent's half; the world's half is in ``world.main``). ``AgentCore``
+decides at tick t with each neighbour's newest intent published *before* t, which in an in-process
+run is its intent of t-1. Over Zenoh the neighbours' intents travel on other links than the
+world's states, so the state of t can arrive before a neighbour's intent of t-1. Before deciding at
+t the agent therefore waits (at most ``dist.intent_wait_s``, sent by the world in the config, half
+the world's deadline) until it holds the intent of t-1 of every *expected* neighbour: one whose
+liveliness token is present, that the world reports (an observation at t), and that published an
+intent at t-2 -- or, at the first tick after tick 0, every such neighbour, since the world starts
+only once every agent is configured. A neighbour that died, or that did not publish at t-2 (it is
+new, it missed a tick), is not waited for, so a failure costs at most one bounded wait and never a
+deadlock. Intents are taken on the Zenoh thread and handed to the core just before each decision.
+In the real-time clock (``dist.clock = "realtime"``) the agent does not wait, and when states queue
+up behind a slow solve it skips to the newest one.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import re
+import signal
+import sys
+import threading
+import time
+from collections import deque
+
+from agent.node import AgentNode
+from bus_schemas import codec, keys
+from bus_schemas import messages as msg
+from bus_schemas.zenoh_bus import DEFAULT_PORT, ZenohBus
+
+log = logging.getLogger("daa.agent")
+
+CONFIG_RETRY_S = 5.0
+MAX_PENDING_INTENTS = 1000
+DEFAULT_INTENT_WAIT_S = 5.0
+
+
+class _Dispatch:
+    """The bus handed to ``AgentNode``: its callbacks are queued for the worker thread, except the
+    intent callback, which runs on Zenoh's thread (it only records the intent)."""
+
+    def __init__(self, bus, agent: DistributedAgentNode, run: str, ac_id: int):
+        self.bus, self.agent = bus, agent
+        self.direct = keys.intent_all(run)
+        self.state_key = keys.state(run, ac_id)
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self.bus.publish(key, payload)
+
+    def subscribe(self, key_expr: str, callback):
+        if key_expr == self.direct:
+            return self.bus.subscribe(key_expr, callback)
+        is_state = key_expr == self.state_key
+        return self.bus.subscribe(key_expr, lambda k, p: self.agent._enqueue(callback, k, p, is_state))
+
+    def close(self) -> None:  # the real bus is closed by its owner
+        pass
+
+
+class DistributedAgentNode(AgentNode):
+    """An ``AgentNode`` that decides on a worker thread and keeps lock-step ordering (module doc)."""
+
+    def __init__(self, bus: ZenohBus, run: str, ac_id: int):
+        self.raw_bus = bus
+        self._cv = threading.Condition()
+        self._queue: deque = deque()
+        self._state_seq = 0
+        self._pending: list[msg.Intent] = []
+        self._seen: dict[int, deque] = {}
+        self._alive: set[int] = set()
+        self._prev: list[float] = []
+        self._stopping = False
+        self.clock = "lockstep"
+        self.intent_wait_s = DEFAULT_INTENT_WAIT_S
+        self.configured = threading.Event()
+        self.stop = threading.Event()
+        self.stop_reason = ""
+        self._world_seen = False
+        self.intent_waits = {"n": 0, "timeouts": 0, "total_s": 0.0}
+        self.skipped_states = 0
+        self.decisions = 0
+        super().__init__(_Dispatch(bus, self, run, ac_id), run, ac_id)
+        self._worker = threading.Thread(target=self._work, name=f"agent-{ac_id}-decide", daemon=True)
+        self._worker.start()
+        self._extra = [
+            bus.subscribe_liveliness(keys.alive_all(run), self._on_alive, history=True),
+            bus.subscribe_liveliness(keys.world_alive(run), self._on_world_alive, history=True),
+            bus.subscribe(keys.control(run), self._on_control),
+        ]
+
+    # -- Zenoh threads -------------------------------------------------------------------------------
+    def _enqueue(self, callback, key: str, payload: bytes, is_state: bool) -> None:
+        with self._cv:
+            seq = 0
+            if is_state:
+                self._state_seq += 1
+                seq = self._state_seq
+            self._queue.append((callback, key, payload, seq))
+            self._cv.notify_all()
+
+    def _on_intent(self, key: str, payload: bytes) -> None:
+        it = self._decode(payload, msg.Intent)
+        if it is None or it.ac_id == self.ac_id:
+            return
+        with self._cv:
+            self._seen.setdefault(it.ac_id, deque(maxlen=8)).append(it.t)
+            self._pending.append(it)
+            if len(self._pending) > MAX_PENDING_INTENTS:
+                del self._pending[:-MAX_PENDING_INTENTS]
+            self._cv.notify_all()
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        ac = keys.parse_ac(key)
+        if ac is None or ac == self.ac_id:
+            return
+        with self._cv:
+            (self._alive.add if alive else self._alive.discard)(ac)
+            self._cv.notify_all()
+
+    def _on_world_alive(self, key: str, alive: bool) -> None:
+        if alive:
+            self._world_seen = True
+        elif self._world_seen:
+            self._finish("world lost")
+
+    def _on_control(self, key: str, payload: bytes) -> None:
+        rc = codec.safe_decode(payload, msg.RunControl, self.stats, log, key=key)
+        if rc is not None and rc.kind in ("stop", "abort"):
+            self._finish(rc.kind)
+
+    def _finish(self, reason: str) -> None:
+        if not self.stop.is_set():
+            self.stop_reason = reason
+            log.info("aircraft %d: %s", self.ac_id, reason)
+            self.stop.set()
+
+    # -- worker thread -----------------------------------------------------------------------------
+    def _work(self) -> None:
+        while True:
+            with self._cv:
+                while not self._queue and not self._stopping:
+                    self._cv.wait()
+                if self._stopping:
+                    return
+                callback, key, payload, seq = self._queue.popleft()
+                if seq and self.clock == "realtime" and seq < self._state_seq:
+                    self.skipped_states += 1  # a newer state is queued: decide on that one
+                    continue
+            try:
+                callback(key, payload)
+            except Exception:
+                log.exception("aircraft %d: handler failed on %s", self.ac_id, key)
+
+    def _on_config(self, key: str, payload: bytes) -> None:
+        old = self.core
+        super()._on_config(key, payload)
+        if self.core is None or self.core is old:
+            return
+        p = self.core.cfg.params
+        self.clock = str(p.get("dist.clock", "lockstep"))
+        self.intent_wait_s = float(p.get("dist.intent_wait_s", DEFAULT_INTENT_WAIT_S))
+        self._prev = []
+        self.bus.publish(keys.events(self.run), codec.encode(
+            msg.Event(self.run, 0.0, "agent_joined", self.ac_id, "configured")))
+        self.configured.set()
+        log.info("aircraft %d: configured (logic %s, clock %s)", self.ac_id, self.core.cfg.logic, self.clock)
+
+    def _on_state(self, key: str, payload: bytes) -> None:
+        try:
+            st = codec.decode(payload, msg.AircraftState)
+        except Exception:
+            st = None  # AgentNode counts and logs it
+        if st is not None and self.core is not None and not self._stopping:
+            if self.clock == "lockstep":
+                self._await_intents(st.t)
+            with self._cv:
+                items, self._pending = self._pending, []
+            for it in items:
+                self.core.on_intent(it)
+        super()._on_state(key, payload)
+        if st is not None and self.core is not None:
+            self._prev = (self._prev + [st.t])[-2:]
+            self.decisions += 1
+
+    def _await_intents(self, t: float) -> None:
+        if not self._prev:
+            return
+        t1 = self._prev[-1]
+        reported = {j for j, o in self._obs.items() if o.t == t}  # neighbours the world reports at t
+        with self._cv:
+            if len(self._prev) >= 2:
+                t2 = self._prev[-2]
+                expected = {j for j in self._alive & reported if t2 in self._seen.get(j, ())}
+            elif t1 == 0.0:
+                expected = self._alive & reported
+            else:
+                return
+            t0 = time.monotonic()
+            t_end = t0 + self.intent_wait_s
+            while True:
+                waiting = {j for j in expected & self._alive if t1 not in self._seen.get(j, ())}
+                left = t_end - time.monotonic()
+                if not waiting or self._stopping:
+                    break
+                if left <= 0:
+                    self.intent_waits["timeouts"] += 1
+                    log.warning("aircraft %d: t=%.1f: no intent of t=%.1f from %s after %.1f s",
+                                self.ac_id, t, t1, sorted(waiting), self.intent_wait_s)
+                    break
+                self._cv.wait(min(left, 0.5))
+            self.intent_waits["n"] += 1
+            self.intent_waits["total_s"] += time.monotonic() - t0
+
+    def close(self) -> None:
+        with self._cv:
+            self._stopping = True
+            self._cv.notify_all()
+        for h in self._extra:
+            h.undeclare()
+        super().close()
+        self._worker.join(timeout=5.0)
+
+
+# --- command line --------------------------------------------------------------------------------
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="daa-agent", description="One aircraft's DAA agent, connected to daa-world over Zenoh.")
+    p.add_argument("--id", type=int, required=True, help="aircraft id (as in the scenario)")
+    p.add_argument("--connect", action="append", default=None,
+                   help=f"world's zenoh endpoint, repeatable (default tcp/127.0.0.1:{DEFAULT_PORT})")
+    p.add_argument("--mode", default="client", choices=("client", "peer"), help="zenoh mode (default client)")
+    p.add_argument("--run", default="dist", help="run id, as given to daa-world (default dist)")
+    p.add_argument("--connect-timeout", type=float, default=60.0, help="seconds to keep trying to connect (default 60)")
+    p.add_argument("--lease-ms", type=int, default=1000, help="zenoh link lease, ms (default 1000)")
+    p.add_argument("--verbose", "-v", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING,
+                        format=f"%(asctime)s daa-agent[{a.id}] %(levelname)s %(message)s")
+    if not (0 <= a.id <= msg.AC_ID_MAX) or not re.fullmatch(msg.RUN_ID_PATTERN, a.run):
+        print(f"error: --id must be in 0..{msg.AC_ID_MAX} and --run must match {msg.RUN_ID_PATTERN}", file=sys.stderr)
+        return 2
+    connect = a.connect or [f"tcp/127.0.0.1:{DEFAULT_PORT}"]
+    try:
+        bus = ZenohBus(mode=a.mode, connect=connect, lease_ms=a.lease_ms, open_timeout_s=a.connect_timeout)
+    except (ConnectionError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    node = DistributedAgentNode(bus, a.run, a.id)
+    signal.signal(signal.SIGTERM, lambda *_: node._finish("SIGTERM"))
+    signal.signal(signal.SIGINT, lambda *_: node._finish("SIGINT"))
+    token = bus.declare_token(keys.alive(a.run, a.id))
+    t_token = time.monotonic()
+    log.info("aircraft %d: connected to %s, token declared", a.id, ", ".join(connect))
+    try:
+        while not node.stop.wait(0.5):
+            if not node.configured.is_set() and time.monotonic() - t_token > CONFIG_RETRY_S:
+                log.info("aircraft %d: no config yet; declaring the token again", a.id)
+                token.undeclare()
+                token = bus.declare_token(keys.alive(a.run, a.id))
+                t_token = time.monotonic()
+    finally:
+        token.undeclare()
+        node.close()
+        bus.close()
+    w = node.intent_waits
+    log.info("aircraft %d: exit (%s): %d decisions, intent waits %d (%.2f s, %d timeouts), %d states skipped",
+             a.id, node.stop_reason, node.decisions, w["n"], w["total_s"], w["timeouts"], node.skipped_states)
+    return 1 if node.stop_reason == "world lost" else 0
+
+
+def cli() -> None:
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    cli()

@@ -1,0 +1,183 @@
+"""The Dask sweep behind `daa table`: runs.jsonl is written as runs finish, and an interrupted sweep
+(SIGINT like Ctrl-C, or SIGKILL) resumes without redoing or losing a finished run.
+
+The end-to-end test runs `daa table` in a subprocess on its LocalCluster with the cheap `acasxu`
+logic on short encounters (t_cpa 150 s, 260 s simulated): 2 encounters x 2 seeds.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from daa import table as tb
+from daa.sweep import RunsFile, SweepError, load_done, repair_tail, run_sweep
+
+REPO = Path(__file__).resolve().parents[1]
+ROW = "stoch-sens-all"
+ENCOUNTERS = "90/120,180/140"
+SEEDS = 2
+T_CPA, DURATION = 150.0, 260.0
+METRICS = ("seed", "delays_s", "ldwc", "nmac", "hmd_m", "afd_m", "first_ldwc_t", "hmd_by_pair", "afd_by_aircraft")
+
+
+# -- the resume logic, on a threaded in-process Dask client -----------------------------------------
+@dataclass(frozen=True)
+class FakeSpec:
+    key: str
+    fail: bool = False
+
+
+CALLS: list[str] = []
+
+
+def fake_run(spec: FakeSpec) -> dict:
+    CALLS.append(spec.key)
+    if spec.fail:
+        raise RuntimeError(f"boom {spec.key}")
+    return {"key": spec.key, "value": len(spec.key), "seed": 0}
+
+
+@pytest.fixture(scope="module")
+def client():
+    from dask.distributed import Client
+
+    c = Client(processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None)
+    yield c
+    c.close()
+
+
+def _lines(path: Path) -> list[bytes]:
+    return [ln for ln in path.read_bytes().split(b"\n") if ln.strip()]
+
+
+def test_cut_last_line_is_ignored_and_redone(tmp_path, client):
+    path = tmp_path / "runs.jsonl"
+    good = [json.dumps({"key": k, "value": len(k), "seed": 0}) for k in ("a", "bb")]
+    cut = json.dumps({"key": "ccc", "value": 3, "seed": 0})[:-7]
+    path.write_text("\n".join(good) + "\n" + cut)  # a kill mid-write leaves a cut last line
+    assert set(load_done(path)) == {"a", "bb"}
+    CALLS.clear()
+    recs = run_sweep([FakeSpec(k) for k in ("a", "bb", "ccc", "dddd")], path, fake_run, client=client, progress=False)
+    assert sorted(CALLS) == ["ccc", "dddd"]  # finished runs are not redone; the cut one is
+    assert list(recs) == ["a", "bb", "ccc", "dddd"] and recs["ccc"]["value"] == 3
+    keys = [json.loads(ln)["key"] for ln in _lines(path)]  # every line parses: the cut one is gone
+    assert sorted(keys) == ["a", "bb", "ccc", "dddd"]
+
+
+def test_complete_last_line_without_newline_is_kept(tmp_path):
+    path = tmp_path / "runs.jsonl"
+    path.write_text(json.dumps({"key": "a"}) + "\n" + json.dumps({"key": "b"}))
+    assert repair_tail(path) == 0
+    assert path.read_text().endswith("}\n") and set(load_done(path)) == {"a", "b"}
+    path.write_text(json.dumps({"key": "a"}) + "\n" + '{"key": "b", "val')
+    assert repair_tail(path) == len('{"key": "b", "val')
+    assert set(load_done(path)) == {"a"}
+
+
+def test_failed_run_is_not_written_and_reported(tmp_path, client):
+    path = tmp_path / "runs.jsonl"
+    with pytest.raises(SweepError, match="1 of 3 runs failed.*boom x"):
+        run_sweep([FakeSpec("a"), FakeSpec("x", fail=True), FakeSpec("b")], path, fake_run, client=client,
+                  progress=False)
+    assert set(load_done(path)) == {"a", "b"}  # the others are kept; a rerun retries "x"
+
+
+def test_second_writer_is_refused(tmp_path):
+    path = tmp_path / "runs.jsonl"
+    with RunsFile(path):
+        with pytest.raises(SweepError, match="another sweep"):
+            RunsFile(path)
+    RunsFile(path).close()  # free again once the first writer is closed
+
+
+def test_optional_fields_keep_paper_keys():
+    s = tb.RunSpec("mpc", "auto", False, "partial", 90.0, 120.0, 0)
+    assert s.key == "mpc|auto|nosens|partial|90|120|0"  # the keys of existing runs.jsonl files
+    short = tb.RunSpec("mpc", "auto", False, "partial", 90.0, 120.0, 0, policy="common", t_cpa=150.0,
+                       duration=260.0)
+    assert short.key == s.key + "|policy=common|t_cpa=150|duration=260"
+    sc = short.scenario()
+    assert sc.duration_s == 260.0 and sc.policy == "common"
+    specs = tb.specs_for(tb.rows_named("auto-nosens-partial,stoch-sens-all"), ["acasxu"], 3,
+                         encounters=tb.encounters_named(ENCOUNTERS))
+    assert len(specs) == 2 * 1 + 2 * 3  # deterministic row: seed 0 only; stochastic row: 3 seeds
+
+
+# -- end to end: `daa table` interrupted twice, then resumed ----------------------------------------
+def _daa_table(out: Path) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "daa.cli", "table", "--rows", ROW, "--logic", "acasxu", "--encounters", ENCOUNTERS,
+           "--seeds", str(SEEDS), "--t-cpa", f"{T_CPA:g}", "--duration", f"{DURATION:g}", "--workers", "1",
+           "--out", str(out)]
+    # its own session: the signal goes to its process group, as Ctrl-C at a terminal does
+    return subprocess.Popen(cmd, cwd=REPO, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def _interrupt_after_new_line(proc: subprocess.Popen, path: Path, sig: int) -> tuple[int, str]:
+    before = len(_lines(path)) if path.exists() else 0
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and proc.poll() is None:
+        if path.exists() and len(_lines(path)) > before:
+            os.killpg(proc.pid, sig)
+            break
+        time.sleep(0.01)
+    out, _ = proc.communicate(timeout=60)
+    if sig == signal.SIGKILL:  # the whole group (the cluster's workers too) is gone
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 10:
+            try:
+                os.killpg(proc.pid, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.1)
+        else:
+            pytest.fail("processes of the killed sweep are still running")
+    return proc.returncode, out.decode(errors="replace")
+
+
+def test_interrupted_sweep_resumes_without_loss_or_duplicates(tmp_path):
+    specs = tb.specs_for(tb.rows_named(ROW), ["acasxu"], SEEDS, encounters=tb.encounters_named(ENCOUNTERS),
+                         t_cpa=T_CPA, duration=DURATION)
+    assert len(specs) == 4
+    out = tmp_path / "table"
+    path = out / "runs.jsonl"
+
+    # 1. SIGINT (Ctrl-C) after the first finished run: exit 130, only complete lines, work left to do
+    rc, log = _interrupt_after_new_line(_daa_table(out), path, signal.SIGINT)
+    assert rc == 130, log
+    assert "interrupted:" in log and "Traceback" not in log, log
+    first = [json.loads(ln) for ln in _lines(path)]
+    assert 1 <= len(first) < len(specs)
+
+    # 2. SIGKILL after one more run: a hard stop (a cut last line is allowed here)
+    rc, log = _interrupt_after_new_line(_daa_table(out), path, signal.SIGKILL)
+    assert rc == -signal.SIGKILL, log
+    assert {r["key"] for r in first} <= set(load_done(path))  # nothing finished was lost
+
+    # 3. resume to the end
+    proc = _daa_table(out)
+    log = proc.communicate(timeout=120)[0].decode(errors="replace")
+    assert proc.returncode == 0, log
+    recs = [json.loads(ln) for ln in _lines(path)]  # every line is a complete record
+    keys = [r["key"] for r in recs]
+    assert sorted(keys) == sorted(s.key for s in specs)  # each run exactly once
+    for name in ("table.md", "table.csv", "table.tex", "table.json"):
+        assert (out / name).stat().st_size > 0
+
+    # the same figures as an uninterrupted sweep
+    from dask.distributed import Client
+
+    with Client(processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None) as c:
+        ref = run_sweep(specs, tmp_path / "ref" / "runs.jsonl", tb.run_one, client=c, progress=False)
+    by_key = {r["key"]: r for r in recs}
+    for s in specs:
+        got, want = by_key[s.key], ref[s.key]
+        assert got["seed"] == s.seed and got["spec"]["seed"] == s.seed and got["settings"]["seed"] == s.seed
+        assert {m: got[m] for m in METRICS} == {m: want[m] for m in METRICS}, s.key

@@ -1,0 +1,484 @@
+"""`daa-world`: host one run for agents in other processes (or on other hosts), over Zenoh.
+
+World side only: this module never imports ``agent``. The agents are ``daa-agent --id N`` processes
+(``agent.main``); both talk through ``bus_schemas.zenoh_bus.ZenohBus`` with the same keys and bytes
+as an in-process run (``daa.runner.run_inprocess``).
+
+Topology. The world is the Zenoh router (``--listen tcp/0.0.0.0:7447``); every agent is a client
+connected to it, so each agent has exactly one link, to the world.
+
+Liveliness and config delivery. Each agent declares the token ``daa/{run}/ac/{id}/alive`` after
+its subscriptions (one link, so the router registers them first). The world watches
+``daa/{run}/ac/*/alive`` with history. When a token appears the world records ``agent_joined`` and
+publishes that aircraft's ``AgentConfig`` -- every time, so a restarted agent gets its config again
+and rejoins. The agent builds its logic and answers with an ``Event(kind="agent_joined",
+detail="configured")`` on ``daa/{run}/events``: from then on the aircraft is *ready* and the world
+awaits its commands. When a token goes (the agent exited, was killed, or its link's 1 s lease
+expired) the world records ``agent_left`` at once and stops waiting for it; its aircraft keeps the
+last command, as for any missing command. The world declares ``daa/{run}/world/alive``; agents
+exit when it goes.
+
+Start. The world waits (``--join-timeout``) until every aircraft's agent is ready, publishes
+``RunControl(kind="start")`` and tick 0. At the end it writes the results, then publishes
+``RunControl(kind="stop")``; on SIGINT/SIGTERM it writes partial results and publishes ``abort``.
+
+Clocks.
+
+* ``lockstep`` (deterministic). Tick t: the world publishes, per aircraft in id order, the
+  observations and then the state (``WorldNode.tick``); then it waits until every agent that was
+  ready when tick t was published and is still alive has sent its command for t, at most
+  ``--deadline`` seconds; then it advances. A command that has not arrived is missing: the
+  aircraft keeps its last command and ``command_missed`` is recorded. Late commands (for an earlier
+  tick) are dropped and counted. The agents' side of determinism (using exactly the neighbours'
+  intents of t-1 at tick t) is in ``agent.main``; the agent publishes its intent before its command,
+  so the world, by awaiting the commands, has waited for the intents too.
+* ``realtime`` (``--speed-factor X``). Tick k is published at wall time k·dt/X from the start; the
+  world advances at (k+1)·dt/X with the newest command each aircraft has sent since the last step
+  (for any tick up to now); agents decide asynchronously and do not wait for intents. An aircraft
+  with no new command keeps its last one (``command_missed``).
+
+The result file (``--out``) is what ``daa run --out`` writes (``RunResult.summary()`` with the
+events, plus ``settings``), plus a ``distributed`` section: clock, agents, timings, late and missed
+commands, decode statistics and a SHA-256 of the true trajectories (for bit-for-bit comparisons).
+
+Exit codes: 0 the run completed, 1 a failure, 2 bad input, 3 the agents did not join in time,
+130 interrupted (partial results written).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import logging
+import math
+import re
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bus_schemas import codec, keys
+from bus_schemas import messages as msg
+from bus_schemas.zenoh_bus import DEFAULT_PORT, ZenohBus
+from world.engine import RunResult, World
+from world.node import WorldNode
+from world.scenario import Scenario, ScenarioError, load_scenario, scenario_from_dict, to_toml_dict
+
+log = logging.getLogger("daa.world")
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_NO_AGENTS, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+CLOCKS = ("lockstep", "realtime")
+# The `daa run --logic` presets (daa.table.LOGICS; a test checks they agree): logic, variant, policy.
+LOGIC_PRESETS = {
+    "mpc": ("mpc", "sided", "predict"),
+    "mpc-paper": ("mpc", "paper", "delay"),
+    "acasxu": ("acasxu", "sided", "common"),
+}
+
+
+class Interrupted(Exception):
+    """SIGINT / SIGTERM during a run."""
+
+
+def trajectory_digest(res: RunResult) -> str:
+    """SHA-256 over the true states and the issued / applied commands of every aircraft."""
+    h = hashlib.sha256()
+    for i in sorted(res.states):
+        for arr in (res.states[i], res.issued[i], res.applied[i]):
+            h.update(np.ascontiguousarray(arr, dtype="<f8").tobytes())
+    return h.hexdigest()
+
+
+class _DistWorldNode(WorldNode):
+    """WorldNode whose command handler runs on Zenoh's threads: guarded by a lock, wakes waiters."""
+
+    def __init__(self, bus, world: World, cond: threading.Condition, realtime: bool):
+        self.cond, self.realtime = cond, realtime
+        self.late = 0
+        self.awaited: set[int] = set()
+        super().__init__(bus, world)
+
+    def _on_cmd(self, key: str, payload: bytes) -> None:
+        with self.cond:
+            if not self.realtime:
+                n = self.stats["Command.t: not for this tick"]
+                super()._on_cmd(key, payload)
+                if self.stats["Command.t: not for this tick"] > n:
+                    self.late += 1
+            else:  # newest command since the last step, issued at any tick up to now
+                c = codec.safe_decode(payload, msg.Command, self.stats, log)
+                if c is None:
+                    return
+                if c.ac_id not in self.world.ac or c.t > self.world.t:
+                    self.stats.record("Command.t: not for this tick")
+                    return
+                old = self.commands.get(c.ac_id)
+                if old is None or c.t >= old.t:
+                    if c.t < self.world.t:
+                        self.late += 1
+                    self.commands[c.ac_id] = c
+                if self.on_command is not None:
+                    self.on_command(c)
+            self.cond.notify_all()
+
+    def tick(self) -> None:
+        with self.cond:
+            self.commands = {}
+        w = self.world
+        for i in sorted(w.ac):  # as WorldNode.tick, outside the lock (commands may arrive meanwhile)
+            for o in w.observations(i):
+                self.bus.publish(keys.obs(self.run, i), codec.encode(o))
+            self.bus.publish(keys.state(self.run, i), codec.encode(w.own_state(i)))
+
+    def advance(self, live: set[int]) -> int:
+        """Step the world with the commands received; return how many live agents missed."""
+        with self.cond:
+            w = self.world
+            cmds = dict(self.commands)
+            self.commands = {}
+            missed = 0
+            for i in sorted(w.ac):
+                if i not in cmds:
+                    if i in live:
+                        missed += 1
+                    w.event("command_missed", i, f"no command for t={w.t:.1f}; last command kept"
+                            + ("" if i in live else " (no agent)"))
+            w.step({i: c.turn_rate for i, c in cmds.items()}, {i: c.solve_time_s for i, c in cmds.items()})
+            return missed
+
+
+class DistributedWorld:
+    """One run hosted on a bus with liveliness (``ZenohBus``); see the module docstring."""
+
+    def __init__(self, bus: ZenohBus, scenario: Scenario, run_id: str = "dist", *, clock: str = "lockstep",
+                 deadline_s: float = 10.0, speed_factor: float = 1.0):
+        if clock not in CLOCKS:
+            raise ValueError(f"clock must be one of {CLOCKS}, got {clock!r}")
+        if not (deadline_s > 0 and math.isfinite(deadline_s)):
+            raise ValueError("deadline must be a positive number of seconds")
+        if not (speed_factor > 0 and math.isfinite(speed_factor)):
+            raise ValueError("speed factor must be positive")
+        self.bus, self.run_id, self.clock = bus, run_id, clock
+        self.deadline_s, self.speed_factor = float(deadline_s), float(speed_factor)
+        self.world = World(scenario, run_id)
+        self.cond = threading.Condition()
+        self.alive: set[int] = set()
+        self.ready: set[int] = set()
+        self.joins: dict[int, int] = {i: 0 for i in self.world.ac}
+        self.stats = codec.DecodeStats()
+        self.node = _DistWorldNode(bus, self.world, self.cond, realtime=(clock == "realtime"))
+        self.tick_wall_s: list[float] = []
+        self.missed_live = 0
+        self.overruns = 0
+        self.status = "created"
+        self._token = bus.declare_token(keys.world_alive(run_id))
+        self._ev_sub = bus.subscribe(keys.events(run_id), self._on_event)
+        self._live_sub = bus.subscribe_liveliness(keys.alive_all(run_id), self._on_liveliness, history=True)
+
+    # -- agents coming and going (Zenoh threads) -------------------------------------------------
+    def _on_liveliness(self, key: str, alive: bool) -> None:
+        ac = keys.parse_ac(key)
+        if ac is None or ac not in self.world.ac:
+            return
+        with self.cond:
+            if alive:
+                self.alive.add(ac)
+                self.ready.discard(ac)
+                self.joins[ac] += 1
+                self.world.event("agent_joined", ac, f"liveliness token; config sent (join {self.joins[ac]})")
+                log.info("aircraft %d: agent joined (join %d) at t=%.1f", ac, self.joins[ac], self.world.t)
+                self.bus.publish(keys.config(self.run_id, ac), codec.encode(self.agent_config(ac)))
+            elif ac in self.alive:
+                self.alive.discard(ac)
+                self.ready.discard(ac)
+                self.world.event("agent_left", ac, "liveliness token lost")
+                log.warning("aircraft %d: agent left at t=%.1f", ac, self.world.t)
+            self.cond.notify_all()
+
+    def agent_config(self, ac: int) -> msg.AgentConfig:
+        """The world's config for ``ac`` plus the clock the agent must follow (ignored by the logics)."""
+        cfg = self.world.agent_config(ac)
+        return dataclasses.replace(cfg, params={**cfg.params, "dist.clock": self.clock,
+                                                "dist.intent_wait_s": 0.5 * self.deadline_s})
+
+    def _on_event(self, key: str, payload: bytes) -> None:
+        ev = codec.safe_decode(payload, msg.Event, self.stats, log, key=key)
+        if ev is None or ev.kind != "agent_joined" or ev.ac_id not in self.world.ac:
+            return
+        with self.cond:
+            if ev.ac_id in self.alive:
+                self.ready.add(ev.ac_id)
+                log.info("aircraft %d: agent configured", ev.ac_id)
+                self.cond.notify_all()
+
+    # -- the run ----------------------------------------------------------------------------------
+    def wait_for_agents(self, timeout_s: float, stop: threading.Event | None = None) -> bool:
+        """Wait until every aircraft has a ready agent; False on timeout."""
+        t_end = time.monotonic() + timeout_s
+        want = set(self.world.ac)
+        with self.cond:
+            while not want <= self.ready:
+                left = t_end - time.monotonic()
+                if left <= 0 or (stop is not None and stop.is_set()):
+                    return False
+                self.cond.wait(min(left, 0.2))
+        return True
+
+    def missing_agents(self) -> list[int]:
+        with self.cond:
+            return sorted(set(self.world.ac) - self.ready)
+
+    def _control(self, kind: str) -> None:
+        s = self.world.scenario
+        try:
+            self.bus.publish(keys.control(self.run_id), codec.encode(
+                msg.RunControl(self.run_id, kind, float(s.duration_s), float(s.dt_s), int(s.seed))))
+        except Exception:  # the bus may already be gone at shutdown
+            log.debug("could not publish RunControl %s", kind, exc_info=True)
+
+    def run(self, stop: threading.Event | None = None) -> RunResult:
+        """Run to the end (``Interrupted`` if ``stop`` is set meanwhile)."""
+        stop = stop or threading.Event()
+        w = self.world
+        self.status = "running"
+        w.event("run_started", None, f"clock={self.clock} deadline={self.deadline_s:g}s "
+                f"speed_factor={self.speed_factor:g}")
+        self._control("start")
+        period = w.dt / self.speed_factor
+        t_start = time.monotonic()
+        while not w.done:
+            if stop.is_set():
+                raise Interrupted()
+            k = w.k
+            with self.cond:
+                self.node.awaited = set(self.alive & self.ready)
+            t0 = time.monotonic()
+            if self.clock == "realtime":
+                lag = t0 - (t_start + k * period)
+                if lag > 0.5 * period:
+                    self.overruns += 1
+            self.node.tick()
+            if self.clock == "lockstep":
+                t_dead = t0 + self.deadline_s
+                with self.cond:
+                    while True:
+                        waiting = (self.node.awaited & self.alive) - set(self.node.commands)
+                        left = t_dead - time.monotonic()
+                        if not waiting or left <= 0 or stop.is_set():
+                            break
+                        self.cond.wait(min(left, 0.2))
+                self.tick_wall_s.append(time.monotonic() - t0)
+            else:
+                while not stop.is_set():
+                    left = t_start + (k + 1) * period - time.monotonic()
+                    if left <= 0:
+                        break
+                    stop.wait(min(left, 0.2))
+                self.tick_wall_s.append(time.monotonic() - t0)
+            if stop.is_set():
+                raise Interrupted()
+            with self.cond:
+                live = set(self.node.awaited & self.alive)
+            self.missed_live += self.node.advance(live)
+        w.event("run_finished", None, f"{w.k} steps")
+        self.status = "completed"
+        return w.result()
+
+    def summary(self, res: RunResult, wall_s: float) -> dict:
+        out = res.summary()
+        out["settings"] = res.scenario
+        ticks = np.asarray(self.tick_wall_s) if self.tick_wall_s else np.zeros(1)
+        solve = [t for v in res.solve_times.values() for t in v]
+        out["distributed"] = {
+            "status": self.status, "run": self.run_id, "clock": self.clock, "deadline_s": self.deadline_s,
+            "speed_factor": self.speed_factor, "steps": int(self.world.k), "wall_s": wall_s,
+            "tick_wall_s": {"median": float(np.median(ticks)), "p95": float(np.percentile(ticks, 95)),
+                            "max": float(ticks.max()), "total": float(ticks.sum())},
+            "solve_time_total_s": float(sum(solve)),
+            "joins": {str(k): v for k, v in self.joins.items()},
+            "commands_missed_live": self.missed_live, "commands_late": self.node.late,
+            "realtime_overruns": self.overruns,
+            "decode_rejected": {**self.node.stats.snapshot(), **self.stats.snapshot()},
+            "trajectory_sha256": trajectory_digest(res),
+        }
+        return out
+
+    def close(self, kind: str = "stop") -> None:
+        """Tell the agents the run is over and release the bus entities of the run."""
+        for h in (self._live_sub, self._ev_sub):
+            h.undeclare()
+        self._control(kind)
+        self.node.close()
+        time.sleep(0.2)  # let the control message leave before the session closes
+        self._token.undeclare()
+
+
+# --- command line --------------------------------------------------------------------------------
+def _delay_value(delay: str):
+    if delay in ("auto", "quick", "slow", "stoch"):
+        return delay
+    try:
+        v = float(delay)
+    except ValueError:
+        raise ValueError(f"--delay must be auto, quick, slow, stoch or seconds, got {delay!r}") from None
+    if not (v >= 0.0) or not math.isfinite(v):
+        raise ValueError(f"--delay in seconds must be finite and >= 0, got {delay!r}")
+    return v
+
+
+def build_scenario(a: argparse.Namespace) -> Scenario:
+    """The scenario of the command line: a file, or one encounter of the paper grid."""
+    from world.grid import DURATION_S, T_CPA_S, paper_encounter
+
+    if a.scenario is not None:
+        sc = load_scenario(a.scenario)
+        if a.duration is not None:
+            sc = scenario_from_dict({**to_toml_dict(sc), "duration_s": a.duration}, str(a.scenario))
+        if a.seed is not None:
+            sc = scenario_from_dict({**to_toml_dict(sc), "seed": a.seed}, str(a.scenario))
+        return sc
+    if a.logic not in LOGIC_PRESETS:
+        raise ValueError(f"--logic must be one of {', '.join(LOGIC_PRESETS)}, got {a.logic!r}")
+    if a.equipage not in ("partial", "all"):
+        raise ValueError(f"--equipage must be partial or all, got {a.equipage!r}")
+    if a.policy is not None and a.policy not in ("common", "delay", "predict"):
+        raise ValueError(f"--policy must be common, delay or predict, got {a.policy!r}")
+    lg, variant, pol = LOGIC_PRESETS[a.logic]
+    return paper_encounter(a.track, a.speed, a.equipage, delay=_delay_value(a.delay),
+                           sensor_errors=a.sensor_errors, seed=a.seed or 0, logic=lg, variant=variant,
+                           policy=a.policy or pol, t_cpa=T_CPA_S if a.t_cpa is None else a.t_cpa,
+                           duration=DURATION_S if a.duration is None else a.duration)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="daa-world", description="Host one DAA run for daa-agent processes over Zenoh.")
+    g = p.add_argument_group("scenario (a file, or the paper grid options of `daa run`)")
+    g.add_argument("--scenario", "-s", type=Path, help="TOML scenario file (overrides the grid options)")
+    g.add_argument("--track", type=float, default=90.0, help="AC2 relative track, deg (default 90)")
+    g.add_argument("--speed", type=float, default=120.0, help="AC2 speed, kt (default 120)")
+    g.add_argument("--delay", default="auto", help="auto | quick | slow | stoch | seconds")
+    g.add_argument("--equipage", default="partial", help="partial | all")
+    g.add_argument("--logic", default="mpc", help="mpc | mpc-paper | acasxu")
+    g.add_argument("--policy", default=None, help="common | delay | predict (default: the logic's own)")
+    g.add_argument("--sensor-errors", action="store_true", help="AR(1) surveillance errors")
+    g.add_argument("--seed", type=int, default=None, help="seed of every random draw (default 0 / the file's)")
+    g.add_argument("--t-cpa", type=float, default=None, help="grid: planned closest approach, s (default 300)")
+    g.add_argument("--duration", type=float, default=None, help="simulated seconds (default 600 / the file's)")
+    n = p.add_argument_group("network")
+    n.add_argument("--run", default="dist", help="run id: the agents must use the same (default dist)")
+    n.add_argument("--listen", action="append", default=None,
+                   help=f"zenoh endpoint to listen on, repeatable (default tcp/0.0.0.0:{DEFAULT_PORT})")
+    n.add_argument("--connect", action="append", default=[], help="zenoh endpoint to connect to (optional)")
+    n.add_argument("--mode", default="router", choices=("router", "peer"), help="zenoh mode (default router)")
+    n.add_argument("--lease-ms", type=int, default=1000, help="zenoh link lease, ms (default 1000)")
+    c = p.add_argument_group("clock")
+    c.add_argument("--clock", default="lockstep", choices=CLOCKS)
+    c.add_argument("--deadline", type=float, default=10.0, help="lockstep: seconds to await each command (default 10)")
+    c.add_argument("--speed-factor", type=float, default=1.0, help="realtime: simulated seconds per wall second")
+    c.add_argument("--join-timeout", type=float, default=120.0, help="seconds to wait for all agents (default 120)")
+    p.add_argument("--out", type=Path, default=None, help="write the results (JSON) to this file")
+    p.add_argument("--verbose", "-v", action="store_true")
+    return p
+
+
+def _write(out: Path | None, summary: dict) -> None:
+    if out is None:
+        return
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(json.dumps(summary, indent=1))
+    tmp.replace(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING,
+                        format="%(asctime)s daa-world %(levelname)s %(message)s")
+    try:
+        sc = build_scenario(a)
+        if not re.fullmatch(msg.RUN_ID_PATTERN, a.run):
+            raise ValueError(f"--run must match {msg.RUN_ID_PATTERN}, got {a.run!r}")
+        if a.deadline <= 0 or a.speed_factor <= 0 or a.join_timeout <= 0:
+            raise ValueError("--deadline, --speed-factor and --join-timeout must be positive")
+    except (ScenarioError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+    stop = threading.Event()
+    state = {"completed": False}
+
+    def on_signal(signum, frame):
+        if state["completed"]:  # results are written: just leave promptly
+            raise SystemExit(EXIT_OK)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    listen = a.listen if a.listen is not None else [f"tcp/0.0.0.0:{DEFAULT_PORT}"]
+    try:
+        bus = ZenohBus(mode=a.mode, listen=listen, connect=a.connect, lease_ms=a.lease_ms)
+    except (ConnectionError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_FAILED
+    dw = DistributedWorld(bus, sc, a.run, clock=a.clock, deadline_s=a.deadline, speed_factor=a.speed_factor)
+    print(f"daa-world: run {a.run!r}, scenario {sc.name}, {len(dw.world.ac)} aircraft, clock {a.clock}; "
+          f"listening on {', '.join(listen)}", flush=True)
+    code, kind = EXIT_FAILED, "abort"
+    t0 = time.monotonic()
+    try:
+        if not dw.wait_for_agents(a.join_timeout, stop):
+            if stop.is_set():
+                code = EXIT_INTERRUPTED
+                return code
+            print(f"error: no agent for aircraft {dw.missing_agents()} after {a.join_timeout:g} s", file=sys.stderr)
+            code = EXIT_NO_AGENTS
+            return code
+        print(f"daa-world: all {len(dw.world.ac)} agents ready; running", flush=True)
+        t_run = time.monotonic()
+        try:
+            res = dw.run(stop)
+        except Interrupted:
+            dw.status = "interrupted"
+            dw.world.event("run_aborted", None, "interrupted")
+            code = EXIT_INTERRUPTED
+            try:
+                res = dw.world.result()
+            except Exception:  # too few steps to score
+                log.exception("no partial result")
+                _write(a.out, {"scenario": sc.name, "settings": to_toml_dict(sc), "events": dw.world.events,
+                               "distributed": {"status": "interrupted", "steps": dw.world.k}})
+                return code
+            _write(a.out, dw.summary(res, time.monotonic() - t_run))
+            print(f"interrupted at t={dw.world.t:.0f} s; partial results: {a.out}", file=sys.stderr)
+            return code
+        summary = dw.summary(res, time.monotonic() - t_run)
+        _write(a.out, summary)
+        state["completed"] = True
+        code, kind = EXIT_OK, "stop"
+        m = res.metrics
+        print(f"{sc.name}  LDWC {'yes' if m.ldwc else 'no'}  NMAC {'yes' if m.nmac else 'no'}  "
+              f"HMD {m.hmd_m:.0f} m  AFD {m.afd_m:.0f} m  ({time.monotonic() - t0:.1f} s wall; "
+              f"{summary['distributed']['commands_missed_live']} commands missed)", flush=True)
+        if a.out is not None:
+            print(f"results: {a.out}", flush=True)
+        return code
+    except Exception:
+        log.exception("run failed")
+        return EXIT_FAILED
+    finally:
+        try:
+            dw.close(kind)
+        finally:
+            bus.close()
+
+
+def cli() -> None:
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    cli()
