@@ -80,7 +80,7 @@ class AgentRecorder:
         self._sent.append(float(decision.turn_rate))
         if decision.plan_states is not None:
             self._plan_t.append(t)
-            self._plans.append(np.asarray(decision.plan_states, dtype=float)[:, :2])
+            self._plans.append(np.array(decision.plan_states, dtype=float)[:, :2])  # a copy: plans may be reused
             self._had_plan = True
         elif self._had_plan:
             self._plan_t.append(t)
@@ -89,7 +89,7 @@ class AgentRecorder:
         preds = decision.info.get("predictions") or {}
         if preds or self._had_preds:
             self._pred_t.append(t)
-            self._preds.append([(j, np.asarray(preds[j], dtype=float)[:, :2]) for j in sorted(preds)])
+            self._preds.append([(j, np.array(preds[j], dtype=float)[:, :2]) for j in sorted(preds)])
             self._had_preds = bool(preds)
         status = str(decision.info.get("advisory") or decision.info.get("status") or "")
         if status != self._last_status:  # rare: logged at once

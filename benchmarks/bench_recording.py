@@ -59,7 +59,8 @@ def main() -> None:
     h, v = map(float, args.case.split("/"))
     kw = {} if args.duration == 600.0 else {"duration": args.duration, "t_cpa": args.duration / 2}
     sc = paper_encounter(h, v, args.equipage, **kw)
-    tmp = Path(tempfile.mkdtemp(prefix="bench_recording_"))
+    tmpdir = tempfile.TemporaryDirectory(prefix="bench_recording_")  # the .rrd files are removed at exit
+    tmp = Path(tmpdir.name)
     run_plain(sc)  # warm-up: solver construction, imports
     rows = {"plain": [], "recorded": []}
     ref = None
@@ -102,6 +103,7 @@ def main() -> None:
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1))
     print(f"written: {args.out}")
+    tmpdir.cleanup()
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import tempfile
@@ -52,6 +53,7 @@ def main() -> None:
     print(f"{len(specs)} runs ({args.rows}; {', '.join(logics)}) on "
           f"{args.scheduler or f'a LocalCluster of {args.workers} workers'}; runs in {work}", flush=True)
 
+    load_before = os.getloadavg()[0] if hasattr(os, "getloadavg") else None  # a shared machine: say how busy
     t0 = time.perf_counter()
     client, cluster = open_client(args.workers, args.scheduler)
     n_workers = len(client.scheduler_info()["workers"])
@@ -79,7 +81,9 @@ def main() -> None:
     full = tb.specs_for(ROWS_ALL, logics, 10)
     proj = sum(per_logic[s.logic]["run_wall_s_mean"] for s in full if s.logic in per_logic) / max(1, n_workers)
     out = {
-        "machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine()},
+        "machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine(),
+                    "cores": os.cpu_count(), "load_avg_1min_before": load_before,
+                    "load_avg_1min_after": os.getloadavg()[0] if hasattr(os, "getloadavg") else None},
         "config": {"rows": args.rows, "logics": logics, "encounters": args.encounters or "all 8", "seeds": args.seeds,
                    "t_cpa_s": args.t_cpa, "duration_s": args.duration, "workers": n_workers,
                    "scheduler": args.scheduler or "LocalCluster", "runs": len(runs)},

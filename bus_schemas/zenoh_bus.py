@@ -14,9 +14,17 @@ Mapping (see ``bus_schemas.bus``)::
 Payloads stay opaque bytes: decoding (``codec.safe_decode``) is done by the nodes, so a corrupt
 message is counted and logged by whoever receives it and never crashes the transport.
 
-Callbacks run on Zenoh's own threads. A callback that raises is logged and counted in
-``callback_errors`` (as on ``InMemoryBus``). A callback must return quickly: a node that has slow
-work to do (an MPC solve) hands it to a worker thread (see ``agent.main``).
+Ordering. zenoh-python normally runs each subscriber's callbacks on a thread of its own, so two
+messages on different keys can reach their callbacks in either order, even when one session put
+them one after the other on one link (measured: about half of obs/state pairs swapped). This bus
+restores the ``InMemoryBus`` guarantee: every subscriber (data and liveliness) is declared with a
+direct handler (``zenoh.handlers.Callback(..., indirect=False)``) that only appends the sample to
+one queue per bus, and a single dispatcher thread calls the callbacks, one at a time, in the order
+Zenoh received the samples. So messages from one publishing session over one link are seen in
+publication order across all keys, and Zenoh's network threads never wait for user code. A
+callback that raises is logged and counted in ``callback_errors`` (as on ``InMemoryBus``). A slow
+callback delays the ones after it: a node with slow work (an MPC solve) hands it to a worker
+thread (see ``agent.main``).
 
 All publishers use the same priority, reliable delivery and ``CongestionControl.BLOCK``: Zenoh then
 delivers the messages one session publishes to one subscriber in publication order, and never
@@ -35,6 +43,7 @@ import json
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterable
 
 import zenoh
@@ -120,6 +129,9 @@ class ZenohBus:
         self._closed = False
         self.callback_errors = 0
         self.published = 0
+        self._queue: deque = deque()  # (handle, callback, args) in arrival order
+        self._qcv = threading.Condition()
+        self._dispatcher: threading.Thread | None = None
 
     @staticmethod
     def _open(cfg: zenoh.Config, connecting: bool, timeout_s: float) -> zenoh.Session:
@@ -156,16 +168,13 @@ class ZenohBus:
         if not callable(callback):
             raise TypeError("callback must be callable")
 
-        def handler(sample: zenoh.Sample) -> None:
-            key = str(sample.key_expr)
-            try:
-                callback(key, sample.payload.to_bytes())
-            except Exception:
-                self.callback_errors += 1
-                _log.exception("subscriber %r raised on %r; continuing", key_expr, key)
+        box: list[_Handle] = []
 
-        return self._declare(lambda: self.session.declare_subscriber(key_expr, handler),
-                             f"Subscription {key_expr!r}")
+        def handler(sample: zenoh.Sample) -> None:  # on Zenoh's network thread: queue and return
+            self._push(box, callback, (str(sample.key_expr), sample.payload.to_bytes()))
+
+        return self._declare(lambda: self.session.declare_subscriber(key_expr, self._direct(handler)),
+                             f"Subscription {key_expr!r}", box)
 
     def close(self) -> None:
         with self._lock:
@@ -174,6 +183,12 @@ class ZenohBus:
             self._closed = True
             handles, self._handles = self._handles, []
             pubs, self._publishers = list(self._publishers.values()), {}
+        with self._qcv:
+            self._queue.clear()
+            self._qcv.notify_all()
+            dispatcher = self._dispatcher
+        if dispatcher is not None and dispatcher is not threading.current_thread():
+            dispatcher.join(timeout=5.0)
         for h in handles:
             h.active = False
             try:
@@ -209,24 +224,56 @@ class ZenohBus:
         """
         validate_key_expr(key_expr)
 
+        box: list[_Handle] = []
+
         def handler(sample: zenoh.Sample) -> None:
-            key = str(sample.key_expr)
-            try:
-                callback(key, sample.kind == zenoh.SampleKind.PUT)
-            except Exception:
-                self.callback_errors += 1
-                _log.exception("liveliness subscriber %r raised on %r; continuing", key_expr, key)
+            self._push(box, callback, (str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
 
         return self._declare(
-            lambda: self.session.liveliness().declare_subscriber(key_expr, handler, history=history),
-            f"Liveliness {key_expr!r}")
+            lambda: self.session.liveliness().declare_subscriber(key_expr, self._direct(handler),
+                                                                 history=history),
+            f"Liveliness {key_expr!r}", box)
+
+    # -- dispatch --------------------------------------------------------------------------------
+    @staticmethod
+    def _direct(fn):
+        return zenoh.handlers.Callback(fn, indirect=False)
+
+    def _push(self, box: list, callback, args: tuple) -> None:
+        with self._qcv:
+            if self._closed:
+                return
+            self._queue.append((box, callback, args))
+            if self._dispatcher is None:
+                self._dispatcher = threading.Thread(target=self._dispatch, name="zenoh-bus-dispatch",
+                                                    daemon=True)
+                self._dispatcher.start()
+            self._qcv.notify()
+
+    def _dispatch(self) -> None:
+        while True:
+            with self._qcv:
+                while not self._queue and not self._closed:
+                    self._qcv.wait()
+                if self._closed:
+                    return
+                box, callback, args = self._queue.popleft()
+            if box and not box[0].active:
+                continue
+            try:
+                callback(*args)
+            except Exception:
+                self.callback_errors += 1
+                _log.exception("subscriber %r raised on %r; continuing", box[0].what if box else "?", args[0])
 
     # -- internals -------------------------------------------------------------------------------
-    def _declare(self, make, what: str) -> _Handle:
+    def _declare(self, make, what: str, box: list | None = None) -> _Handle:
         with self._lock:
             if self._closed:
                 raise RuntimeError("bus is closed")
         h = _Handle(self, make(), what)
+        if box is not None:
+            box.append(h)
         with self._lock:
             closed = self._closed
             if not closed:

@@ -183,7 +183,8 @@ def figures(
     The encounters drawn are re-run (one seed each, with trajectories) in parallel through the same
     Dask sweep as `daa table`, cached in OUT/runs.jsonl: a rerun only redraws, an interrupted one
     resumes. Runs with trajectories in --results (`daa table --trajectories`) are reused. The
-    defaults take a few minutes on 2 cores (16 MPC runs, 8 ACAS Xu runs).
+    defaults make 24 runs (8 mpc, 8 mpc-paper, 8 acasxu): about 5 minutes on 2 idle cores;
+    --no-policy-figure halves that.
     """
     from daa.figures import configs_named, make_figures
     from daa.sweep import SweepError

@@ -24,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from daa.table import LOGICS, RunSpec, row_id, run_one
-from world.grid import RELATIVE_TRACKS_DEG
 from daa.paper_table import ROWS_ALL
 from daa.sweep import RUNS_FILE, load_done, run_sweep
+from daa.table import LOGICS, RunSpec, row_id, run_one
+from world.grid import RELATIVE_TRACKS_DEG
 
 # (delay, sensor errors, equipage, AC2 speed kt): the configurations of the paper's figures 4-10
 PAPER_FIGURES = [("auto", False, "partial", 120.0), ("slow", False, "partial", 140.0), ("auto", False, "all", 120.0),
@@ -98,6 +98,13 @@ def figure_specs(configs, logics, seed: int = 0, policy_figure: bool = True) -> 
     return out
 
 
+def _equipped(rec: dict) -> set[str]:
+    ac = (rec.get("settings") or {}).get("aircraft")
+    if ac:
+        return {str(a["id"]) for a in ac if a.get("equipped", True)}
+    return {"1", "2"} if rec.get("spec", {}).get("equipage") == "all" else {"2"}  # the paper grid
+
+
 def solve_time_groups(recs) -> tuple[dict[str, dict[str, list[float]]], float | None]:
     """Per MPC logic (with its policy when not its own) and encounter: each equipped aircraft's total
     solve time over its run (s); and the simulated time of those runs (None if they differ)."""
@@ -109,8 +116,8 @@ def solve_time_groups(recs) -> tuple[dict[str, dict[str, list[float]]], float | 
             continue
         name = sp["logic"] + (f" ({sp['policy']})" if sp.get("policy") else "")
         enc = f"{int(sp['rel_track'])} deg, {int(sp['speed_kt'])} kt"
-        for st in r.get("solve_time_s", {}).values():
-            if st.get("n"):
+        for ac, st in r.get("solve_time_s", {}).items():
+            if st.get("n") and ac in _equipped(r):  # an unequipped aircraft "solves" nothing, in no time
                 groups.setdefault(name, {}).setdefault(enc, []).append(float(st["total"]))
         dur = (r.get("settings") or {}).get("duration_s") or sp.get("duration") or 600.0
         durations.add(float(dur))

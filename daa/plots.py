@@ -93,6 +93,7 @@ def run_figure(res, path: Path, title: str = "") -> Path:
     k = int(np.argmin(sep))
     _traj_axes(axes[0, 1], res, f"closest approach {sep[k]:.0f} m at t = {res.times[k]:.0f} s")
     cx, cy = (a[k, 0] + b[k, 0]) / 2 / KM, (a[k, 1] + b[k, 1]) / 2 / KM
+    axes[0, 1].set_aspect("equal", adjustable="box")
     axes[0, 1].set_xlim(cx - 8, cx + 8)
     axes[0, 1].set_ylim(cy - 8, cy + 8)
     ax = axes[1, 0]

@@ -209,11 +209,13 @@ def open_client(workers: int = 2, scheduler: str | None = None):
     # terminal reaches the whole process group, and only this process should act on it, by
     # cancelling the futures and closing the cluster, which stops the workers. A Ctrl-C during these
     # few seconds of start-up is ignored.
+    # dashboard_address ":0": the scheduler's HTTP server takes a free port (None would still try 8787,
+    # which another sweep on the machine may hold).
     main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
         cluster = LocalCluster(n_workers=max(1, int(workers)), threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.CRITICAL)
+                               dashboard_address=":0", silence_logs=logging.CRITICAL)
     finally:
         if main:
             signal.signal(signal.SIGINT, old)

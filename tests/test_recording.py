@@ -68,7 +68,10 @@ def recorded(tmp_path_factory):
     """One short encounter recorded twice in one run: in-process into one file (as ``daa run
     --record``), and as a distributed run would, one file per process (world, each agent)."""
     d = tmp_path_factory.mktemp("recording")
-    sc = paper_encounter(90, 120, "partial", t_cpa=150.0, duration=260.0)
+    # The first 40 s of the 90 deg / 120 kt encounter with its CPA at 150 s: AC2's MPC plans and
+    # manoeuvres from the start, and the minimum separation is the last sample (kept short: every
+    # step is an IPOPT solve).
+    sc = paper_encounter(90, 120, "partial", t_cpa=150.0, duration=40.0)
     combined = InProcessRecorder(d / "run.rrd", RUN_ID)
     world_rec = WorldRecorder(RUN_ID, path=d / "world.rrd")
     agent_recs: dict[int, AgentRecorder] = {}
@@ -148,7 +151,7 @@ def test_commands_issued_and_in_effect_show_the_delay(recorded):
 
 def test_plan_predictions_and_trail(recorded):
     sc, res, d, store, rec = recorded
-    k = 100
+    k = 20
     [strip] = latest(rec, L.plan(2), "LineStrips2D:strips", float(k))
     assert len(strip) == 121  # N + 1 states
     np.testing.assert_allclose(strip[0], res.states[2][k, :2], atol=0.05)  # float32 on the map

@@ -45,13 +45,20 @@ def fake_run(spec: FakeSpec) -> dict:
     return {"key": spec.key, "value": len(spec.key), "seed": 0}
 
 
+def _threaded_client():
+    """A Dask client whose one worker is a thread of this process (fast to start, no dashboard)."""
+    from dask.distributed import Client, LocalCluster
+
+    cluster = LocalCluster(processes=False, n_workers=1, threads_per_worker=1, dashboard_address=":0")
+    return Client(cluster), cluster
+
+
 @pytest.fixture(scope="module")
 def client():
-    from dask.distributed import Client
-
-    c = Client(processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None)
+    c, cluster = _threaded_client()
     yield c
     c.close()
+    cluster.close()
 
 
 def _lines(path: Path) -> list[bytes]:
@@ -172,12 +179,33 @@ def test_interrupted_sweep_resumes_without_loss_or_duplicates(tmp_path):
         assert (out / name).stat().st_size > 0
 
     # the same figures as an uninterrupted sweep
-    from dask.distributed import Client
-
-    with Client(processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None) as c:
+    c, cluster = _threaded_client()
+    try:
         ref = run_sweep(specs, tmp_path / "ref" / "runs.jsonl", tb.run_one, client=c, progress=False)
+    finally:
+        c.close()
+        cluster.close()
     by_key = {r["key"]: r for r in recs}
     for s in specs:
         got, want = by_key[s.key], ref[s.key]
         assert got["seed"] == s.seed and got["spec"]["seed"] == s.seed and got["settings"]["seed"] == s.seed
         assert {m: got[m] for m in METRICS} == {m: want[m] for m in METRICS}, s.key
+
+
+def test_full_table_specs_and_latex(tmp_path):
+    specs = tb.specs_for(tb.rows_named("all"), ["mpc", "acasxu"])
+    assert len(specs) == 2 * (6 * 8 + 10 * 8 * 10)  # 16 rows x 8 encounters, 10 seeds in stochastic rows
+    assert len({s.key for s in specs}) == len(specs)
+    recs = {s.key: {"key": s.key, "ldwc": s.seed == 1, "nmac": False, "hmd_m": 3000.0 + s.seed, "afd_m": 100.0,
+                    "first_ldwc_t": None, "solve_time_s": {"2": {"n": 1, "median": 0.01}}} for s in specs}
+    rows = tb.aggregate(specs, recs)
+    tb.write_outputs(rows, recs, ["mpc", "acasxu"], tmp_path, {})
+    tex = (tmp_path / "table.tex").read_text()
+    body = tex.split("\\midrule")[1].split("\\bottomrule")[0]
+    lines = [ln for ln in body.splitlines() if ln.strip()]
+    assert len(lines) == 16 and all(ln.count("&") == 15 for ln in lines)  # 4 + 6 x (ours, paper) columns
+    assert "\\toprule" in tex and "\\cmidrule" in tex and "\\hline" not in tex  # booktabs
+    first = lines[0]  # auto / no / partial: ACAS Xu above the MPC, ours beside the paper's
+    assert first.startswith("auto & no & partial & det.")
+    assert "\\makecell{0.00 \\\\ \\textcolor{blue}{0.00}} & \\makecell{12.50 \\\\ \\textcolor{blue}{0.00}}" in first
+    assert "\\textcolor{blue}{3339}" in first  # the paper's MPC HMD mean of that row

@@ -56,3 +56,33 @@ def paper_encounter(rel_track_deg: float, ac2_speed_kt: float, equipage: str = "
 def paper_grid(equipage: str, **kw) -> list[Scenario]:
     """The 8 encounters of one table row."""
     return [paper_encounter(h, v, equipage, **kw) for h in RELATIVE_TRACKS_DEG for v in AC2_SPEEDS_KT]
+
+
+def circle_encounter(n: int = 6, radius_m: float = 15_000.0, speed_kt: float = 120.0, *,
+                     duration: float = DURATION_S, seed: int = 0, delay="auto", logic: str = "mpc",
+                     variant: str = "sided", policy: str = "predict", equipped: bool = True,
+                     name: str | None = None) -> Scenario:
+    """``n`` aircraft evenly spaced on a circle, each flying through the centre toward its antipode.
+
+    Aircraft k (id k+1) starts at bearing 360·k/n deg from the centre (the origin) with track
+    bearing + 180 deg; all planned tracks meet at the centre at radius/speed seconds (planned HMD 0
+    for every pair). Each route is one waypoint, the planned position at the end of the run.
+    """
+    if n < 2:
+        raise ValueError("a circle encounter needs at least 2 aircraft")
+    v = speed_kt * KT
+    acs = []
+    for k in range(n):
+        bearing = 360.0 * k / n
+        b = math.radians(bearing)
+        x0, y0 = radius_m * math.sin(b), radius_m * math.cos(b)  # ENU: bearing clockwise from north
+        track = (bearing + 180.0) % 360.0
+        s = math.radians(90.0 - track)
+        xe, ye = x0 + v * duration * math.cos(s), y0 + v * duration * math.sin(s)
+        acs.append({"id": k + 1, "x_m": x0, "y_m": y0, "alt_ft": ALTITUDE_FT, "track_deg": track,
+                    "speed_kt": speed_kt, "equipped": equipped,
+                    "route": [{"x_m": xe, "y_m": ye, "track_deg": track}]})
+    name = name or f"circle{n}-{int(radius_m / 1000)}km-{int(speed_kt)}kt"
+    data = {"name": name, "duration_s": duration, "seed": seed, "delay": delay, "logic": logic,
+            "variant": variant, "policy": policy, "aircraft": acs}
+    return scenario_from_dict(data, name)

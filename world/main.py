@@ -155,7 +155,7 @@ class DistributedWorld:
     """One run hosted on a bus with liveliness (``ZenohBus``); see the module docstring."""
 
     def __init__(self, bus: ZenohBus, scenario: Scenario, run_id: str = "dist", *, clock: str = "lockstep",
-                 deadline_s: float = 10.0, speed_factor: float = 1.0):
+                 deadline_s: float = 10.0, speed_factor: float = 1.0, progress_every_s: float = 0.0):
         if clock not in CLOCKS:
             raise ValueError(f"clock must be one of {CLOCKS}, got {clock!r}")
         if not (deadline_s > 0 and math.isfinite(deadline_s)):
@@ -175,6 +175,7 @@ class DistributedWorld:
         self.missed_live = 0
         self.overruns = 0
         self.status = "created"
+        self.progress_every_s = float(progress_every_s)
         self._token = bus.declare_token(keys.world_alive(run_id))
         self._ev_sub = bus.subscribe(keys.events(run_id), self._on_event)
         self._live_sub = bus.subscribe_liveliness(keys.alive_all(run_id), self._on_liveliness, history=True)
@@ -284,6 +285,8 @@ class DistributedWorld:
             with self.cond:
                 live = set(self.node.awaited & self.alive)
             self.missed_live += self.node.advance(live)
+            if self.progress_every_s > 0 and w.k % max(1, round(self.progress_every_s / w.dt)) == 0:
+                print(f"daa-world: t={w.t:.0f} s", flush=True)
         w.event("run_finished", None, f"{w.k} steps")
         self.status = "completed"
         return w.result()
@@ -381,6 +384,8 @@ def parser() -> argparse.ArgumentParser:
     c.add_argument("--speed-factor", type=float, default=1.0, help="realtime: simulated seconds per wall second")
     c.add_argument("--join-timeout", type=float, default=120.0, help="seconds to wait for all agents (default 120)")
     p.add_argument("--out", type=Path, default=None, help="write the results (JSON) to this file")
+    p.add_argument("--progress", type=float, default=0.0, metavar="SECONDS",
+                   help="print the simulated time every SECONDS simulated seconds (default: never)")
     p.add_argument("--verbose", "-v", action="store_true")
     return p
 
@@ -424,7 +429,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ConnectionError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_FAILED
-    dw = DistributedWorld(bus, sc, a.run, clock=a.clock, deadline_s=a.deadline, speed_factor=a.speed_factor)
+    dw = DistributedWorld(bus, sc, a.run, clock=a.clock, deadline_s=a.deadline, speed_factor=a.speed_factor,
+                          progress_every_s=a.progress)
     print(f"daa-world: run {a.run!r}, scenario {sc.name}, {len(dw.world.ac)} aircraft, clock {a.clock}; "
           f"listening on {', '.join(listen)}", flush=True)
     code, kind = EXIT_FAILED, "abort"

@@ -42,6 +42,7 @@ from world import metrics
 from world.engine import World, planned_trajectory
 from world.scenario import to_toml_dict
 
+
 def open_stream(run_id: str, path: str | Path | None = None) -> rr.RecordingStream:
     """A recording stream of this run (recording id = run id), saving to ``path`` if given.
 
@@ -88,7 +89,8 @@ def blueprint(ac_ids: list[int]) -> rrb.Blueprint:
     """Map (2D, north-up) | time series (separation, status, commands) | settings."""
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial2DView(name="Map (ENU, m)", origin=f"/{L.MAP}"),
+            # origin "/" so that the y mirror logged on /map (north up) applies in this view
+            rrb.Spatial2DView(name="Map (ENU, m, north up)", origin="/", contents=f"/{L.MAP}/**"),
             rrb.Vertical(
                 rrb.TimeSeriesView(name="Horizontal separation (m)", origin=f"/{L.SEPARATION}"),
                 rrb.TimeSeriesView(name="Loss of well clear / NMAC (0/1)", origin=f"/{L.STATUS}"),
@@ -102,7 +104,6 @@ def blueprint(ac_ids: list[int]) -> rrb.Blueprint:
             column_shares=[3, 2, 1],
         ),
         rrb.TimePanel(timeline=L.TIMELINE),
-        collapse_panels=True,
     )
 
 

@@ -25,6 +25,7 @@ duplicate ids, with a message that names the field.
 """
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from pathlib import Path
@@ -181,3 +182,38 @@ def _non_finite(obj, prefix: str = "") -> str | None:
 def to_toml_dict(s: Scenario) -> dict:
     """The scenario as plain data (for writing TOML and for recording the run settings)."""
     return s.model_dump(mode="json", exclude_none=True)
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            raise ValueError("TOML scenario values must be finite")
+        r = repr(v)
+        return r if any(c in r for c in ".en") else r + ".0"
+    if isinstance(v, str):
+        return json.dumps(v)  # a TOML basic string (JSON escapes are TOML escapes)
+    raise TypeError(f"cannot write {type(v).__name__} to a scenario file")
+
+
+def _toml_key(k: str) -> str:
+    return k if k and all(c.isalnum() or c in "_-" for c in k) else json.dumps(k)
+
+
+def dump_toml(s: Scenario) -> str:
+    """The scenario as a TOML scenario file; ``load_scenario`` reads it back equal."""
+    d = to_toml_dict(s)
+    lines = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in d.items() if not isinstance(v, (list, dict))]
+    if d.get("logic_params"):
+        lines += ["", "[logic_params]"] + [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in d["logic_params"].items()]
+    for ac in d["aircraft"]:
+        lines += ["", "[[aircraft]]"]
+        lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in ac.items() if k != "route"]
+        lines.append("route = [")
+        lines += ["    { " + ", ".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in w.items()) + " },"
+                  for w in ac["route"]]
+        lines.append("]")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,172 @@
+"""Distributed runs: `daa-world` + one `daa-agent` process per aircraft over Zenoh on localhost.
+
+Lock-step runs must give bit-for-bit the in-process run (metrics, drawn delays and a SHA-256 of
+the true trajectories and commands); a killed agent is seen leaving and the run still finishes and
+is scored; a restarted agent rejoins; six aircraft run in both clocks. Encounters are short
+(planned CPA at 150 s of 200 s) to keep the suite lean on two cores.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.dist_util import PY, Procs, free_port, metrics_of, wait_for_line
+
+SHORT = ["--track", "90", "--speed", "120", "--t-cpa", "150", "--duration", "200"]
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def procs(tmp_path):
+    p = Procs(tmp_path)
+    yield p
+    p.close()
+
+
+def _distributed_equals_inprocess(procs: Procs, tmp_path: Path, scenario: list[str], n: int, run: str):
+    port, out, ref = free_port(), tmp_path / "dist.json", tmp_path / "ref.json"
+    r = procs.reference(ref, scenario)  # in parallel with the distributed run
+    w = procs.world(port, out, scenario, run=run)
+    for i in range(1, n + 1):
+        procs.agent(i, port, run=run)
+    assert procs.wait(w, 900) == 0, procs.logs()
+    assert procs.wait(r, 900) == 0, procs.logs()
+    dist, inproc = json.loads(out.read_text()), json.loads(ref.read_text())
+    d = dist["distributed"]
+    assert d["status"] == "completed" and d["commands_missed_live"] == 0 and d["commands_late"] == 0, d
+    assert d["decode_rejected"] == {}
+    assert metrics_of(dist) == metrics_of(inproc)
+    assert d["trajectory_sha256"] == inproc["trajectory_sha256"]
+    assert dist["settings"]["name"] == inproc["scenario"]
+    for k in inproc["solve_time_s"]:  # every aircraft decided at every tick
+        assert dist["solve_time_s"][k]["n"] == inproc["solve_time_s"][k]["n"]
+    kinds = [e["kind"] for e in dist["events"]]
+    assert kinds.count("agent_joined") == n and "agent_left" not in kinds and "command_missed" not in kinds
+    # the agents exit on the world's stop
+    for p in procs.procs:
+        if p.name.startswith("agent"):
+            assert procs.wait(p, 30) == 0, procs.logs()
+    return dist
+
+
+def test_lockstep_equals_inprocess_partial(procs, tmp_path):
+    _distributed_equals_inprocess(procs, tmp_path, [*SHORT, "--equipage", "partial"], 2, "eqpartial")
+
+
+def test_lockstep_equals_inprocess_all_equipped(procs, tmp_path):
+    _distributed_equals_inprocess(procs, tmp_path, [*SHORT, "--equipage", "all"], 2, "eqall")
+
+
+def _start(procs, tmp_path, run, scenario=SHORT + ["--equipage", "partial"], n=2, extra=()):
+    port, out = free_port(), tmp_path / "dist.json"
+    w = procs.world(port, out, scenario, run=run, extra=["--progress", "10", *extra])
+    agents = {i: procs.agent(i, port, run=run) for i in range(1, n + 1)}
+    return port, out, w, agents
+
+
+def test_killed_agent_is_seen_leaving_and_the_run_is_scored(procs, tmp_path):
+    port, out, w, agents = _start(procs, tmp_path, "kill")
+    wait_for_line(w.logfile, "t=20 s", 300, w)
+    agents[2].send_signal(signal.SIGKILL)  # the equipped aircraft's agent dies mid-run
+    t_kill = time.monotonic()
+    assert procs.wait(w, 300) == 0, procs.logs()
+    res = json.loads(out.read_text())
+    left = [e for e in res["events"] if e["kind"] == "agent_left"]
+    assert [e["ac_id"] for e in left] == [2] and left[0]["t"] >= 20.0
+    d = res["distributed"]
+    assert d["status"] == "completed" and d["steps"] == 200  # the whole run, scored
+    assert res["hmd_m"] > 0 and set(res["hmd_by_pair"]) == {"1-2"}
+    missed = [e for e in res["events"] if e["kind"] == "command_missed"]
+    assert missed and all(e["ac_id"] == 2 and "(no agent)" in e["detail"] for e in missed)
+    assert d["commands_missed_live"] == 0  # the world did not wait for the dead agent's commands
+    assert res["solve_time_s"]["1"]["n"] == 200
+    assert len(missed) + res["solve_time_s"]["2"]["n"] == 200
+    assert procs.wait(agents[1], 30) == 0
+    assert time.monotonic() - t_kill < 200
+
+
+def test_restarted_agent_rejoins(procs, tmp_path):
+    """Real-time clock at 5x (in lock-step the world would rush through the ticks without it)."""
+    port, out, w, agents = _start(procs, tmp_path, "rejoin", extra=["--clock", "realtime", "--speed-factor", "5"])
+    wait_for_line(w.logfile, "t=20 s", 300, w)
+    agents[2].send_signal(signal.SIGKILL)
+    wait_for_line(w.logfile, "aircraft 2: agent left", 10, w)
+    again = procs.agent(2, port, run="rejoin", name="agent2-again")
+    assert procs.wait(w, 300) == 0, procs.logs()
+    res = json.loads(out.read_text())
+    d = res["distributed"]
+    assert d["status"] == "completed" and d["steps"] == 200 and d["joins"] == {"1": 1, "2": 2}
+    kinds = [(e["kind"], e["ac_id"]) for e in res["events"]]
+    assert kinds.count(("agent_joined", 2)) == 2 and kinds.count(("agent_left", 2)) == 1
+    assert ("agent_joined", 2) in kinds[kinds.index(("agent_left", 2)):]  # joined again after it left
+    orphan = [e["t"] for e in res["events"] if e["kind"] == "command_missed" and "(no agent)" in e["detail"]]
+    assert orphan and min(orphan) >= 20.0 and max(orphan) < 150.0  # commands again after the rejoin
+    assert procs.wait(again, 30) == 0 and procs.wait(agents[1], 30) == 0
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_six_aircraft_circle(procs, tmp_path, clock):
+    """scenarios/circle6.toml, every aircraft constrained against its five neighbours, 30 s of it."""
+    extra = ["--clock", clock] + (["--speed-factor", "2"] if clock == "realtime" else [])
+    port, out, w, agents = _start(procs, tmp_path, f"circle{clock}", ["--scenario", "scenarios/circle6.toml",
+                                                                        "--duration", "30"], n=6, extra=extra)
+    assert procs.wait(w, 600) == 0, procs.logs()
+    res = json.loads(out.read_text())
+    d = res["distributed"]
+    assert d["status"] == "completed" and d["steps"] == 30 and d["clock"] == clock
+    assert len(res["hmd_by_pair"]) == 15 and res["hmd_m"] > 5000.0  # still far apart at 30 s
+    assert d["joins"] == {str(i): 1 for i in range(1, 7)}
+    for i in range(1, 7):
+        assert res["solve_time_s"][str(i)]["n"] > 0
+    if clock == "lockstep":
+        assert d["commands_missed_live"] == 0
+        assert all(res["solve_time_s"][str(i)]["n"] == 30 for i in range(1, 7))
+    for a in agents.values():
+        assert procs.wait(a, 30) == 0
+
+
+def test_console_scripts_and_bad_input(tmp_path):
+    import subprocess
+
+    bindir = Path(PY).parent
+    for script in ("daa-world", "daa-agent"):
+        exe = bindir / script
+        assert exe.exists(), f"{exe} not installed"
+        assert subprocess.run([str(exe), "--help"], capture_output=True, timeout=60).returncode == 0
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\n[[aircraft]]\nid = 1\n')
+    r = subprocess.run([str(bindir / "daa-world"), "--scenario", str(bad)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "aircraft" in r.stderr
+    r = subprocess.run([str(bindir / "daa-world"), "--logic", "nope"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+
+
+def test_world_gives_up_when_agents_do_not_join(procs, tmp_path):
+    port = free_port()
+    w = procs.world(port, tmp_path / "x.json", SHORT, run="nojoin", extra=["--join-timeout", "1"])
+    assert procs.wait(w, 60) == 3
+    assert "no agent for aircraft [1, 2]" in w.logfile.read_text()
+
+
+def test_interrupted_world_writes_partial_results(procs, tmp_path):
+    port, out, w, agents = _start(procs, tmp_path, "interrupt")
+    wait_for_line(w.logfile, "t=10 s", 300, w)
+    w.send_signal(signal.SIGTERM)
+    assert procs.wait(w, 60) == 130
+    res = json.loads(out.read_text())
+    assert res["distributed"]["status"] == "interrupted" and 10 <= res["distributed"]["steps"] < 200
+    assert any(e["kind"] == "run_aborted" for e in res["events"])
+    for a in agents.values():  # the agents got the abort
+        assert procs.wait(a, 30) == 0
+
+
+def test_logic_presets_match_daa_run():
+    from daa.table import LOGICS
+    from world.main import LOGIC_PRESETS
+
+    assert LOGIC_PRESETS == LOGICS
