@@ -170,3 +170,23 @@ def test_logic_presets_match_daa_run():
     from world.main import LOGIC_PRESETS
 
     assert LOGIC_PRESETS == LOGICS
+
+
+def test_circle6_file_is_the_circle_encounter_and_toml_round_trips(tmp_path):
+    import math
+
+    from world.grid import circle_encounter, paper_encounter
+    from world.scenario import dump_toml, load_scenario
+
+    sc = load_scenario(ROOT / "scenarios" / "circle6.toml")
+    assert sc == circle_encounter(6, 15_000.0, 120.0, duration=600.0, name="circle6")
+    assert len(sc.aircraft) == 6 and all(a.equipped and a.speed_kt == 120.0 for a in sc.aircraft)
+    for a in sc.aircraft:  # on the 15 km circle, heading through the centre to the antipode
+        assert math.hypot(a.x_m, a.y_m) == pytest.approx(15_000.0)
+        t_c = 15_000.0 / a.speed
+        assert math.hypot(a.x_m + a.speed * t_c * math.cos(a.sigma), a.y_m + a.speed * t_c * math.sin(a.sigma)) \
+            == pytest.approx(0.0, abs=1e-6)
+    for s in (sc, paper_encounter(135, 140, "all", delay=4.5, seed=3, logic_params={"r": 2.5})):
+        f = tmp_path / f"{s.name}.toml"
+        f.write_text(dump_toml(s))
+        assert load_scenario(f) == s

@@ -1,0 +1,134 @@
+"""Benchmark: the distributed runtime (daa-world + one daa-agent process per aircraft, Zenoh on localhost).
+
+1. Lock-step overhead per tick with 2 and with 10 agents: the world's tick time (tick published ->
+   every command in) minus the slowest agent's solve time that tick, on the circle encounter
+   (world.grid.circle_encounter, 15 km, 120 kt), with unequipped agents (route following: the solve
+   time is ~0, so this is the transport and bookkeeping alone) and with MPC agents.
+2. Real time at 1 Hz: the real-time clock at speed factor 1 on the circle encounter with N MPC
+   agents, N = 2, 4, 6, ...; N keeps real time when, after a warm-up (the first solves build the
+   NLPs), no agent misses a tick (its command for t arrived before t + 1 s). Reports the largest N.
+
+Writes benchmarks/results/distributed.json (or --out). Timing only, on a noisy shared 2-core
+machine: the load average at each run is recorded beside its figures.
+Usage: python benchmarks/bench_distributed.py [--out FILE] [--lockstep-s 60] [--realtime-s 60]
+       [--max-n 16] [--skip-realtime]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bus_schemas.zenoh_bus import ZenohBus  # noqa: E402
+from tests.dist_util import free_port  # noqa: E402
+from world.grid import circle_encounter  # noqa: E402
+from world.main import DistributedWorld  # noqa: E402
+
+WARMUP_S = 10.0
+
+
+def run_distributed(sc, clock: str, speed_factor: float = 1.0, deadline_s: float = 60.0):
+    port, run = free_port(), f"bench{os.getpid()}"
+    bus = ZenohBus(mode="router", listen=[f"tcp/127.0.0.1:{port}"])
+    dw = DistributedWorld(bus, sc, run, clock=clock, deadline_s=deadline_s, speed_factor=speed_factor)
+    logdir = Path(os.environ.get("DAA_BENCH_LOGS", "/tmp/daa-bench-logs"))
+    logdir.mkdir(parents=True, exist_ok=True)
+    procs = [subprocess.Popen([sys.executable, "-m", "agent.main", "--id", str(a.id), "--connect",
+                               f"tcp/127.0.0.1:{port}", "--run", run, "-v"], cwd=ROOT, stdout=subprocess.DEVNULL,
+                              stderr=open(logdir / f"{sc.name}-{clock}-agent{a.id}.log", "w"))
+             for a in sc.aircraft]
+    try:
+        if not dw.wait_for_agents(300):
+            raise RuntimeError(f"agents missing: {dw.missing_agents()}")
+        load = os.getloadavg()[0]
+        t0 = time.perf_counter()
+        res = dw.run()
+        wall = time.perf_counter() - t0
+    finally:
+        dw.close("stop")
+        bus.close()
+        for p in procs:
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    return dw, res, wall, load
+
+
+def lockstep_overhead(n: int, equipped: bool, duration: float) -> dict:
+    sc = circle_encounter(n, duration=duration, equipped=equipped, name=f"bench-circle{n}")
+    dw, res, wall, load = run_distributed(sc, "lockstep")
+    ticks = np.asarray(dw.tick_wall_s)
+    solves = np.array([res.solve_times[i] for i in sorted(res.solve_times)])  # (n, T): no misses in lock-step
+    assert solves.shape == (n, ticks.size), "a command was missed"
+    over = ticks - solves.max(axis=0)
+    row = {"agents": n, "logic": "mpc" if equipped else "none (route following)", "ticks": int(ticks.size),
+           "tick_median_ms": 1e3 * float(np.median(ticks)), "tick_p95_ms": 1e3 * float(np.percentile(ticks, 95)),
+           "max_solve_median_ms": 1e3 * float(np.median(solves.max(axis=0))),
+           "overhead_median_ms": 1e3 * float(np.median(over)), "overhead_p95_ms": 1e3 * float(np.percentile(over, 95)),
+           "overhead_mean_ms": 1e3 * float(over.mean()), "run_wall_s": wall, "load_avg_1min": load,
+           "hmd_m": float(res.metrics.hmd_m)}
+    print(f"lock-step {n:2d} agents, {row['logic']:22s}: tick {row['tick_median_ms']:7.1f} ms median, "
+          f"overhead {row['overhead_median_ms']:6.1f} ms median / {row['overhead_p95_ms']:6.1f} ms p95 "
+          f"(load {load:.1f})", flush=True)
+    return row
+
+
+def realtime_run(n: int, duration: float) -> dict:
+    sc = circle_encounter(n, duration=duration, name=f"bench-rt-circle{n}")
+    dw, res, wall, load = run_distributed(sc, "realtime", speed_factor=1.0)
+    missed = [e for e in res.events if e["kind"] == "command_missed"]
+    after = [e for e in missed if e["t"] >= WARMUP_S]
+    solves = np.array([s for v in res.solve_times.values() for s in v])
+    row = {"agents": n, "simulated_s": duration, "run_wall_s": wall, "missed_total": len(missed),
+           "missed_after_warmup": len(after), "missed_share_after_warmup": len(after) / (n * (duration - WARMUP_S)),
+           "solve_median_ms": 1e3 * float(np.median(solves)), "solve_p95_ms": 1e3 * float(np.percentile(solves, 95)),
+           "overruns": dw.overruns, "load_avg_1min": load, "keeps_real_time": not after and dw.overruns == 0}
+    print(f"real time {n:2d} agents: missed {len(after)} after warm-up ({len(missed)} in all), solve "
+          f"{row['solve_median_ms']:.0f} ms median / {row['solve_p95_ms']:.0f} ms p95 -> "
+          f"{'keeps' if row['keeps_real_time'] else 'does not keep'} real time (load {load:.1f})", flush=True)
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "distributed.json"))
+    ap.add_argument("--lockstep-s", type=float, default=60.0, help="simulated seconds of each lock-step run")
+    ap.add_argument("--realtime-s", type=float, default=60.0, help="simulated (= wall) seconds of each real-time run")
+    ap.add_argument("--max-n", type=int, default=16)
+    ap.add_argument("--skip-realtime", action="store_true")
+    a = ap.parse_args()
+    out = {"machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine(),
+                       "cores": os.cpu_count()},
+           "scenario": "world.grid.circle_encounter(n, radius 15 km, 120 kt): n aircraft toward their antipodes",
+           "lockstep": [], "realtime": {"warmup_s": WARMUP_S, "runs": []}}
+    for n in (2, 10):
+        for equipped in (False, True):
+            out["lockstep"].append(lockstep_overhead(n, equipped, a.lockstep_s))
+    if not a.skip_realtime:
+        best = None
+        for n in range(2, a.max_n + 1, 2):
+            row = realtime_run(n, a.realtime_s)
+            out["realtime"]["runs"].append(row)
+            if not row["keeps_real_time"]:
+                break
+            best = n
+        out["realtime"]["largest_n_keeping_1hz"] = best
+        print(f"largest number of aircraft keeping real time at 1 Hz: {best}")
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.out).write_text(json.dumps(out, indent=1))
+    print(f"written: {a.out}")
+
+
+if __name__ == "__main__":
+    main()

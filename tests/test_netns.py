@@ -1,0 +1,78 @@
+"""World and agents on separate "hosts": two Linux network namespaces joined by a veth pair.
+
+The world runs in one namespace (10.231.0.1/30), both agents in the other (10.231.0.2/30); the
+namespaces have no other interface than loopback and the veth end, and no route, so every byte goes
+over the veth pair and nowhere else. The lock-step run must still equal the in-process run.
+
+Needs root and iproute2 (CI runs as root and installs iproute2). The namespaces and the veth pair
+are removed in a finally block.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+
+import pytest
+
+from tests.dist_util import Procs, metrics_of
+
+SCENARIO = ["--track", "90", "--speed", "120", "--t-cpa", "150", "--duration", "200", "--equipage", "partial"]
+WORLD_IP, AGENT_IP, PREFIX = "10.231.0.1", "10.231.0.2", 30
+PORT = 7447
+
+if os.geteuid() != 0 and not os.environ.get("CI"):  # in CI (root) this always runs
+    pytest.skip("network namespaces need root", allow_module_level=True)
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True, timeout=30)
+
+
+@pytest.fixture
+def two_hosts():
+    assert shutil.which("ip"), "iproute2 (ip) is required"
+    tag = f"{os.getpid() % 100000}"
+    ns_w, ns_a, if_w, if_a = f"daa-w{tag}", f"daa-a{tag}", f"daaw{tag}", f"daaa{tag}"
+    try:
+        _ip("netns", "add", ns_w)
+        _ip("netns", "add", ns_a)
+        _ip("link", "add", if_w, "type", "veth", "peer", "name", if_a)
+        _ip("link", "set", if_w, "netns", ns_w)
+        _ip("link", "set", if_a, "netns", ns_a)
+        for ns, dev, addr in ((ns_w, if_w, WORLD_IP), (ns_a, if_a, AGENT_IP)):
+            _ip("-n", ns, "addr", "add", f"{addr}/{PREFIX}", "dev", dev)
+            _ip("-n", ns, "link", "set", dev, "up")
+            _ip("-n", ns, "link", "set", "lo", "up")
+        yield ns_w, ns_a, if_w
+    finally:
+        for ns in (ns_w, ns_a):  # deleting a namespace deletes its end of the veth pair, and so both
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=30)
+
+
+def test_world_and_agents_in_separate_network_namespaces(two_hosts, tmp_path):
+    ns_w, ns_a, if_w = two_hosts
+    procs = Procs(tmp_path)
+    try:
+        ref = procs.reference(tmp_path / "ref.json", SCENARIO)
+        out = tmp_path / "dist.json"
+        w = procs.world(PORT, out, SCENARIO, run="netns", host=WORLD_IP, prefix=["ip", "netns", "exec", ns_w])
+        agents = [procs.agent(i, PORT, run="netns", host=WORLD_IP, prefix=["ip", "netns", "exec", ns_a])
+                  for i in (1, 2)]
+        assert procs.wait(w, 900) == 0, procs.logs()
+        assert procs.wait(ref, 900) == 0, procs.logs()
+        for a in agents:
+            assert procs.wait(a, 30) == 0, procs.logs()
+        dist, inproc = json.loads(out.read_text()), json.loads((tmp_path / "ref.json").read_text())
+        assert dist["distributed"]["status"] == "completed"
+        assert dist["distributed"]["commands_missed_live"] == 0
+        assert metrics_of(dist) == metrics_of(inproc)
+        assert dist["distributed"]["trajectory_sha256"] == inproc["trajectory_sha256"]
+        # and the traffic did cross the veth pair
+        stats = subprocess.run(["ip", "-n", ns_w, "-s", "link", "show", if_w], capture_output=True, text=True,
+                               timeout=30).stdout
+        rx_bytes = int(stats.split("RX:")[1].split("\n")[1].split()[0])
+        assert rx_bytes > 100_000, stats  # 200 ticks of intents and commands
+    finally:
+        procs.close()

@@ -1,0 +1,145 @@
+"""ZenohBus: the Bus interface over Zenoh (a router and a client session in this process)."""
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from bus_schemas import codec, keys
+from bus_schemas import messages as msg
+from bus_schemas.bus import Bus
+from bus_schemas.zenoh_bus import ZenohBus, zenoh_config
+from tests.dist_util import free_port
+
+
+def _until(pred, timeout=10.0):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return pred()
+
+
+@pytest.fixture
+def pair():
+    port = free_port()
+    router = ZenohBus(mode="router", listen=[f"tcp/127.0.0.1:{port}"])
+    client = ZenohBus(mode="client", connect=[f"tcp/127.0.0.1:{port}"], open_timeout_s=10)
+    yield router, client
+    client.close()
+    router.close()
+
+
+def test_is_a_bus_and_keeps_order_across_keys(pair):
+    router, client = pair
+    assert isinstance(client, Bus)
+    got, lock = [], threading.Lock()
+
+    def rec(tag):
+        def cb(key, payload):
+            with lock:
+                got.append((tag, key, payload))
+        return cb
+
+    client.subscribe("daa/t/ac/*/obs", rec("obs"))
+    client.subscribe("daa/t/ac/1/state", rec("state"))
+    sub = client.subscribe("daa/t/**", rec("all"))
+    time.sleep(0.3)  # let the declarations reach the router
+    n = 300
+    for i in range(n):
+        router.publish("daa/t/ac/1/obs", b"o%d" % i)
+        router.publish("daa/t/ac/1/state", b"s%d" % i)
+    assert _until(lambda: len(got) == 4 * n)
+    per_key = [(t, p) for t, k, p in got if t != "all"]
+    assert per_key == [x for i in range(n) for x in (("obs", b"o%d" % i), ("state", b"s%d" % i))]
+    sub.undeclare()
+    sub.undeclare()  # idempotent
+    router.publish("daa/t/ac/2/obs", b"late")
+    assert _until(lambda: any(p == b"late" for _, _, p in got))
+    time.sleep(0.2)
+    assert not any(t == "all" and p == b"late" for t, _, p in got)
+
+
+def test_liveliness_tokens_appear_and_go(pair):
+    router, client = pair
+    seen = []
+    router.subscribe_liveliness("daa/t/ac/*/alive", lambda k, alive: seen.append((k, alive)))
+    tok = client.declare_token("daa/t/ac/7/alive")
+    assert _until(lambda: ("daa/t/ac/7/alive", True) in seen)
+    later = []  # history: a subscriber declared afterwards is told about the live token at once
+    router.subscribe_liveliness("daa/t/ac/*/alive", lambda k, alive: later.append((k, alive)), history=True)
+    assert _until(lambda: later == [("daa/t/ac/7/alive", True)])
+    tok.undeclare()
+    assert _until(lambda: ("daa/t/ac/7/alive", False) in seen)
+
+
+def test_a_raising_callback_is_counted_and_delivery_goes_on(pair):
+    router, client = pair
+    ok = []
+
+    def boom(key, payload):
+        raise RuntimeError("boom")
+
+    client.subscribe("daa/t/x", boom)
+    client.subscribe("daa/t/x", lambda k, p: ok.append(p))
+    time.sleep(0.3)
+    router.publish("daa/t/x", b"1")
+    router.publish("daa/t/x", b"2")
+    assert _until(lambda: ok == [b"1", b"2"])
+    assert client.callback_errors == 2
+
+
+def test_bad_keys_payloads_and_config_are_refused(pair):
+    router, _ = pair
+    with pytest.raises(ValueError):
+        router.publish("daa/*/x", b"")
+    with pytest.raises(TypeError):
+        router.publish("daa/t/x", "text")
+    with pytest.raises(ValueError):
+        router.subscribe("daa//x", lambda k, p: None)
+    with pytest.raises(ValueError):
+        zenoh_config("broker")
+    with pytest.raises(ValueError):
+        zenoh_config("client", connect=["localhost"])
+
+
+def test_client_without_router_gives_up(tmp_path):
+    with pytest.raises(ConnectionError):
+        ZenohBus(mode="client", connect=[f"tcp/127.0.0.1:{free_port()}"], open_timeout_s=1.0)
+
+
+def test_corrupt_messages_are_counted_by_world_and_agent_never_fatal(pair):
+    from agent.main import DistributedAgentNode
+    from world.grid import paper_encounter
+    from world.main import DistributedWorld
+
+    router, client = pair
+    run = "corrupt"
+    dw = DistributedWorld(router, paper_encounter(90, 120, duration=10.0), run)
+    node = DistributedAgentNode(client, run, 1)
+    try:
+        time.sleep(0.3)
+        garbage = [b"", b"\xc1", b"\x81\xa1v\x63", codec.encode(msg.Tick(run, 0.0, 0))]
+        for g in garbage:
+            client.publish(keys.cmd(run, 1), g)  # to the world
+            client.publish(keys.events(run), g)
+            router.publish(keys.config(run, 1), g)  # to the agent
+            router.publish(keys.state(run, 1), g)
+            router.publish(keys.intent(run, 2), g)
+            router.publish(keys.control(run), g)
+        n = len(garbage)
+        assert _until(lambda: dw.node.stats.total_rejected == n and dw.stats.total_rejected == n)
+        assert _until(lambda: node.stats.total_rejected == 4 * n)
+        assert node.core is None and not node.stop.is_set()
+        # still working: a real config arrives and is acknowledged to the world
+        tok = client.declare_token(keys.alive(run, 1))
+        assert _until(lambda: 1 in dw.ready, 30)
+        assert node.core is not None and node.core.cfg.params["dist.clock"] == "lockstep"
+        tok.undeclare()
+        assert _until(lambda: 1 not in dw.alive)
+        assert [e["kind"] for e in dw.world.events] == ["agent_joined", "agent_left"]
+    finally:
+        node.close()
+        dw.close()
