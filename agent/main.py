@@ -41,7 +41,7 @@ from collections import deque
 from agent.node import AgentNode
 from bus_schemas import codec, keys
 from bus_schemas import messages as msg
-from bus_schemas.zenoh_bus import DEFAULT_PORT, ZenohBus
+from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, DEFAULT_PORT, ZenohBus
 
 log = logging.getLogger("daa.agent")
 
@@ -245,7 +245,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", default="client", choices=("client", "peer"), help="zenoh mode (default client)")
     p.add_argument("--run", default="dist", help="run id, as given to daa-world (default dist)")
     p.add_argument("--connect-timeout", type=float, default=60.0, help="seconds to keep trying to connect (default 60)")
-    p.add_argument("--lease-ms", type=int, default=1000, help="zenoh link lease, ms (default 1000)")
+    p.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS,
+                   help=f"zenoh link lease, ms (default {DEFAULT_LEASE_MS})")
     p.add_argument("--verbose", "-v", action="store_true")
     return p
 

@@ -44,8 +44,8 @@ def run_distributed(sc, clock: str, speed_factor: float = 1.0, deadline_s: float
     logdir = Path(os.environ.get("DAA_BENCH_LOGS", "/tmp/daa-bench-logs"))
     logdir.mkdir(parents=True, exist_ok=True)
     procs = [subprocess.Popen([sys.executable, "-m", "agent.main", "--id", str(a.id), "--connect",
-                               f"tcp/127.0.0.1:{port}", "--run", run, "-v"], cwd=ROOT, stdout=subprocess.DEVNULL,
-                              stderr=open(logdir / f"{sc.name}-{clock}-agent{a.id}.log", "w"))
+                               f"tcp/127.0.0.1:{port}", "--run", run, "-v"], cwd=ROOT,
+                              stdout=open(logdir / f"{sc.name}-{clock}-agent{a.id}.log", "w"), stderr=subprocess.STDOUT)
              for a in sc.aircraft]
     try:
         if not dw.wait_for_agents(300):

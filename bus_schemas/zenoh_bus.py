@@ -50,9 +50,10 @@ import zenoh
 
 from .bus import Callback, validate_key_expr
 
-__all__ = ["DEFAULT_PORT", "ZenohBus", "zenoh_config", "LivelinessCallback"]
+__all__ = ["DEFAULT_PORT", "DEFAULT_LEASE_MS", "ZenohBus", "zenoh_config", "LivelinessCallback"]
 
 DEFAULT_PORT = 7447
+DEFAULT_LEASE_MS = 3000
 MODES = ("router", "peer", "client")
 LivelinessCallback = Callable[[str, bool], None]  # (token key, alive)
 
@@ -61,7 +62,7 @@ _zenoh_log_initialised = False
 
 
 def zenoh_config(mode: str = "client", listen: Iterable[str] = (), connect: Iterable[str] = (), *,
-                 lease_ms: int = 1000, connect_timeout_ms: int = 1000) -> zenoh.Config:
+                 lease_ms: int = DEFAULT_LEASE_MS, connect_timeout_ms: int = 1000) -> zenoh.Config:
     """A Zenoh configuration: ``mode``, endpoints, no scouting, a short lease."""
     if mode not in MODES:
         raise ValueError(f"zenoh mode must be one of {', '.join(MODES)}, got {mode!r}")
@@ -116,7 +117,7 @@ class ZenohBus:
     """A ``Bus`` on a Zenoh session (owned by the bus unless ``session`` is given)."""
 
     def __init__(self, session: zenoh.Session | None = None, *, mode: str = "client",
-                 listen: Iterable[str] = (), connect: Iterable[str] = (), lease_ms: int = 1000,
+                 listen: Iterable[str] = (), connect: Iterable[str] = (), lease_ms: int = DEFAULT_LEASE_MS,
                  open_timeout_s: float = 30.0):
         _init_zenoh_log()
         self._owns = session is None

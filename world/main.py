@@ -63,7 +63,7 @@ import numpy as np
 
 from bus_schemas import codec, keys
 from bus_schemas import messages as msg
-from bus_schemas.zenoh_bus import DEFAULT_PORT, ZenohBus
+from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, DEFAULT_PORT, ZenohBus
 from world.engine import RunResult, World
 from world.node import WorldNode
 from world.scenario import Scenario, ScenarioError, load_scenario, scenario_from_dict, to_toml_dict
@@ -377,7 +377,8 @@ def parser() -> argparse.ArgumentParser:
                    help=f"zenoh endpoint to listen on, repeatable (default tcp/0.0.0.0:{DEFAULT_PORT})")
     n.add_argument("--connect", action="append", default=[], help="zenoh endpoint to connect to (optional)")
     n.add_argument("--mode", default="router", choices=("router", "peer"), help="zenoh mode (default router)")
-    n.add_argument("--lease-ms", type=int, default=1000, help="zenoh link lease, ms (default 1000)")
+    n.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS,
+                   help=f"zenoh link lease, ms (default {DEFAULT_LEASE_MS})")
     c = p.add_argument_group("clock")
     c.add_argument("--clock", default="lockstep", choices=CLOCKS)
     c.add_argument("--deadline", type=float, default=10.0, help="lockstep: seconds to await each command (default 10)")
