@@ -23,7 +23,7 @@ from daa.sweep import RunsFile, SweepError, load_done, repair_tail, run_sweep
 REPO = Path(__file__).resolve().parents[1]
 ROW = "stoch-sens-all"
 ENCOUNTERS = "90/120,180/140"
-SEEDS = 2
+SEEDS = 5
 T_CPA, DURATION = 150.0, 260.0
 METRICS = ("seed", "delays_s", "ldwc", "nmac", "hmd_m", "afd_m", "first_ldwc_t", "hmd_by_pair", "afd_by_aircraft")
 
@@ -152,7 +152,7 @@ def _interrupt_after_new_line(proc: subprocess.Popen, path: Path, sig: int) -> t
 def test_interrupted_sweep_resumes_without_loss_or_duplicates(tmp_path):
     specs = tb.specs_for(tb.rows_named(ROW), ["acasxu"], SEEDS, encounters=tb.encounters_named(ENCOUNTERS),
                          t_cpa=T_CPA, duration=DURATION)
-    assert len(specs) == 4
+    assert len(specs) == 2 * SEEDS
     out = tmp_path / "table"
     path = out / "runs.jsonl"
 
