@@ -5,6 +5,7 @@ Exit codes: 0 ok, 1 a run failed, 2 bad input (scenario file, option value, miss
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -35,6 +36,14 @@ def _delay_value(delay: str):
     return v
 
 
+def _use_acasxu_dir(folder: Optional[Path]) -> None:
+    """The network folder setting: every agent (and every sweep worker) reads DAA_ACASXU_DIR."""
+    if folder is not None:
+        if not folder.is_dir():
+            _fail(f"--acasxu-dir: no such folder: {folder}")
+        os.environ["DAA_ACASXU_DIR"] = str(folder.resolve())
+
+
 def _metrics_line(m) -> str:
     return (f"LDWC {'yes' if m.ldwc else 'no'}  NMAC {'yes' if m.nmac else 'no'}  "
             f"HMD {m.hmd_m:.0f} m  AFD {m.afd_m:.0f} m")
@@ -50,12 +59,15 @@ def run(
     logic: str = typer.Option("mpc", help="mpc | mpc-paper | acasxu"),
     policy: Optional[str] = typer.Option(None, help="common | delay | predict (default: the logic's own)"),
     sensor_errors: bool = typer.Option(False, "--sensor-errors", help="AR(1) surveillance errors"),
+    acasxu_dir: Optional[Path] = typer.Option(None, "--acasxu-dir", envvar="DAA_ACASXU_DIR",
+                                              help="folder of the ACAS Xu .nnet files (default ../shared/acasxu)"),
     seed: int = typer.Option(0, help="seed of every random draw (recorded with the results)"),
     plot: Optional[Path] = typer.Option(None, help="write the run's figure (PNG) to this file"),
     out: Optional[Path] = typer.Option(None, help="write the run's results (JSON) to this file"),
     record: Optional[Path] = typer.Option(None, help="record the run in Rerun to this .rrd file (see `daa review`)"),
 ) -> None:
     """Run one encounter and print its metrics."""
+    _use_acasxu_dir(acasxu_dir)
     from daa.runner import run_inprocess
     from daa.table import LOGICS
     from world.grid import paper_encounter
@@ -109,6 +121,8 @@ def run(
 @app.command()
 def table(
     rows: str = typer.Option("deterministic", help="deterministic (6 rows) | all (16 rows)"),
+    acasxu_dir: Optional[Path] = typer.Option(None, "--acasxu-dir", envvar="DAA_ACASXU_DIR",
+                                              help="folder of the ACAS Xu .nnet files (default ../shared/acasxu)"),
     logic: str = typer.Option("mpc", help="comma-separated: mpc, mpc-paper, acasxu"),
     out: Path = typer.Option(Path("results/table"), help="output folder (runs.jsonl, table.md/.csv/.tex/.json)"),
     workers: int = typer.Option(2, min=1, help="worker processes of the embedded Dask LocalCluster"),
@@ -127,6 +141,7 @@ def table(
     Each finished run is appended to OUT/runs.jsonl at once (key, seed, settings, metrics); an
     interrupted table (Ctrl-C, kill) resumes where it stopped when run again with the same OUT.
     """
+    _use_acasxu_dir(acasxu_dir)
     from daa import table as tb
     from daa.sweep import SweepError
 

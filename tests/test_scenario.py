@@ -57,3 +57,8 @@ def test_bad_cli_values_exit_2():
     assert CliRunner().invoke(app, ["run", "--logic", "magic"]).exit_code == 2
     assert CliRunner().invoke(app, ["run", "--delay", "-3"]).exit_code == 2
     assert CliRunner().invoke(app, ["table", "--rows", "some"]).exit_code == 2
+
+
+def test_acasxu_dir_option_names_a_missing_folder(tmp_path):
+    res = CliRunner().invoke(app, ["run", "--logic", "acasxu", "--acasxu-dir", str(tmp_path / "nets")])
+    assert res.exit_code == 2 and "nets" in res.output
