@@ -36,24 +36,40 @@ class RouteFollower:
         return Decision(turn_rate=float(u[0]), info={"status": "route"})
 
 
+def mpc_config(cfg: msg.AgentConfig) -> MpcLogicConfig:
+    """The MPC settings of an AgentConfig: its ``params`` override the variant's defaults
+    (variant, solver, horizon, r, cross_ratio, disk, reference)."""
+    from dataclasses import replace
+
+    from agent.mpc import MpcParams
+
+    prm = cfg.params
+    variant = str(prm.get("variant", "sided"))
+    sided = variant == "sided"
+    horizon = prm.get("horizon", MpcParams().horizon)
+    if isinstance(horizon, float) and horizon.is_integer():
+        horizon = int(horizon)
+    mpc = replace(MpcParams(), max_turn_rate=cfg.max_turn_rate, horizon=horizon,
+                  r=float(prm.get("r", SIDED_R if sided else MpcParams().r)),
+                  disk_constraints=bool(prm.get("disk", not sided)),
+                  cross_ratio=float(prm.get("cross_ratio", SIDED_CROSS_RATIO if sided else 1.0)))
+    return MpcLogicConfig(variant=variant, policy=cfg.policy, nominal_delay_s=cfg.nominal_delay_s,
+                          reference=str(prm.get("reference", "route" if sided else "intent")), mpc=mpc,
+                          solver=str(prm.get("solver", default_solver(variant))))
+
+
+def default_solver(variant: str) -> str:
+    """The fast SQP path for the sided variant; IPOPT for eq. (2) as printed (its disk is not convex)."""
+    return "sqp" if variant == "sided" else "ipopt"
+
+
 def make_logic(cfg: msg.AgentConfig):
     route = [Pose(w.x, w.y, w.sigma) for w in cfg.route]
     if cfg.logic == "none" or not cfg.equipped:
         return RouteFollower(cfg.speed, route, cfg.max_turn_rate)
     if cfg.logic == "mpc":
-        from dataclasses import replace
-
-        from agent.mpc import MpcParams
-
-        mc = MpcLogicConfig(variant=str(cfg.params.get("variant", "sided")), policy=cfg.policy,
-                            nominal_delay_s=cfg.nominal_delay_s,
-                            reference=str(cfg.params.get("reference", "route" if cfg.params.get("variant", "sided") == "sided" else "intent")),
-                            mpc=replace(MpcParams(), max_turn_rate=cfg.max_turn_rate,
-                                        r=float(cfg.params.get("r", SIDED_R if cfg.params.get("variant", "sided") == "sided" else MpcParams().r)),
-                                        disk_constraints=bool(cfg.params.get("disk", cfg.params.get("variant", "sided") != "sided")),
-                                        cross_ratio=float(cfg.params.get("cross_ratio", SIDED_CROSS_RATIO if
-                                                                  cfg.params.get("variant", "sided") == "sided" else 1.0))))
-        return MpcLogic(cfg.ac_id, cfg.speed, route, mc, Pose(cfg.initial.x, cfg.initial.y, cfg.initial.sigma))
+        return MpcLogic(cfg.ac_id, cfg.speed, route, mpc_config(cfg),
+                        Pose(cfg.initial.x, cfg.initial.y, cfg.initial.sigma))
     if cfg.logic == "acasxu":
         from agent.acasxu.logic import AcasXuLogic
 

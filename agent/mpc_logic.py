@@ -24,15 +24,18 @@ import numpy as np
 from agent import passing_side as ps
 from agent.mpc import MpcParams, MpcSolver, rollout
 from agent.prediction import intent_path, predict_track
+from agent.sqp import SqpSolver
 from agent.route import RouteTracker
 from agent.types import Decision, OwnState, Pose, Track
 
 VARIANTS = ("sided", "paper")
 POLICIES = ("common", "delay", "predict")
+SOLVERS = ("sqp", "ipopt")  # sqp: the fast path (agent.sqp), sided variant only; ipopt: the reference build
 NEIGHBOUR_RANGE = 40_000.0  # m: neighbours beyond this cannot matter within N=120 s (2*72 m/s*120 s < 20 km, doubled)
 ON_REFERENCE_M = 1.0  # m: closer than this to the reference, with no threat, the reference is the plan
 ON_REFERENCE_RAD = 1e-4  # rad: same, for the heading
 SHARE = 0.5  # share of rho each of two equipped aircraft takes on (ours)
+MAX_HORIZON = 600  # steps: 10 min of look-ahead, the whole of a paper encounter (ours)
 SKIP_MARGIN = 2_000.0  # m beyond rho: no neighbour this close to the reference -> reference is the plan
 
 
@@ -43,8 +46,18 @@ class MpcLogicConfig:
     reference: str = "route"  # "route": the flight plan in time (ours); "intent": Dubins from now (paper)
     nominal_delay_s: float = 1.0
     mpc: MpcParams = field(default_factory=MpcParams)
+    solver: str = "sqp"
 
     def __post_init__(self):
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
+        if self.solver == "sqp" and self.variant != "sided":
+            raise ValueError("solver 'sqp' solves the sided variant (half-plane rows); variant "
+                             f"{self.variant!r} (the disk of eq. (2c)) needs solver 'ipopt'")
+        if self.solver == "sqp" and self.mpc.disk_constraints:
+            raise ValueError("solver 'sqp' has no disk constraint (eq. (2c)); use solver 'ipopt' with disk = true")
+        if not (isinstance(self.mpc.horizon, int) and 10 <= self.mpc.horizon <= MAX_HORIZON):
+            raise ValueError(f"horizon must be a whole number of steps in [10, {MAX_HORIZON}], got {self.mpc.horizon!r}")
         if self.variant not in VARIANTS:
             raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
         if self.policy not in POLICIES:
@@ -85,7 +98,8 @@ class MpcLogic:
         # Commands issued but not yet acting; the world's delay line starts wings-level (0).
         self.queue: deque[float] = deque([0.0] * self.delay_steps)
         self.sides = ps.PassingSideMemory(self.p.rho)
-        self._solvers: dict[int, MpcSolver] = {}
+        self._solvers: dict = {}
+        self.fallbacks = 0  # failed solves flown on the previous plan
         self._sigma: float | None = None
         self._last_plan: tuple[float, np.ndarray] | None = None
         self._last_u: np.ndarray | None = None
@@ -94,7 +108,13 @@ class MpcLogic:
         self.plan4d = flight_plan(initial, route, speed, self.p.max_turn_rate, self.p.dt) if initial else None
 
     # -- helpers ------------------------------------------------------------------------------
-    def _solver(self, m: int) -> MpcSolver:
+    def _solver(self, m: int):
+        """IPOPT: one NLP per intruder-slot count. SQP: one solver, sized to the rows of each step,
+        so its warm start is the previous plan whatever the number of intruders."""
+        if self.cfg.solver == "sqp":
+            if "sqp" not in self._solvers:
+                self._solvers["sqp"] = SqpSolver(self.p, self.speed)
+            return self._solvers["sqp"]
         if m not in self._solvers:
             self._solvers[m] = MpcSolver(replace(self.p, max_intruders=m), self.speed)
         return self._solvers[m]
@@ -281,12 +301,16 @@ class MpcLogic:
 
     def _finish(self, sol, pose, info):
         p = self.p
-        if not sol.success and self._last_plan is not None and self._last_u is not None:
-            # A failed solve returns no usable plan: keep flying the previous one, shifted.
+        if not sol.success:
+            # A failed solve returns no usable plan: keep flying the previous one, shifted (or, on
+            # the first solve, the initial guess), counted and reported in the command's status.
             info["fallback"] = sol.status
-            u = np.append(self._last_u[1:], self._last_u[-1])
-            sol.u, sol.states = u, rollout(pose.as_array(), u, self.speed, p.dt)
-        info.update(solve_time_s=sol.solve_time_s, status=sol.status, iterations=sol.iterations,
+            self.fallbacks += 1
+            if self._last_plan is not None and self._last_u is not None:
+                u = np.append(self._last_u[1:], self._last_u[-1])
+                sol.u, sol.states = u, rollout(pose.as_array(), u, self.speed, p.dt)
+        info.update(solve_time_s=sol.solve_time_s, iterations=sol.iterations,
+                    status=("fallback:" + sol.status) if "fallback" in info else sol.status,
                     max_slack_m2=float(sol.slack_m2.max()), max_side_slack_m=float(sol.side_slack_m.max()),
                     sides={k: v.orientation for k, v in self.sides.choices.items()})
         return sol.u, sol.states, info

@@ -1,0 +1,420 @@
+"""The fast path of the default (sided) MPC: eq. (2) with half-plane side rows, solved by SQP.
+
+What is solved each step. The same problem as ``agent.mpc.MpcSolver`` builds for IPOPT with
+``disk_constraints=False`` (same objective, same scaling, same soft side rows), condensed to its
+real unknowns: the free turn rates u_k (the leading controls already on their way are fixed) and
+one side slack per step that has a side row. The states are not unknowns: they are the exact
+rollout of the unicycle, so every iterate is a flyable plan.
+
+Method. Gauss-Newton sequential quadratic programming. At the current controls the rollout, the
+residuals of the least-squares objective and their Jacobians (closed form, O(N^2)) are computed;
+the side rows are linearised in the controls; the dense QP (about N + slacks variables, one row
+per active side constraint, box bounds on u) is solved by DAQP (dual active set; the active set
+of the previous QP of the same step warm-starts the next). The step is accepted by a backtracking
+line search on the exact soft-constrained objective (the soft rows make it an exact penalty), and
+iterations stop when no control moves by more than ``step_tol_deg``. A fixed point satisfies the
+NLP's KKT conditions, so a converged plan is a local optimum of the IPOPT build's problem.
+
+Warm start: the previous step's plan shifted by one (last control repeated), as for IPOPT.
+Failure: a QP that DAQP cannot solve, or a non-finite value, returns ``success=False``; the MPC
+logic then flies its previous plan shifted (``info['fallback']``) and the run counts it.
+Sizing: rows exist only for intruder slots and steps with a finite side offset; no conflict means
+no rows, and the QP is box-bounded only.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import daqp
+import numpy as np
+
+from agent.mpc import DEG, KM, OBJ_SCALE, MpcParams, MpcSolution
+
+QP_INF = 1e30  # DAQP's infinity for an absent bound
+# DAQP exit flags with a usable primal solution (daqp/include/constants.h: 1 optimal, 2 soft optimal)
+DAQP_OK = (1, 2)
+DAQP_INFEASIBLE = -1
+
+
+@dataclass(frozen=True)
+class SqpSettings:
+    """Iteration limits of the fast path (ours, chosen on the stored problems of tests/data)."""
+
+    max_iter: int = 10  # SQP iterations per step; warm-started steps typically converge in 1-3
+    step_tol_deg: float = 1e-3  # deg/s: converged when no turn rate moves more than this
+    decrease_tol: float = 1e-10  # converged when the QP model predicts less relative decrease than this
+    ls_steps: int = 8  # backtracking halvings of the step before the iteration gives up
+    armijo: float = 1e-4  # sufficient decrease, as a share of the QP model's predicted decrease
+    qp_iter_limit: int = 2000  # DAQP active-set iterations per QP
+    max_qp_rounds: int = 20  # QP solves per SQP iteration while rows or slacks join (each join is final)
+    screen_km: float = 0.1  # a side row farther than this from active at the current iterate starts outside the QP
+    row_tol_km: float = 1e-6  # an omitted row that the QP step violates by more than this (1 mm) joins it
+    exact_hessian: bool = True  # Newton (Lagrangian Hessian, when positive definite) instead of Gauss-Newton
+    multiplier_curvature: bool = True  # include the side rows' curvature (multiplier-weighted) in the Hessian
+
+
+class SqpSolver:
+    """Gauss-Newton SQP for the sided MPC; the interface of ``agent.mpc.MpcSolver``."""
+
+    def __init__(self, params: MpcParams, speed: float, settings: SqpSettings = SqpSettings()):
+        if params.disk_constraints:
+            raise ValueError("the SQP fast path solves the sided MPC (half-plane rows); the disk "
+                             "constraint of eq. (2c) (variant 'paper') needs solver 'ipopt'")
+        self.p, self.speed, self.s = params, float(speed), settings
+        N, dt = params.horizon, params.dt
+        self.N = N
+        k = np.arange(N + 1)[:, None]
+        l_ = np.arange(N)[None, :]
+        # d sigma_k / d u_l = dt for l < k; positions at k depend on the headings sigma_{l+1..k-1}
+        self._T = dt * (k > l_).astype(float)  # (N+1, N)
+        self._mask2 = (k >= l_ + 2).astype(float)
+        w = np.full(N + 1, params.q)
+        w[N] = params.q_f  # (k = 0 is the measured state: a constant, kept so costs equal IPOPT's)
+        self._w = w / OBJ_SCALE  # per m^2 and rad^2, scaled as in agent.mpc
+        self._r = params.r / OBJ_SCALE  # per (rad/s)^2
+        D = np.diff(np.eye(N), axis=0)  # (N-1, N): u_k - u_{k-1}, k = 1..N-1
+        self._DtD = D.T @ D
+        self._maxlm = np.maximum(np.arange(N)[:, None], np.arange(N)[None, :])
+        self._umax = params.max_turn_rate
+        self._warm: np.ndarray | None = None  # previous plan's controls (rad/s)
+        self._active = None  # the last QP's active set, by horizon step, to warm-start the next step's
+        self.last_iterations = self.last_qp_solves = 0
+        self._structures: dict[int, dict] = {}
+
+    # -- warm starts (same interface as MpcSolver) ---------------------------------------------
+    def reset(self) -> None:
+        self._warm = None
+        self._active = None
+
+    def save_warm(self):
+        return None if self._warm is None else self._warm.copy()
+
+    def restore_warm(self, warm) -> None:
+        self._warm = warm
+
+    # -- model ---------------------------------------------------------------------------------
+    def _rollout(self, x0: np.ndarray, u: np.ndarray):
+        dt, v = self.p.dt, self.speed
+        sig = x0[2] + np.concatenate(([0.0], np.cumsum(u * dt)))
+        cs, sn = np.cos(sig), np.sin(sig)
+        x = x0[0] + np.concatenate(([0.0], np.cumsum(v * dt * cs[:-1])))
+        y = x0[1] + np.concatenate(([0.0], np.cumsum(v * dt * sn[:-1])))
+        return sig, cs, sn, x, y
+
+    def _merit(self, x0, u, ref, c_ref, s_ref, rows):
+        """Exact objective (scaled, as IPOPT's f) of controls ``u`` and its side slacks (km)."""
+        p = self.p
+        sig, _, _, x, y = self._rollout(x0, u)
+        ex, ey = x - ref[:, 0], y - ref[:, 1]
+        a = c_ref * ex + s_ref * ey
+        b = c_ref * ey - s_ref * ex
+        es = sig - ref[:, 2]
+        f = float(self._w @ (a * a + p.cross_ratio * b * b + es * es) + self._r * np.sum(np.diff(u) ** 2))
+        slack = self._slacks(x, y, rows)
+        f += float(p.side_slack_weight * slack @ slack + p.side_slack_l1 * slack.sum())
+        return f, slack, (sig, x, y, a, b, es)
+
+    def _slacks(self, x, y, rows):
+        """Per-step slack (km) the side rows need at positions x, y: max(0, h - n.(p - q))."""
+        slack = np.zeros(self.N)
+        if rows is None:
+            return slack
+        kk, nx, ny, qx, qy, h, _ = rows
+        viol = (h - (nx * (x[kk] - qx) + ny * (y[kk] - qy))) / KM
+        np.maximum.at(slack, kk - 1, np.maximum(viol, 0.0))
+        return slack
+
+    # -- solving -------------------------------------------------------------------------------
+    def solve(self, x0, ref, intruders, normals=None, offsets=None, fixed_u=None, init_u=None) -> MpcSolution:
+        """As ``MpcSolver.solve``: state ``x0`` (m, m, rad), reference (N+1, 3), intruder
+        predictions (m, N+1, 2), side normals (m, 2) and offsets (m, N+1) in m (NaN = no row),
+        leading controls held fixed and an initial guess (rad/s)."""
+        t_start = time.perf_counter()
+        s, N = self.s, self.N
+        x0 = np.asarray(x0, dtype=float)
+        ref = np.asarray(ref, dtype=float)
+        umax = self._umax
+        nfix = 0 if fixed_u is None else min(len(fixed_u), N)
+        if self._warm is not None:
+            u = np.append(self._warm[1:], self._warm[-1])
+        elif init_u is not None:
+            u = np.asarray(init_u, dtype=float)[:N].copy()
+        else:
+            u = np.zeros(N)
+        if nfix:
+            u[:nfix] = np.asarray(fixed_u[:nfix], dtype=float)
+        u = np.clip(u, -umax, umax)
+        rows = self._rows(intruders, normals, offsets)
+        c_ref, s_ref = np.cos(ref[:, 2]), np.sin(ref[:, 2])
+        ws = self._working_set(nfix, rows)
+
+        status, ok, it, qp_solves = "Solve_Succeeded", True, 0, 0
+        f, slack, model = self._merit(x0, u, ref, c_ref, s_ref, rows)
+        for it in range(1, s.max_iter + 1):
+            qp = self._qp(u, nfix, model, c_ref, s_ref, rows, ws.get("lam_r"))
+            dz, predicted, failure, n_qp = self._solve_qp(qp, ws, slack)
+            qp_solves += n_qp
+            if dz is None:
+                status, ok = failure, False
+                break
+            if predicted <= s.decrease_tol * max(1.0, abs(f)):
+                break  # the QP finds no decrease worth a step: converged
+            d = dz * DEG  # deg/s -> rad/s
+            alpha, accepted = 1.0, False
+            for _ in range(s.ls_steps):
+                u_try = u.copy()
+                u_try[nfix:] = np.clip(u[nfix:] + alpha * d, -umax, umax)
+                f_try, slack_try, model_try = self._merit(x0, u_try, ref, c_ref, s_ref, rows)
+                if f_try <= f - s.armijo * alpha * predicted:
+                    accepted = True
+                    break
+                alpha *= 0.5
+            if not accepted:
+                status = "Solved_To_Acceptable_Level"  # no decrease along the step: stationary within precision
+                break
+            u, f, slack, model = u_try, f_try, slack_try, model_try
+            if alpha * float(np.max(np.abs(dz), initial=0.0)) < s.step_tol_deg:
+                break
+        else:
+            status = "Maximum_Iterations_Exceeded"  # the last iterate is still a flyable, improved plan
+        if not np.isfinite(f):
+            ok, status = False, "non-finite objective"
+        self.last_iterations, self.last_qp_solves = it, qp_solves
+        self._active = self._shift_memory(ws, nfix, rows) if ok else None
+        if ok:
+            self._warm = u.copy()
+        sig, x, y = model[0], model[1], model[2]
+        return MpcSolution(
+            u=u, states=np.stack([x, y, sig], axis=1), slack_m2=np.zeros(N), side_slack_m=slack * KM,
+            cost=f * OBJ_SCALE, success=ok, status=status, iterations=it,
+            solve_time_s=time.perf_counter() - t_start)
+
+    def _rows(self, intruders, normals, offsets):
+        """Side rows with a finite offset, as flat arrays (step k, normal, intruder position,
+        offset m, slot j), or None: no rows for empty slots or inactive steps."""
+        if intruders is None or normals is None or offsets is None or len(intruders) == 0:
+            return None
+        off = np.asarray(offsets, dtype=float)
+        q = np.asarray(intruders, dtype=float)
+        nrm = np.asarray(normals, dtype=float)
+        act = np.isfinite(off)
+        act[:, 0] = False  # k = 0 is the measured state: no decision there (as in agent.mpc)
+        j, kk = np.nonzero(act)
+        if kk.size == 0:
+            return None
+        return kk, nrm[j, 0], nrm[j, 1], q[j, kk, 0], q[j, kk, 1], off[j, kk], j
+
+    # -- the QP and its working set ------------------------------------------------------------
+    def _working_set(self, nfix, rows):
+        """DAQP working-set flags for the u bounds, the slack bounds (by step) and every side row,
+        started from the previous step's final set moved one step earlier; and the rows in the QP."""
+        N, nr = self.N, 0 if rows is None else rows[0].size
+        su = np.zeros(N - nfix, dtype=np.int32)
+        ss = np.zeros(N, dtype=np.int32)
+        sr = np.zeros(nr, dtype=np.int32)
+        if self._active is not None:
+            pu, pss, pr, _ = self._active
+            su[:] = pu[nfix:]
+            ss[:] = pss
+            if nr and pr:
+                for i, key in enumerate(zip(rows[6].tolist(), rows[0].tolist())):
+                    sr[i] = pr.get(key, 0)
+        slk = np.zeros(N, dtype=bool) if self._active is None else self._active[3].copy()
+        return {"u": su, "s": ss, "r": sr, "in": sr != 0, "slk": slk, "pos": slk.copy(), "lam_r": None}
+
+    def _shift_memory(self, ws, nfix, rows):
+        """The final working set keyed by horizon step, moved one step earlier for the next solve."""
+        pu = np.zeros(self.N, dtype=np.int32)
+        pu[nfix:] = ws["u"]
+        pr = {}
+        if rows is not None:
+            for i in np.nonzero(ws["r"])[0]:
+                k = int(rows[0][i])
+                if k > 1:
+                    pr[(int(rows[6][i]), k - 1)] = int(ws["r"][i])
+        slk = np.append(ws["pos"][1:], False)  # steps whose slack ended positive
+        return np.append(pu[1:], 0), np.append(ws["s"][1:], 0), pr, slk
+
+    def _solve_qp(self, qp, ws, slack):
+        """Solve one SQP iteration's QP exactly, on as small a QP as it takes.
+
+        Rows: only side rows near activity at the current iterate (and the warm working set) are
+        in the QP; an omitted row that the solution violates joins, and the QP is solved again.
+        Slacks: a step gets a slack variable only if it needs one (its slack is positive now, or
+        the QP is infeasible without, or its rows' multipliers exceed the slack's L1 weight: below
+        that weight a zero slack is optimal, so the hard row gives the soft QP's solution).
+        Returns (du in deg/s or None, the model's predicted decrease, failure status, QP solves)."""
+        p, s, N = self.p, self.s, self.N
+        Hd, gd, lo, hi, Ar, rhs, step = qp
+        nf = gd.size
+        if Ar is not None:  # rows nearly active at the current iterate (du = 0, its own slacks)
+            ws["in"] |= (slack[step] - rhs) <= s.screen_km
+            ws["slk"] |= slack > 0.0
+        solves = 0
+        while True:
+            solves += 1
+            if solves > s.max_qp_rounds:
+                return None, 0.0, "QP_rounds_exceeded", solves
+            idx = np.nonzero(ws["in"])[0] if Ar is not None else np.zeros(0, dtype=int)
+            nr = idx.size
+            if nr:
+                st = step[idx]
+                has = ws["slk"][st]
+                steps, col = np.unique(st[has], return_inverse=True)
+            else:
+                steps = np.zeros(0, dtype=int)
+            ns = steps.size
+            nz = nf + ns
+            if nr:
+                H = np.zeros((nz, nz))
+                H[:nf, :nf] = Hd
+                H[np.arange(nf, nz), np.arange(nf, nz)] = 2.0 * p.side_slack_weight
+                g = np.concatenate([gd, np.full(ns, p.side_slack_l1)])
+                A = np.zeros((nr, nz))
+                A[:, :nf] = Ar[idx]
+                A[np.nonzero(has)[0], nf + col] = 1.0
+                bl = np.concatenate([lo, np.zeros(ns), rhs[idx]])
+                bu = np.concatenate([hi, np.full(ns + nr, QP_INF)])
+                sense = np.concatenate([ws["u"], ws["s"][steps], ws["r"][idx]])
+            else:
+                H, g, A, bl, bu, sense = Hd, gd, np.zeros((0, nf)), lo, hi, ws["u"].copy()
+            z, _, flag, info = daqp.solve(H, g, A, bu, bl, sense, iter_limit=s.qp_iter_limit)
+            if flag == DAQP_INFEASIBLE and nr and not ws["slk"][step[idx]].all():
+                ws["slk"][step[idx]] = True  # the hard rows conflict: every step in the QP gets its slack
+                continue
+            if flag not in DAQP_OK or not np.all(np.isfinite(z)):
+                return None, 0.0, f"QP_failed_daqp_{flag}", solves
+            lam = np.asarray(info["lam"])
+            flags = _sense(lam)
+            ws["u"] = flags[:nf]
+            ws["s"][:] = 0
+            ws["s"][steps] = flags[nf:nz]
+            dz, sl = z[:nf], z[nf:]
+            ws["pos"] = np.zeros(N, dtype=bool)
+            ws["pos"][steps[sl > 0.0]] = True
+            if Ar is None:
+                break
+            ws["r"][:] = 0
+            ws["r"][idx] = flags[nz:]
+            lam_r = np.zeros(rhs.size)
+            lam_r[idx] = lam[nz:]
+            ws["lam_r"] = lam_r
+            again = False
+            # hard rows whose multipliers exceed the L1 weight: a slack there pays
+            hard = idx[~has]
+            if hard.size:
+                per_step = np.zeros(N)
+                np.add.at(per_step, step[hard], np.abs(lam_r[hard]))
+                need = per_step > p.side_slack_l1 * (1.0 + 1e-9)
+                if need.any():
+                    ws["slk"] |= need
+                    again = True
+            # omitted rows the solution violates (their step's slack, if any, counts)
+            s_step = np.zeros(N)
+            s_step[steps] = sl
+            viol = ~ws["in"] & (Ar @ dz + s_step[step] < rhs - s.row_tol_km)
+            if viol.any():
+                ws["in"] |= viol
+                again = True
+            if not again:
+                break
+        # The model's decrease against the exact objective at the current iterate. A step without
+        # a slack variable has zero slack now (else it would have one) and zero slack in the QP.
+        sl_now = slack[steps]
+        predicted = -(gd @ dz + 0.5 * dz @ (Hd @ dz)) + \
+            p.side_slack_weight * (sl_now @ sl_now - sl @ sl) + p.side_slack_l1 * (sl_now.sum() - sl.sum())
+        return dz, float(predicted), "", solves
+
+    def _structure(self, nfix: int):
+        """What the QP's derivatives share for a given number of fixed controls (cached)."""
+        st = self._structures.get(nfix)
+        if st is None:
+            N, sl = self.N, slice(nfix, self.N)
+            T = self._T[:, sl] * DEG
+            # heading residuals and the control-difference term: quadratic in u, a constant Hessian
+            Hc = 2.0 * (T.T @ (self._w[:, None] * T)) + (2.0 * self._r * DEG * DEG) * self._DtD[sl, sl]
+            st = {"mask": np.ascontiguousarray(self._mask2[:, sl]), "Hc": Hc,
+                  "DtD": np.ascontiguousarray(self._DtD[sl]),
+                  "maxlm": np.ascontiguousarray(self._maxlm[sl, sl]), "buf": np.empty((2 * (N + 1), N - nfix))}
+            self._structures[nfix] = st
+        return st
+
+    def _qp(self, u, nfix, model, c_ref, s_ref, rows, lam_rows):
+        """One SQP iteration's QP in du (deg/s, the free controls): Hessian, gradient, bounds, and
+        every side row linearised, in km: ``Ar du + S_step >= rhs``."""
+        p, N, dt, v = self.p, self.N, self.p.dt, self.speed
+        st = self._structure(nfix)
+        sig, x, y, a, b, es = model
+        sn, cs = np.sin(sig), np.cos(sig)
+        CS, CC = np.cumsum(sn), np.cumsum(cs)
+        CSk = np.concatenate(([0.0], CS[:-1]))  # CS[k-1]
+        CCk = np.concatenate(([0.0], CC[:-1]))
+        # d x_k / d u_l = -al (CS[k-1] - CS[l]), d y_k / d u_l = al (CC[k-1] - CC[l]) for k >= l + 2,
+        # al = v dt^2 per rad/s (here per deg/s); rotated into the reference's along/cross axes:
+        #   along:  al [(s CC[k-1] - c CS[k-1]) - (s_k CC[l] - c_k CS[l])]
+        #   cross:  al [(c CC[k-1] + s CS[k-1]) - (c_k CC[l] + s_k CS[l])]
+        al = v * dt * dt * DEG
+        P = np.stack([CC[nfix:N], CS[nfix:N]])  # (2, nf)
+        sw = np.sqrt(self._w)
+        swc = math.sqrt(p.cross_ratio) * sw
+        mask, R = st["mask"], st["buf"]
+        Ka = np.stack([s_ref, -c_ref], axis=1)
+        Kb = np.stack([c_ref, s_ref], axis=1)
+        Ra, Rb = R[:N + 1], R[N + 1:]
+        np.subtract((s_ref * CCk - c_ref * CSk)[:, None], Ka @ P, out=Ra)
+        Ra *= mask
+        Ra *= (al * sw)[:, None]
+        np.subtract((c_ref * CCk + s_ref * CSk)[:, None], Kb @ P, out=Rb)
+        Rb *= mask
+        Rb *= (al * swc)[:, None]
+        Hd = R.T @ R
+        Hd *= 2.0
+        Hd += st["Hc"]
+        # gradient: position residuals through R; heading residuals through T (suffix sums)
+        res = np.concatenate([sw * a, swc * b])
+        wes = _suffix(self._w * es)  # sum_{k >= m} w_k es_k
+        gd = 2.0 * (R.T @ res) + (2.0 * dt * DEG) * wes[nfix + 1:N + 1] + (2.0 * self._r * DEG) * (st["DtD"] @ u)
+        if self.s.exact_hessian:
+            # second-order term of the positions: sum_k dL/dx_k d2x_k/du_l du_m (+ y), with
+            # d2x_k/du_l du_m = -v dt^3 sum_{i=max(l,m)+1}^{k-1} cos(sigma_i) (sin for y);
+            # dL/dp_k holds the objective's gradient and the side rows' multipliers
+            gx = 2.0 * self._w * (a * c_ref - p.cross_ratio * b * s_ref)
+            gy = 2.0 * self._w * (a * s_ref + p.cross_ratio * b * c_ref)
+            if self.s.multiplier_curvature and lam_rows is not None and rows is not None \
+                    and lam_rows.size == rows[0].size:
+                np.add.at(gx, rows[0], lam_rows * rows[1] / KM)
+                np.add.at(gy, rows[0], lam_rows * rows[2] / KM)
+            # G(M) = sum_{k >= M+2} gx_k (CC[k-1] - CC[M]) + gy_k (CS[k-1] - CS[M]), M = 0..N-1
+            Sp, Sx, Sy = _suffix(gx * CCk + gy * CSk), _suffix(gx), _suffix(gy)
+            G = Sp[2:N + 2] - CC[:N] * Sx[2:N + 2] - CS[:N] * Sy[2:N + 2]
+            # G(max(l, m)) = sum_{M >= max(l, m)} c_M [l <= M][m <= M], c_M = G(M) - G(M+1): a sum
+            # of rank-one PSD matrices with weights c_M. The terms with negative weight (where the
+            # objective is locally concave) are dropped: the Hessian stays positive definite and
+            # is exact wherever the curvature is convex (ours; no eigen-decomposition needed).
+            c = (-v * dt ** 3 * DEG * DEG) * (G - np.append(G[1:], 0.0))
+            Gp = _suffix(np.maximum(c, 0.0))[:N]
+            Hd += np.take(Gp, st["maxlm"])
+        lo = (-self._umax - u[nfix:]) / DEG
+        hi = (self._umax - u[nfix:]) / DEG
+        if rows is None:
+            return Hd, gd, lo, hi, None, None, None
+        kk, nx, ny, qx, qy, h, _ = rows
+        # n . d p_k / d u_l = al [(ny CC[k-1] - nx CS[k-1]) - (ny CC[l] - nx CS[l])] for k >= l + 2
+        Kr = np.stack([ny, -nx], axis=1)
+        Ar = np.subtract((ny * CCk[kk] - nx * CSk[kk])[:, None], Kr @ P)
+        Ar *= mask[kk]
+        Ar *= al / KM
+        rhs = (h - (nx * (x[kk] - qx) + ny * (y[kk] - qy))) / KM
+        return Hd, gd, lo, hi, Ar, rhs, kk - 1
+
+
+def _suffix(z: np.ndarray) -> np.ndarray:
+    """Suffix sums with a trailing zero: out[m] = sum_{k >= m} z_k."""
+    return np.concatenate((np.cumsum(z[::-1])[::-1], [0.0]))
+
+
+def _sense(lam: np.ndarray) -> np.ndarray:
+    """DAQP working-set flags from its multipliers: active (1), at the lower bound (+2) when lam < 0."""
+    return np.where(lam != 0.0, np.where(lam < 0.0, 3, 1), 0).astype(np.int32)
