@@ -42,6 +42,7 @@ def mpc_config(cfg: msg.AgentConfig) -> MpcLogicConfig:
     from dataclasses import replace
 
     from agent.mpc import MpcParams
+    from agent.sqp import SqpSettings
 
     prm = cfg.params
     variant = str(prm.get("variant", "sided"))
@@ -55,7 +56,8 @@ def mpc_config(cfg: msg.AgentConfig) -> MpcLogicConfig:
                   cross_ratio=float(prm.get("cross_ratio", SIDED_CROSS_RATIO if sided else 1.0)))
     return MpcLogicConfig(variant=variant, policy=cfg.policy, nominal_delay_s=cfg.nominal_delay_s,
                           reference=str(prm.get("reference", "route" if sided else "intent")), mpc=mpc,
-                          solver=str(prm.get("solver", default_solver(variant))))
+                          solver=str(prm.get("solver", default_solver(variant))),
+                          sqp=replace(SqpSettings(), max_iter=int(prm.get("sqp_max_iter", SqpSettings().max_iter))))
 
 
 def default_solver(variant: str) -> str:

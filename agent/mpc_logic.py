@@ -24,7 +24,7 @@ import numpy as np
 from agent import passing_side as ps
 from agent.mpc import MpcParams, MpcSolver, rollout
 from agent.prediction import intent_path, predict_track
-from agent.sqp import SqpSolver
+from agent.sqp import SqpSettings, SqpSolver
 from agent.route import RouteTracker
 from agent.types import Decision, OwnState, Pose, Track
 
@@ -47,6 +47,7 @@ class MpcLogicConfig:
     nominal_delay_s: float = 1.0
     mpc: MpcParams = field(default_factory=MpcParams)
     solver: str = "sqp"
+    sqp: SqpSettings = field(default_factory=SqpSettings)
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
@@ -113,7 +114,7 @@ class MpcLogic:
         so its warm start is the previous plan whatever the number of intruders."""
         if self.cfg.solver == "sqp":
             if "sqp" not in self._solvers:
-                self._solvers["sqp"] = SqpSolver(self.p, self.speed)
+                self._solvers["sqp"] = SqpSolver(self.p, self.speed, self.cfg.sqp)
             return self._solvers["sqp"]
         if m not in self._solvers:
             self._solvers[m] = MpcSolver(replace(self.p, max_intruders=m), self.speed)

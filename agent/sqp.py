@@ -32,23 +32,31 @@ import numpy as np
 
 from agent.mpc import DEG, KM, OBJ_SCALE, MpcParams, MpcSolution
 
+STATUS_CONVERGED = "sqp_converged"
+STATUS_ITERATION_LIMIT = "sqp_iteration_limit"  # the normal status of a real-time iteration (max_iter 1)
+STATUS_NO_DESCENT = "sqp_no_descent"
 QP_INF = 1e30  # DAQP's infinity for an absent bound
 # DAQP exit flags with a usable primal solution (daqp/include/constants.h: 1 optimal, 2 soft optimal)
 DAQP_OK = (1, 2)
 DAQP_INFEASIBLE = -1
+EXPLICIT_ROUNDS = 20  # QP solves of the explicit-slack form while rows or slacks join
 
 
 @dataclass(frozen=True)
 class SqpSettings:
     """Iteration limits of the fast path (ours, chosen on the stored problems of tests/data)."""
 
-    max_iter: int = 10  # SQP iterations per step; warm-started steps typically converge in 1-3
+    # SQP iterations per step. 1 = real-time iteration (Diehl et al.): one QP per step from the
+    # shifted previous plan, so the plan converges over successive steps; measured on the paper
+    # grid to give the converged solver's HMD and AFD (benchmarks/results/mpc.json), at a third
+    # of its time. Raise it (logic parameter sqp_max_iter) to solve each step to convergence.
+    max_iter: int = 1
     step_tol_deg: float = 1e-3  # deg/s: converged when no turn rate moves more than this
     decrease_tol: float = 1e-10  # converged when the QP model predicts less relative decrease than this
     ls_steps: int = 8  # backtracking halvings of the step before the iteration gives up
     armijo: float = 1e-4  # sufficient decrease, as a share of the QP model's predicted decrease
     qp_iter_limit: int = 2000  # DAQP active-set iterations per QP
-    max_qp_rounds: int = 20  # QP solves per SQP iteration while rows or slacks join (each join is final)
+    max_qp_rounds: int = 3  # QP solves per SQP iteration while steps switch soft/hard (then the step is taken)
     screen_km: float = 0.1  # a side row farther than this from active at the current iterate starts outside the QP
     row_tol_km: float = 1e-6  # an omitted row that the QP step violates by more than this (1 mm) joins it
     exact_hessian: bool = True  # Newton (Lagrangian Hessian, when positive definite) instead of Gauss-Newton
@@ -82,6 +90,7 @@ class SqpSolver:
         self._active = None  # the last QP's active set, by horizon step, to warm-start the next step's
         self.last_iterations = self.last_qp_solves = 0
         self._structures: dict[int, dict] = {}
+        self.unsettled = self.explicit_retries = 0  # counters, for the benchmark
 
     # -- warm starts (same interface as MpcSolver) ---------------------------------------------
     def reset(self) -> None:
@@ -150,7 +159,7 @@ class SqpSolver:
         c_ref, s_ref = np.cos(ref[:, 2]), np.sin(ref[:, 2])
         ws = self._working_set(nfix, rows)
 
-        status, ok, it, qp_solves = "Solve_Succeeded", True, 0, 0
+        status, ok, it, qp_solves = STATUS_CONVERGED, True, 0, 0
         f, slack, model = self._merit(x0, u, ref, c_ref, s_ref, rows)
         for it in range(1, s.max_iter + 1):
             qp = self._qp(u, nfix, model, c_ref, s_ref, rows, ws.get("lam_r"))
@@ -172,13 +181,13 @@ class SqpSolver:
                     break
                 alpha *= 0.5
             if not accepted:
-                status = "Solved_To_Acceptable_Level"  # no decrease along the step: stationary within precision
+                status = STATUS_NO_DESCENT  # no decrease along the step: stationary within precision
                 break
             u, f, slack, model = u_try, f_try, slack_try, model_try
             if alpha * float(np.max(np.abs(dz), initial=0.0)) < s.step_tol_deg:
                 break
         else:
-            status = "Maximum_Iterations_Exceeded"  # the last iterate is still a flyable, improved plan
+            status = STATUS_ITERATION_LIMIT  # the last iterate is a flyable plan, better than the warm start
         if not np.isfinite(f):
             ok, status = False, "non-finite objective"
         self.last_iterations, self.last_qp_solves = it, qp_solves
@@ -238,7 +247,126 @@ class SqpSolver:
         return np.append(pu[1:], 0), np.append(ws["s"][1:], 0), pr, slk
 
     def _solve_qp(self, qp, ws, slack):
-        """Solve one SQP iteration's QP exactly, on as small a QP as it takes.
+        """Solve one SQP iteration's QP with no slack variable (``_solve_qp_substituted``); should
+        DAQP fail on that form, the QP with explicit slack variables (``_solve_qp_explicit``)."""
+        out = self._solve_qp_substituted(qp, ws, slack)
+        if out[0] is None and qp[4] is not None:  # DAQP failed on it: the QP with explicit slacks
+            self.explicit_retries += 1
+            out2 = self._solve_qp_explicit(qp, ws, slack)
+            return out2[0], out2[1], out2[2], out[3] + out2[3]
+        return out
+
+    def _solve_qp_substituted(self, qp, ws, slack):
+        """The soft QP with each step's shared slack eliminated.
+
+        A step whose rows are violated at the current iterate is *soft*: its slack is
+        ``S = rhs_p - A_p du`` for its most violated row p, substituted into the objective
+        (``w2 S^2 + w1 S``), with ``A_p du <= rhs_p`` (S >= 0) and, for its other rows r,
+        ``(A_r - A_p) du >= rhs_r - rhs_p`` (S covers them too). Every other step is *hard*:
+        ``A_r du >= rhs_r``. This QP has only the free controls as variables, and du = 0 is
+        feasible. Switches, each keeping the last solution feasible: a soft step whose S reaches
+        0 becomes hard; a hard step whose rows' multipliers exceed w1 becomes soft (below w1 a
+        zero slack is optimal, so the hard rows give the soft QP's solution). Omitted rows that
+        the solution violates join. Ends when nothing changes (then it is the full soft QP's
+        solution), or reports "unsettled" after ``max_qp_rounds``."""
+        p, s, N = self.p, self.s, self.N
+        Hd, gd, lo, hi, Ar, rhs, step = qp
+        nf = gd.size
+        w1, w2 = p.side_slack_l1, p.side_slack_weight
+        if Ar is None:
+            z, _, flag, info = daqp.solve(Hd, gd, np.zeros((0, nf)), hi, lo, ws["u"].copy(), iter_limit=s.qp_iter_limit)
+            if flag not in DAQP_OK or not np.all(np.isfinite(z)):
+                return None, 0.0, f"QP_failed_daqp_{flag}", 1
+            ws["u"] = _sense(np.asarray(info["lam"]))
+            return z, float(-(gd @ z + 0.5 * z @ (Hd @ z))), "", 1
+        ws["in"] |= (slack[step] - rhs) <= s.screen_km  # rows near activity at du = 0 (and the warm set)
+        soft = slack > 0.0  # by step
+        primary = np.full(N, -1)  # the row whose violation is the step's slack
+        solves = 0
+        while True:
+            solves += 1
+            idx = np.nonzero(ws["in"])[0]
+            st = step[idx]
+            # primaries: the most violated included row of each soft step (at du = 0 or, after a
+            # switch to soft, the most loaded row); kept while the step stays soft
+            for k in np.unique(st[soft[st] & (primary[st] < 0)]):
+                rk = idx[st == k]
+                primary[k] = rk[np.argmax(rhs[rk])] if ws.get("load") is None else rk[np.argmax(ws["load"][rk])]
+            is_soft = soft[st]
+            is_prim = is_soft & (primary[st] == idx)
+            A = Ar[idx].copy()
+            b = rhs[idx].copy()
+            sec = is_soft & ~is_prim
+            A[sec] -= Ar[primary[st[sec]]]
+            b[sec] -= rhs[primary[st[sec]]]
+            bl = np.where(is_prim, -QP_INF, b)
+            bu = np.where(is_prim, b, QP_INF)
+            Ap, bp = A[is_prim], b[is_prim]
+            H = Hd + (2.0 * w2) * (Ap.T @ Ap) if Ap.size else Hd
+            g = gd - (Ap.T @ (2.0 * w2 * bp + w1)) if Ap.size else gd
+            sense = np.concatenate([ws["u"], np.where(is_soft, 0, ws["r"][idx])])
+            z, _, flag, info = daqp.solve(H, g, A, np.concatenate([hi, bu]), np.concatenate([lo, bl]), sense,
+                                          iter_limit=s.qp_iter_limit)
+            if flag not in DAQP_OK or not np.all(np.isfinite(z)):
+                return None, 0.0, f"QP_failed_daqp_{flag}", solves
+            lam = np.asarray(info["lam"])
+            flags = _sense(lam)
+            ws["u"] = flags[:nf]
+            lr = lam[nf:]
+            # multipliers as in the explicit-slack QP (<= 0 on active rows): a soft step's rows
+            # share -(2 w2 S + w1); a secondary row carries its own, the primary the rest
+            S_step = np.zeros(N)
+            S_step[st[is_prim]] = np.maximum(bp - Ap @ z, 0.0)
+            lam_r = np.zeros(rhs.size)
+            lam_r[idx[~is_soft]] = lr[~is_soft]
+            lam_r[idx[sec]] = lr[sec]
+            tot = np.zeros(N)
+            np.add.at(tot, st[sec], lr[sec])
+            pk = st[is_prim]
+            lam_r[idx[is_prim]] = -(2.0 * w2 * S_step[pk] + w1) - tot[pk]
+            ws["lam_r"] = lam_r
+            ws["r"][:] = 0
+            ws["r"][idx[~is_soft]] = flags[nf:][~is_soft]
+            ws["load"] = np.abs(lam_r)
+            again = False
+            # soft steps whose slack reached 0 (S >= 0 active) become hard
+            done_soft = is_prim & (lr > 0.0)
+            if done_soft.any():
+                soft[st[done_soft]] = False
+                primary[st[done_soft]] = -1
+                again = True
+            # hard steps whose rows carry more than w1 become soft
+            hard = ~is_soft
+            if hard.any():
+                per_step = np.zeros(N)
+                np.add.at(per_step, st[hard], np.abs(lr[hard]))
+                need = (per_step > w1 * (1.0 + 1e-9)) & ~soft
+                if need.any():
+                    soft |= need
+                    again = True
+            # omitted rows the solution violates (against their step's slack)
+            viol = ~ws["in"] & (Ar @ z + S_step[step] < rhs - s.row_tol_km)
+            if viol.any():
+                ws["in"] |= viol
+                again = True
+            if not again:
+                break
+            if solves >= s.max_qp_rounds and not viol.any():
+                # Not settled: z solves the QP restricted to this classification, so it is
+                # feasible for the soft QP and decreases its model; the next SQP iteration
+                # classifies the steps again at the new iterate.
+                self.unsettled += 1
+                break
+            if solves >= 4 * s.max_qp_rounds:
+                return None, 0.0, "QP rows did not settle", solves
+        pen_now = w2 * slack @ slack + w1 * slack.sum()
+        pen_new = w2 * S_step @ S_step + w1 * S_step.sum()
+        predicted = -(gd @ z + 0.5 * z @ (Hd @ z)) + pen_now - pen_new
+        ws["s"][:] = 0
+        return z, float(predicted), "", solves
+
+    def _solve_qp_explicit(self, qp, ws, slack):
+        """Solve one SQP iteration's QP exactly, with explicit slack variables, on as small a QP as it takes.
 
         Rows: only side rows near activity at the current iterate (and the warm working set) are
         in the QP; an omitted row that the solution violates joins, and the QP is solved again.
@@ -255,7 +383,7 @@ class SqpSolver:
         solves = 0
         while True:
             solves += 1
-            if solves > s.max_qp_rounds:
+            if solves > EXPLICIT_ROUNDS:
                 return None, 0.0, "QP_rounds_exceeded", solves
             idx = np.nonzero(ws["in"])[0] if Ar is not None else np.zeros(0, dtype=int)
             nr = idx.size
