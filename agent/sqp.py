@@ -91,6 +91,7 @@ class SqpSolver:
         self.last_iterations = self.last_qp_solves = 0
         self._structures: dict[int, dict] = {}
         self.unsettled = self.explicit_retries = 0  # counters, for the benchmark
+        self.last_rows = 0  # side rows of the last problem (before screening)
 
     # -- warm starts (same interface as MpcSolver) ---------------------------------------------
     def reset(self) -> None:
@@ -158,6 +159,7 @@ class SqpSolver:
         rows = self._rows(intruders, normals, offsets)
         c_ref, s_ref = np.cos(ref[:, 2]), np.sin(ref[:, 2])
         ws = self._working_set(nfix, rows)
+        self.last_rows = 0 if rows is None else int(rows[0].size)
 
         status, ok, it, qp_solves = STATUS_CONVERGED, True, 0, 0
         f, slack, model = self._merit(x0, u, ref, c_ref, s_ref, rows)
@@ -199,6 +201,14 @@ class SqpSolver:
             u=u, states=np.stack([x, y, sig], axis=1), slack_m2=np.zeros(N), side_slack_m=slack * KM,
             cost=f * OBJ_SCALE, success=ok, status=status, iterations=it,
             solve_time_s=time.perf_counter() - t_start)
+
+    def objective(self, x0, u, ref, intruders, normals=None, offsets=None) -> float:
+        """The exact objective (as ``MpcSolution.cost``) of controls ``u`` (rad/s) on a problem."""
+        ref = np.asarray(ref, dtype=float)
+        rows = self._rows(intruders, normals, offsets)
+        f, _, _ = self._merit(np.asarray(x0, float), np.asarray(u, float), ref, np.cos(ref[:, 2]),
+                              np.sin(ref[:, 2]), rows)
+        return f * OBJ_SCALE
 
     def _rows(self, intruders, normals, offsets):
         """Side rows with a finite offset, as flat arrays (step k, normal, intruder position,

@@ -44,6 +44,23 @@ def _use_acasxu_dir(folder: Optional[Path]) -> None:
         os.environ["DAA_ACASXU_DIR"] = str(folder.resolve())
 
 
+def _mpc_params(logic: str, solver: Optional[str], horizon: Optional[int]) -> dict:
+    """Logic parameters of --solver / --horizon, checked here so a bad value is named at once."""
+    from daa.table import MAX_HORIZON, mpc_solver
+
+    params = {}
+    sv = mpc_solver(logic, solver)
+    if sv is None and (solver is not None or horizon is not None):
+        raise ValueError(f"--solver / --horizon apply to the MPC logics, not to {logic}")
+    if sv is not None:
+        params["solver"] = sv
+    if horizon is not None:
+        if not 10 <= horizon <= MAX_HORIZON:
+            raise ValueError(f"--horizon must be between 10 and {MAX_HORIZON} steps, got {horizon}")
+        params["horizon"] = horizon
+    return params
+
+
 def _metrics_line(m) -> str:
     return (f"LDWC {'yes' if m.ldwc else 'no'}  NMAC {'yes' if m.nmac else 'no'}  "
             f"HMD {m.hmd_m:.0f} m  AFD {m.afd_m:.0f} m")
@@ -62,6 +79,9 @@ def run(
     acasxu_dir: Optional[Path] = typer.Option(None, "--acasxu-dir", envvar="DAA_ACASXU_DIR",
                                               help="folder of the ACAS Xu .nnet files (default ../shared/acasxu)"),
     seed: int = typer.Option(0, help="seed of every random draw (recorded with the results)"),
+    solver: Optional[str] = typer.Option(None, help="MPC solver: sqp (the fast path, default of mpc) | ipopt "
+                                         "(the reference; default of mpc-paper)"),
+    horizon: Optional[int] = typer.Option(None, help="MPC horizon N, steps of 1 s (default 120, the paper's)"),
     plot: Optional[Path] = typer.Option(None, help="write the run's figure (PNG) to this file"),
     out: Optional[Path] = typer.Option(None, help="write the run's results (JSON) to this file"),
     record: Optional[Path] = typer.Option(None, help="record the run in Rerun to this .rrd file (see `daa review`)"),
@@ -87,9 +107,10 @@ def run(
         if policy is not None and policy not in ("common", "delay", "predict"):
             _fail(f"--policy must be common, delay or predict, got {policy!r}")
         try:
+            params = _mpc_params(logic, solver, horizon)
             sc = paper_encounter(track, speed, equipage, delay=_delay_value(delay), sensor_errors=sensor_errors,
-                                 seed=seed, logic=lg, variant=variant, policy=policy or pol)
-        except ScenarioError as err:
+                                 seed=seed, logic=lg, variant=variant, policy=policy or pol, logic_params=params)
+        except (ScenarioError, ValueError) as err:
             _fail(str(err))
     t0 = time.perf_counter()
     if record is not None:
@@ -135,6 +156,8 @@ def table(
     trajectories: bool = typer.Option(False, "--trajectories", help="also store each run's trajectories in "
                                       "runs.jsonl (about 40 kB a run; `daa figures --results` reuses them)"),
     plot: bool = typer.Option(False, "--plot", help="also write the 2x2 trajectory panels per row"),
+    solver: Optional[str] = typer.Option(None, help="MPC solver: sqp (default of mpc) | ipopt (default of mpc-paper)"),
+    horizon: Optional[int] = typer.Option(None, help="MPC horizon N, steps of 1 s (default 120, the paper's)"),
 ) -> None:
     """Run the paper's Table 1 rows on Dask; print Markdown beside the paper's figures; write CSV/LaTeX/JSON.
 
@@ -157,7 +180,13 @@ def table(
     for name, v in (("--t-cpa", t_cpa), ("--duration", duration)):
         if v is not None and not (0 < v < float("inf")):
             _fail(f"{name} must be a positive number of seconds, got {v}")
-    specs = tb.specs_for(row_keys, logics, seeds, encounters=enc, t_cpa=t_cpa, duration=duration)
+    try:
+        for lg in logics:
+            _mpc_params(lg, solver, horizon) if tb.LOGICS[lg][0] == "mpc" else None
+    except ValueError as err:
+        _fail(str(err))
+    specs = tb.specs_for(row_keys, logics, seeds, encounters=enc, t_cpa=t_cpa, duration=duration,
+                         solver=solver, horizon=horizon)
     t0 = time.perf_counter()
     try:
         recs = tb.run_specs(specs, out, workers, progress=True, scheduler=scheduler, trajectories=trajectories)
@@ -166,6 +195,7 @@ def table(
         raise typer.Exit(1)
     rows_out = tb.aggregate(specs, recs)
     settings = {"rows": rows, "logics": {lg: tb.LOGICS[lg] for lg in logics}, "workers": workers,
+                "solver": {lg: tb.mpc_solver(lg, solver) for lg in logics}, "horizon": horizon or 120,
                 "scheduler": scheduler or "LocalCluster",
                 "grid": "paper §IV: AC2 relative track 45/90/135/180 deg x 120/140 kt, planned CPA at 300 s",
                 "encounters": encounters or "all 8", "t_cpa_s": t_cpa, "duration_s": duration,

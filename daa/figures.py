@@ -26,7 +26,7 @@ import numpy as np
 
 from daa.paper_table import ROWS_ALL
 from daa.sweep import RUNS_FILE, load_done, run_sweep
-from daa.table import LOGICS, RunSpec, row_id, run_one
+from daa.table import LOGICS, RunSpec, mpc_solver, row_id, run_one
 from world.grid import RELATIVE_TRACKS_DEG
 
 # (delay, sensor errors, equipage, AC2 speed kt): the configurations of the paper's figures 4-10
@@ -90,11 +90,13 @@ def figure_specs(configs, logics, seed: int = 0, policy_figure: bool = True) -> 
     out: dict[str, list[RunSpec]] = {}
     for lg in logics:
         for (d, s, e, v) in configs:
-            out[f"panels|{lg}|{config_id((d, s, e, v))}"] = [RunSpec(lg, d, s, e, h, v, seed) for h in RELATIVE_TRACKS_DEG]
+            out[f"panels|{lg}|{config_id((d, s, e, v))}"] = [RunSpec(lg, d, s, e, h, v, seed, solver=mpc_solver(lg, None))
+                                                              for h in RELATIVE_TRACKS_DEG]
     if policy_figure:
         d, s, e, v = POLICY_CONFIG
         for pol in ("common", "delay"):
-            out[f"policy|{pol}"] = [RunSpec("mpc-paper", d, s, e, h, v, seed, policy=pol) for h in RELATIVE_TRACKS_DEG]
+            out[f"policy|{pol}"] = [RunSpec("mpc-paper", d, s, e, h, v, seed, policy=pol,
+                                                 solver=mpc_solver("mpc-paper", None)) for h in RELATIVE_TRACKS_DEG]
     return out
 
 

@@ -19,6 +19,8 @@ from daa.sweep import RUNS_FILE, load_done, run_sweep  # noqa: F401  (load_done:
 from world.grid import AC2_SPEEDS_KT, DURATION_S, RELATIVE_TRACKS_DEG, T_CPA_S, paper_encounter
 from world.metrics import RunMetrics, aggregate_row
 
+MAX_HORIZON = 600  # steps (agent.mpc_logic.MAX_HORIZON): the whole of a paper encounter
+SOLVERS = ("sqp", "ipopt")  # the MPC's fast path (agent/sqp.py) and its IPOPT reference (agent/mpc.py)
 # Logic labels of the table: logic, MPC variant, delay policy
 LOGICS = {
     "mpc": ("mpc", "sided", "predict"),  # ours: passing side + plan exchange + pi_predict
@@ -39,13 +41,15 @@ class RunSpec:
     policy: str | None = None  # None: the logic's own delay policy (LOGICS)
     t_cpa: float | None = None  # None: the paper grid's T_CPA_S (300 s)
     duration: float | None = None  # None: the paper grid's DURATION_S (600 s)
+    solver: str | None = None  # MPC solver (sqp | ipopt); specs_for sets the variant's default
+    horizon: int | None = None  # MPC horizon N in steps; None: the paper's 120
 
     @property
     def key(self) -> str:
         k = (f"{self.logic}|{self.delay}|{'sens' if self.sensor_errors else 'nosens'}|{self.equipage}|"
              f"{int(self.rel_track)}|{int(self.speed_kt)}|{self.seed}")
         # the optional fields join the key only when set, so keys of the paper grid never change
-        for name in ("policy", "t_cpa", "duration"):
+        for name in ("policy", "t_cpa", "duration", "solver", "horizon"):
             v = getattr(self, name)
             if v is not None:
                 k += f"|{name}={v:g}" if isinstance(v, float) else f"|{name}={v}"
@@ -53,15 +57,33 @@ class RunSpec:
 
     def scenario(self):
         logic, variant, policy = LOGICS[self.logic]
+        params = {k: v for k, v in (("solver", self.solver), ("horizon", self.horizon)) if v is not None}
         return paper_encounter(self.rel_track, self.speed_kt, self.equipage, delay=self.delay,
                                sensor_errors=self.sensor_errors, seed=self.seed, logic=logic,
                                variant=variant, policy=self.policy or policy,
                                t_cpa=T_CPA_S if self.t_cpa is None else self.t_cpa,
-                               duration=DURATION_S if self.duration is None else self.duration)
+                               duration=DURATION_S if self.duration is None else self.duration,
+                               logic_params=params)
+
+
+def mpc_solver(logic: str, solver: str | None) -> str | None:
+    """The solver a table logic runs with: the given one, else the variant's default (the fast
+    SQP path for ``mpc``, IPOPT for ``mpc-paper``); None for a logic without an MPC."""
+    lg, variant, _ = LOGICS[logic]
+    if lg != "mpc":
+        return None
+    if solver is None:
+        return "sqp" if variant == "sided" else "ipopt"
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+    if solver == "sqp" and variant != "sided":
+        raise ValueError(f"logic {logic}: the SQP fast path solves the sided MPC only; use solver ipopt")
+    return solver
 
 
 def specs_for(rows, logics, seeds_stochastic: int = 10, encounters=None, t_cpa: float | None = None,
-              duration: float | None = None) -> list[RunSpec]:
+              duration: float | None = None, solver: str | None = None, horizon: int | None = None
+              ) -> list[RunSpec]:
     """The runs of the given rows and logics: each encounter once (seed 0) in a deterministic row,
     ``seeds_stochastic`` times (seeds 0..n-1) in a row with a stochastic delay or sensor errors.
     ``encounters``: (relative track, AC2 speed) pairs, default the paper's 8."""
@@ -73,7 +95,9 @@ def specs_for(rows, logics, seeds_stochastic: int = 10, encounters=None, t_cpa: 
         for lg in logics:
             for h, v in encounters:
                 for s in seeds:
-                    out.append(RunSpec(lg, delay, sens, eq, float(h), float(v), s, t_cpa=t_cpa, duration=duration))
+                    mpc = LOGICS[lg][0] == "mpc"
+                    out.append(RunSpec(lg, delay, sens, eq, float(h), float(v), s, t_cpa=t_cpa, duration=duration,
+                                       solver=mpc_solver(lg, solver), horizon=horizon if mpc else None))
     return out
 
 

@@ -86,6 +86,7 @@ class RunResult:
                 "delays_s": {str(k): v for k, v in self.delays_s.items()},
                 **self.metrics.to_dict(),
                 "solve_time_s": {str(k): _stats(v) for k, v in self.solve_times.items()},
+                "solver_fallbacks": sum(1 for e in self.events if e["kind"] == "solver_fallback"),
                 "events": self.events}
 
 

@@ -65,7 +65,7 @@ from bus_schemas import codec, keys
 from bus_schemas import messages as msg
 from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, DEFAULT_PORT, ZenohBus
 from world.engine import RunResult, World
-from world.node import WorldNode
+from world.node import FALLBACK_PREFIX, WorldNode
 from world.scenario import Scenario, ScenarioError, load_scenario, scenario_from_dict, to_toml_dict
 
 log = logging.getLogger("daa.world")
@@ -147,6 +147,8 @@ class _DistWorldNode(WorldNode):
                         missed += 1
                     w.event("command_missed", i, f"no command for t={w.t:.1f}; last command kept"
                             + ("" if i in live else " (no agent)"))
+                elif cmds[i].status.startswith(FALLBACK_PREFIX):
+                    w.event("solver_fallback", i, cmds[i].status)
             w.step({i: c.turn_rate for i, c in cmds.items()}, {i: c.solve_time_s for i, c in cmds.items()})
             return missed
 

@@ -12,6 +12,7 @@ from bus_schemas import messages as msg
 from world.engine import World
 
 log = logging.getLogger("daa.world")
+FALLBACK_PREFIX = "fallback:"  # a command status that says the agent's solver failed (agent.mpc_logic)
 
 
 class WorldNode:
@@ -50,6 +51,8 @@ class WorldNode:
         for i in sorted(w.ac):
             if i not in self.commands:
                 w.event("command_missed", i, f"no command for t={w.t:.1f}; last command kept")
+            elif self.commands[i].status.startswith(FALLBACK_PREFIX):
+                w.event("solver_fallback", i, self.commands[i].status)
         w.step({i: c.turn_rate for i, c in self.commands.items()},
                {i: c.solve_time_s for i, c in self.commands.items()})
 

@@ -1,0 +1,205 @@
+"""The fast path (agent/sqp.py) against the IPOPT build (agent/mpc.py), and its failure handling.
+
+tests/data/mpc_problems.npz holds 32 problems recorded from IPOPT runs of the paper grid
+(benchmarks/store_mpc_problems.py): with and without side rows, with positive side slack, delays of
+1, 4 and 12 s. Each problem carries the shifted previous plan both solvers start from.
+"""
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agent import sqp as sqp_mod
+from agent.core import mpc_config
+from agent.mpc import MpcParams, MpcSolver
+from agent.mpc_logic import MpcLogic, MpcLogicConfig
+from agent.sqp import SqpSettings, SqpSolver
+from agent.types import OwnState, Pose, Track
+from bus_schemas import messages as msg
+from daa.runner import run_inprocess
+from world.grid import paper_encounter
+
+DATA = Path(__file__).parent / "data" / "mpc_problems.npz"
+DEG = math.pi / 180.0
+REL_COST_TOL = 1e-4  # converged SQP cost may exceed IPOPT's by this share (the solvers' tolerances)
+PLAN_TOL_DEG = 0.05  # or its plan agrees with IPOPT's within this, deg/s, at every step
+
+
+def _problems():
+    z = np.load(DATA)
+    meta = json.loads(str(z["meta"]))
+    out = []
+    for i, m in enumerate(meta):
+        p = {k: z[f"{i}/{k}"] for k in ("x0", "ref", "intruders", "normals", "offsets", "fixed_u", "warm_u", "ipopt_u")}
+        p.update(m)
+        p["params"] = MpcParams(**m["params"])
+        out.append(p)
+    return out
+
+
+PROBLEMS = _problems()
+
+
+def _args(p):
+    normals = p["normals"] if len(p["normals"]) else None
+    offsets = p["offsets"] if len(p["offsets"]) else None
+    fixed = p["fixed_u"] if len(p["fixed_u"]) else None
+    return p["x0"], p["ref"], p["intruders"], normals, offsets, fixed
+
+
+def _sqp(p, **settings) -> SqpSolver:
+    s = SqpSolver(p["params"], p["speed"], SqpSettings(**settings))
+    s.restore_warm(np.append(p["warm_u"][0], p["warm_u"][:-1]))  # the solver shifts it back to warm_u
+    return s
+
+
+def test_the_stored_problems_cover_side_rows_slack_and_delays():
+    with_rows = [p for p in PROBLEMS if np.isfinite(p["offsets"]).any()]
+    assert len(PROBLEMS) >= 24 and len(with_rows) >= 12
+    assert sum(p["side_slack_m"] > 1.0 for p in PROBLEMS) >= 4
+    assert {len(p["fixed_u"]) for p in PROBLEMS} >= {1, 4, 12}
+
+
+@pytest.mark.parametrize("i", range(len(PROBLEMS)))
+def test_converged_sqp_is_no_worse_than_ipopt_from_the_same_start(i):
+    p = PROBLEMS[i]
+    x0, ref, q, n, h, fixed = _args(p)
+    fast = _sqp(p, max_iter=40)
+    sol = fast.solve(x0, ref, q, n, h, fixed)
+    assert sol.success, sol.status
+    ipopt = MpcSolver(replace(p["params"], max_intruders=len(q)), p["speed"])
+    ref_sol = ipopt.solve(x0, ref, q, n, h, fixed_u=fixed, init_u=p["warm_u"])
+    # both plans scored by the same exact objective (IPOPT's own cost counts its relaxed bounds)
+    c_fast = fast.objective(x0, sol.u, ref, q, n, h)
+    c_ipopt = fast.objective(x0, ref_sol.u, ref, q, n, h)
+    agree = float(np.max(np.abs(sol.u - ref_sol.u))) / DEG <= PLAN_TOL_DEG
+    assert c_fast <= c_ipopt * (1.0 + REL_COST_TOL) or agree, (c_fast, c_ipopt, p["case"])
+    assert np.all(np.abs(sol.u) <= p["params"].max_turn_rate + 1e-12)
+    if fixed is not None:
+        np.testing.assert_allclose(sol.u[:len(fixed)], fixed, atol=1e-12)
+
+
+@pytest.mark.parametrize("i", range(len(PROBLEMS)))
+def test_one_real_time_iteration_never_makes_the_warm_start_worse(i):
+    p = PROBLEMS[i]
+    x0, ref, q, n, h, fixed = _args(p)
+    s = _sqp(p)  # the default: one SQP iteration per step
+    sol = s.solve(x0, ref, q, n, h, fixed)
+    warm = p["warm_u"].copy()
+    if fixed is not None:
+        warm[:len(fixed)] = fixed
+    warm = np.clip(warm, -p["params"].max_turn_rate, p["params"].max_turn_rate)
+    assert sol.success
+    assert s.objective(x0, sol.u, ref, q, n, h) <= s.objective(x0, warm, ref, q, n, h) * (1 + 1e-12)
+
+
+def test_states_are_the_rollout_of_the_plan():
+    p = next(p for p in PROBLEMS if np.isfinite(p["offsets"]).any())
+    x0, ref, q, n, h, fixed = _args(p)
+    sol = _sqp(p).solve(x0, ref, q, n, h, fixed)
+    from agent.mpc import rollout
+    np.testing.assert_allclose(sol.states, rollout(x0, sol.u, p["speed"]), atol=1e-6)
+
+
+def test_no_side_rows_without_a_conflict():
+    p = PROBLEMS[0]
+    x0, ref, q, n, h, fixed = _args(p)
+    s = _sqp(p)
+    off = np.full((len(q), len(ref)), np.nan)  # intruders known, but no side chosen: no rows
+    sol = s.solve(x0, ref, q, np.zeros((len(q), 2)), off, fixed)
+    assert sol.success and s.last_rows == 0 and np.all(sol.side_slack_m == 0.0)
+
+
+def test_a_failing_qp_is_reported_not_raised(monkeypatch):
+    p = PROBLEMS[0]
+    x0, ref, q, n, h, fixed = _args(p)
+    s = _sqp(p)
+    monkeypatch.setattr(sqp_mod.daqp, "solve", lambda *a, **k: (np.zeros(a[0].shape[0]), 0.0, -1, {"lam": None}))
+    sol = s.solve(x0, ref, q, n, h, fixed)
+    assert not sol.success and "daqp" in sol.status
+    assert np.all(np.isfinite(sol.u))
+
+
+def _logic(solver="sqp", horizon=120):
+    cfg = msg.AgentConfig(run="t", ac_id=2, speed=61.73, z=2438.4, initial=msg.Waypoint(-18520.0, 0.0, 0.0),
+                          route=[msg.Waypoint(18520.0, 0.0, 0.0)], equipped=True, logic="mpc", policy="predict",
+                          nominal_delay_s=1.0, max_turn_rate=2.0 * DEG,
+                          params={"variant": "sided", "solver": solver, "horizon": horizon})
+    return MpcLogic(2, cfg.speed, [Pose(18520.0, 0.0, 0.0)], mpc_config(cfg), Pose(-18520.0, 0.0, 0.0))
+
+
+def _head_on(t: float) -> tuple[OwnState, list[Track]]:
+    own = OwnState(t, -18520.0 + 61.73 * t, 0.0, 0.0, 61.73)
+    tr = Track(1, t, 18520.0 - 61.73 * t, 50.0, -61.73, 0.0, None, None, ())
+    return own, [tr]
+
+
+def test_a_solver_failure_flies_the_previous_plan_and_is_counted(monkeypatch):
+    logic = _logic()
+    d0 = logic.decide(*_head_on(150.0))  # 18.5 km apart, 150 s to the planned CPA: a threat
+    assert logic.fallbacks == 0 and d0.info["status"].startswith("sqp_")
+    monkeypatch.setattr(sqp_mod.daqp, "solve", lambda *a, **k: (np.zeros(a[0].shape[0]), 0.0, -1, {"lam": None}))
+    d1 = logic.decide(*_head_on(151.0))
+    assert logic.fallbacks == 1 and d1.info["status"].startswith("fallback:")
+    np.testing.assert_allclose(d1.plan_u[:-1], d0.plan_u[1:])  # the previous plan, shifted
+
+
+def test_horizon_is_a_setting_of_both_solvers():
+    for solver in ("sqp", "ipopt"):
+        logic = _logic(solver, horizon=240)
+        d = logic.decide(*_head_on(150.0))
+        assert d.info["status"] != "reference"
+        assert d.plan_states.shape == (241, 3) and d.plan_u.shape == (240,)
+
+
+def test_bad_solver_settings_are_refused_with_their_name():
+    with pytest.raises(ValueError, match="solver"):
+        MpcLogicConfig(solver="osqp")
+    with pytest.raises(ValueError, match="ipopt"):
+        MpcLogicConfig(variant="paper", solver="sqp")
+    with pytest.raises(ValueError, match="horizon"):
+        MpcLogicConfig(mpc=MpcParams(horizon=5, disk_constraints=False))
+    with pytest.raises(ValueError, match="disk"):
+        SqpSolver(MpcParams(disk_constraints=True), 61.7)
+
+
+@pytest.fixture(scope="module")
+def both_solvers():
+    out = {}
+    for solver in ("sqp", "ipopt"):
+        # a whole paper encounter: with a shorter lead (t_cpa <= 200 s) both solvers' plans lose
+        # well clear in the all-equipped crossings, a limit of the logic, not of the solver
+        sc = paper_encounter(90, 120, "partial", delay="quick", logic_params={"solver": solver})
+        out[solver] = run_inprocess(sc)
+    return out
+
+
+def test_fast_path_flies_the_encounter_as_well_as_ipopt(both_solvers):
+    rho = MpcParams().rho
+    for solver, res in both_solvers.items():
+        m = res.metrics
+        assert not m.ldwc and not m.nmac and m.hmd_m >= rho, (solver, m)
+        assert res.summary()["solver_fallbacks"] == 0
+    a, b = both_solvers["sqp"].metrics.afd_m, both_solvers["ipopt"].metrics.afd_m
+    assert a <= 1.05 * b, (a, b)
+
+
+def test_the_world_records_a_solver_fallback(monkeypatch):
+    calls = {"n": 0}
+    real = sqp_mod.daqp.solve
+
+    def flaky(*a, **k):
+        calls["n"] += 1
+        if calls["n"] % 5 == 0:
+            return np.zeros(a[0].shape[0]), 0.0, -1, {"lam": None}
+        return real(*a, **k)
+
+    monkeypatch.setattr(sqp_mod.daqp, "solve", flaky)
+    sc = paper_encounter(90, 120, "partial", t_cpa=150.0, duration=200.0)
+    res = run_inprocess(sc)
+    n = res.summary()["solver_fallbacks"]
+    assert n > 0 and n == sum(1 for e in res.events if e["kind"] == "solver_fallback")
+    assert not res.metrics.nmac
