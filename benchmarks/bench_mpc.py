@@ -1,13 +1,21 @@
-"""Benchmark: one MPC solve (median, p95) and one 600 s encounter, for the default and paper variants.
+"""Benchmark: the MPC's fast path (SQP, agent/sqp.py) and its IPOPT reference side by side.
 
-Prints the figures and writes them to benchmarks/results/mpc.json (or --out). Timing only: the
-tests check behaviour. Speeds on this noisy 2-core machine are best compared as ratios.
-Usage: python benchmarks/bench_mpc.py [--out FILE] [--cases 90/120,45/120]
+Each configuration flies the same 600 s paper encounters in this process, one after the other, and
+reports per MPC solve (steps that only follow the reference are not solves) the median, p95, p99
+and max, plus the wall time of the encounter and its HMD / AFD; then the fast path's speed-up over
+IPOPT as ratios of medians and of wall times measured in this same run (the machine is shared and
+noisy: compare ratios, not absolute figures). Configurations: sqp (default: one real-time SQP
+iteration a step), sqp converged (up to 10 iterations a step), ipopt; and the fast path at N = 240
+and 300. Timing only: the tests check behaviour.
+
+Usage: python benchmarks/bench_mpc.py [--cases 90/120/partial/auto,45/120/all/slow] [--no-horizons]
+       [--out benchmarks/results/mpc.json]
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -17,35 +25,62 @@ import numpy as np
 from daa.runner import run_inprocess
 from world.grid import paper_encounter
 
+CONFIGS = {  # label: logic parameters
+    "sqp": {"solver": "sqp"},
+    "sqp-converged": {"solver": "sqp", "sqp_max_iter": 10},
+    "ipopt": {"solver": "ipopt"},
+}
+HORIZONS = (240, 300)
+
+
+def fly(case: str, params: dict) -> dict:
+    h, v, eq, d = case.split("/")
+    sc = paper_encounter(float(h), float(v), eq, delay=d, logic_params=params)
+    t0 = time.perf_counter()
+    res = run_inprocess(sc)
+    wall = time.perf_counter() - t0
+    s = np.array([x for st in res.solve_times.values() for x in st if x > 0]) * 1e3
+    q = (lambda p: float(np.percentile(s, p))) if s.size else (lambda p: None)
+    return {"encounter": case, "params": params, "run_wall_s": wall, "n_solves": int(s.size),
+            "solve_median_ms": q(50), "solve_p95_ms": q(95), "solve_p99_ms": q(99),
+            "solve_max_ms": float(s.max()) if s.size else None, "solve_total_s": float(s.sum() / 1e3),
+            "hmd_m": res.metrics.hmd_m, "afd_m": res.metrics.afd_m, "ldwc": res.metrics.ldwc,
+            "nmac": res.metrics.nmac, "solver_fallbacks": res.summary()["solver_fallbacks"]}
+
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "mpc.json"))
-    ap.add_argument("--cases", default="90/120,45/120")
-    ap.add_argument("--equipage", default="partial")
+    ap.add_argument("--cases", default="90/120/partial/auto,45/120/all/slow",
+                    help="TRACK/SPEED/EQUIPAGE/DELAY, comma-separated")
+    ap.add_argument("--no-horizons", action="store_true", help="skip the N = 240 / 300 runs")
     args = ap.parse_args()
-    out = {"machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine()},
-           "runs": []}
-    for variant, policy in (("sided", "predict"), ("paper", "delay")):
-        for case in args.cases.split(","):
-            h, v = map(float, case.split("/"))
-            sc = paper_encounter(h, v, args.equipage, variant=variant, policy=policy, delay="auto")
-            t0 = time.perf_counter()
-            res = run_inprocess(sc)
-            wall = time.perf_counter() - t0
-            solves = np.array([s for st in res.solve_times.values() for s in st if s > 0])
-            row = {"variant": variant, "policy": policy, "encounter": sc.name, "run_wall_s": wall,
-                   "simulated_s": float(res.times[-1]), "n_solves": int(solves.size),
-                   "solve_median_ms": float(np.median(solves) * 1e3) if solves.size else None,
-                   "solve_p95_ms": float(np.percentile(solves, 95) * 1e3) if solves.size else None,
-                   "solve_max_ms": float(solves.max() * 1e3) if solves.size else None,
-                   "solve_total_s": float(solves.sum()), "hmd_m": res.metrics.hmd_m, "afd_m": res.metrics.afd_m}
+    out = {"machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine(),
+                       "cores": os.cpu_count(), "load_avg_at_start": os.getloadavg()},
+           "note": "per-solve times of one process; ratios are within this run", "runs": [], "ratios": []}
+    configs = dict(CONFIGS)
+    if not args.no_horizons:
+        configs.update({f"sqp-N{n}": {"solver": "sqp", "horizon": n} for n in HORIZONS})
+    for case in args.cases.split(","):
+        by = {}
+        for label, params in configs.items():
+            row = {"config": label, **fly(case, params)}
+            by[label] = row
             out["runs"].append(row)
-            print(f"{variant:6s} {sc.name:28s} run {wall:6.1f} s for {row['simulated_s']:.0f} s simulated;"
-                  f" {row['n_solves']} solves, median {row['solve_median_ms']:.1f} ms, p95 {row['solve_p95_ms']:.1f} ms,"
-                  f" max {row['solve_max_ms']:.0f} ms", flush=True)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=1))
+            print(f"{case:22s} {label:14s} wall {row['run_wall_s']:6.1f} s  solves {row['n_solves']:4d}  median "
+                  f"{row['solve_median_ms']:7.2f}  p95 {row['solve_p95_ms']:7.2f}  p99 {row['solve_p99_ms']:7.2f}  "
+                  f"max {row['solve_max_ms']:7.1f} ms   HMD {row['hmd_m']:6.0f} m  AFD {row['afd_m']:6.0f} m", flush=True)
+        for fast in ("sqp", "sqp-converged"):
+            r = {"encounter": case, "fast": fast, "reference": "ipopt",
+                 "median_ratio": by["ipopt"]["solve_median_ms"] / by[fast]["solve_median_ms"],
+                 "p99_ratio": by["ipopt"]["solve_p99_ms"] / by[fast]["solve_p99_ms"],
+                 "wall_ratio": by["ipopt"]["run_wall_s"] / by[fast]["run_wall_s"],
+                 "afd_change": by[fast]["afd_m"] / by["ipopt"]["afd_m"] - 1.0}
+            out["ratios"].append(r)
+            print(f"{case:22s} ipopt / {fast}: median x{r['median_ratio']:.1f}, p99 x{r['p99_ratio']:.1f}, "
+                  f"wall x{r['wall_ratio']:.1f}; AFD {100 * r['afd_change']:+.1f} %", flush=True)
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(out, indent=1))  # after each encounter: partial results kept
     print(f"written: {args.out}")
 
 

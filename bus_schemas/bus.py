@@ -136,6 +136,7 @@ class InMemoryBus:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._subs: list[_MemorySubscription] = []
+        self._route: dict[str, list[_MemorySubscription]] = {}  # key -> matching subscriptions, in order
         self._queue: deque[tuple[str, tuple[str, ...], bytes]] = deque()
         self._delivering = False
         self._closed = False
@@ -164,9 +165,11 @@ class InMemoryBus:
                         self._delivering = False
                         return
                     key, chunks, payload = self._queue.popleft()
-                    subs = list(self._subs)
+                    subs = self._route.get(key)
+                    if subs is None:  # keys repeat every tick: match each key once per subscription set
+                        subs = self._route[key] = [s for s in self._subs if _matches(s.chunks, chunks)]
                 for sub in subs:
-                    if not sub.active or not _matches(sub.chunks, chunks):
+                    if not sub.active:
                         continue
                     try:
                         sub.callback(key, payload)
@@ -187,6 +190,7 @@ class InMemoryBus:
             if self._closed:
                 raise RuntimeError("bus is closed")
             self._subs.append(sub)
+            self._route = {}
         return sub
 
     def _remove(self, sub: _MemorySubscription) -> None:
@@ -195,10 +199,12 @@ class InMemoryBus:
                 self._subs.remove(sub)
             except ValueError:
                 pass
+            self._route = {}
 
     def close(self) -> None:
         with self._lock:
             subs, self._subs = self._subs, []
+            self._route = {}
             self._closed = True
             self._queue.clear()
         for sub in subs:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+from itertools import chain
 import re
 import threading
 import types
@@ -275,11 +276,36 @@ class _List(_Node):
     def __init__(self, elem: _Node, rule: Rule):
         self.elem = elem
         self.rule = rule
+        # rows of floats (a plan's points): validated in bulk when every value is a plain float;
+        # anything else takes the element-wise path, which names the offending element
+        self._rows = isinstance(elem, _Tuple) and all(isinstance(n, _Float) for n in elem.items)
+
+    def _check_rows(self, value: list) -> list | None:
+        """The bulk check of a list of float rows, or None to fall back to the element-wise one."""
+        k = len(self.elem.items)
+        # type scans in C (map/set): every row a list of k plain floats
+        if set(map(type, value)) != {list} or set(map(len, value)) != {k} or \
+                set(map(type, chain.from_iterable(value))) != {float}:
+            return None
+        a = np.asarray(value, dtype=float)
+        if not np.isfinite(a).all():
+            return None
+        for j, node in enumerate(self.elem.items):
+            r, col = node.rule, a[:, j]
+            if r.lo is not None and not (np.all(col > r.lo) if r.lo_open else np.all(col >= r.lo)):
+                return None
+            if r.hi is not None and not (np.all(col < r.hi) if r.hi_open else np.all(col <= r.hi)):
+                return None
+        return list(map(tuple, value))
 
     def check(self, value: Any, path: str) -> list:
         if not isinstance(value, list):
             raise DecodeError(f"{path}: expected list", f"got {_tname(value)}")
         _check_len(len(value), self.rule, path)
+        if self._rows and value:
+            out = self._check_rows(value)
+            if out is not None:
+                return out
         check = self.elem.check
         elem_path = path + "[]"  # the index is filled in only on error (keeps big lists fast)
         out: list = []
@@ -294,6 +320,9 @@ class _List(_Node):
         value = _as_sequence(value)
         if not isinstance(value, list):
             return value
+        if self._rows and value and set(map(type, value)) == {tuple} and \
+                set(map(type, chain.from_iterable(value))) == {float}:
+            return list(map(list, value))  # rows of plain floats: nothing to convert
         to_wire = self.elem.to_wire
         return [to_wire(v) for v in value]
 
