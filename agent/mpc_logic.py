@@ -35,6 +35,7 @@ NEIGHBOUR_RANGE = 40_000.0  # m: neighbours beyond this cannot matter within N=1
 ON_REFERENCE_M = 1.0  # m: closer than this to the reference, with no threat, the reference is the plan
 ON_REFERENCE_RAD = 1e-4  # rad: same, for the heading
 SHARE = 0.5  # share of rho each of two equipped aircraft takes on (ours)
+PAPER_HORIZON = 120  # steps: the paper's N (§IV), on which the conflict detection was tuned
 MAX_HORIZON = 600  # steps: 10 min of look-ahead, the whole of a paper encounter (ours)
 SKIP_MARGIN = 2_000.0  # m beyond rho: no neighbour this close to the reference -> reference is the plan
 
@@ -101,6 +102,8 @@ class MpcLogic:
         self.sides = ps.PassingSideMemory(self.p.rho)
         self._solvers: dict = {}
         self.fallbacks = 0  # failed solves flown on the previous plan
+        # conflicts are looked for DETECT_HORIZON_FACTOR x 120 s ahead (the paper's N), whatever N
+        self._detect_factor = max(1.0, ps.DETECT_HORIZON_FACTOR * PAPER_HORIZON / self.p.horizon)
         self._sigma: float | None = None
         self._last_plan: tuple[float, np.ndarray] | None = None
         self._last_u: np.ndarray | None = None
@@ -206,7 +209,7 @@ class MpcLogic:
         preds = {tr.ac_id: predict_track(tr, own.t, p.max_turn_rate, N, p.dt, use_plan=sided) for tr in near}
         intents = {tr.ac_id: (predict_track(tr, own.t, p.max_turn_rate, N, p.dt, use_plan=False)
                               if sided and tr.plan is not None else preds[tr.ac_id]) for tr in near}
-        f = ps.DETECT_HORIZON_FACTOR if sided else 1.0
+        f = self._detect_factor if sided else 1.0
         ext_ref = ps.extend_straight(ref, f)
         threats = [tr for tr in near
                    if min(ps.closest_approach(ext_ref, ps.extend_straight(preds[tr.ac_id], f))[1],
@@ -224,8 +227,8 @@ class MpcLogic:
             for sol in self._solvers.values():
                 sol.reset()
             for tr in near:
-                self.sides.update(own.t, tr.ac_id, ps.extend_straight(ref, ps.DETECT_HORIZON_FACTOR),
-                                  ps.extend_straight(intents[tr.ac_id], ps.DETECT_HORIZON_FACTOR), True,
+                self.sides.update(own.t, tr.ac_id, ps.extend_straight(ref, self._detect_factor),
+                                  ps.extend_straight(intents[tr.ac_id], self._detect_factor), True,
                                   np.array([own.x - tr.x, own.y - tr.y]))
             plan_u, plan_states = ref_u, ref
         else:
@@ -263,8 +266,8 @@ class MpcLogic:
             give_way = tr.plan is None or ps.gives_way(
                 (own.x, own.y), (math.cos(own.sigma), math.sin(own.sigma)), (tr.x, tr.y), (tr.vx, tr.vy),
                 self.ac_id, tr.ac_id)
-            choice = self.sides.update(own.t, tr.ac_id, ps.extend_straight(ref, ps.DETECT_HORIZON_FACTOR),
-                                       ps.extend_straight(intents[tr.ac_id], ps.DETECT_HORIZON_FACTOR), give_way,
+            choice = self.sides.update(own.t, tr.ac_id, ps.extend_straight(ref, self._detect_factor),
+                                       ps.extend_straight(intents[tr.ac_id], self._detect_factor), give_way,
                                        np.array([own.x - tr.x, own.y - tr.y]))
             slots = [(preds[tr.ac_id], p.rho)]
             if tr.plan is not None:
