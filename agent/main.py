@@ -251,7 +251,18 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+# one BLAS thread: the MPC's matrices are small, and every aircraft is a process of its own
+BLAS_THREADS = 1
+
+
 def main(argv: list[str] | None = None) -> int:
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=BLAS_THREADS, user_api="blas"):
+        return _main(argv)
+
+
+def _main(argv: list[str] | None) -> int:
     a = parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING,
                         format=f"%(asctime)s daa-agent[{a.id}] %(levelname)s %(message)s")

@@ -5,13 +5,13 @@
    (world.grid.circle_encounter, 15 km, 120 kt), with unequipped agents (route following: the solve
    time is ~0, so this is the transport and bookkeeping alone) and with MPC agents.
 2. Real time at 1 Hz: the real-time clock at speed factor 1 on the circle encounter with N MPC
-   agents, N = 2, 4, 6, ...; N keeps real time when, after a warm-up (the first solves build the
+   agents, N = 2, 4, 6, ... (--ns); N keeps real time when, after a warm-up (the first solves build the
    NLPs), no agent misses a tick (its command for t arrived before t + 1 s). Reports the largest N.
 
 Writes benchmarks/results/distributed.json (or --out). Timing only, on a noisy shared 2-core
 machine: the load average at each run is recorded beside its figures.
 Usage: python benchmarks/bench_distributed.py [--out FILE] [--lockstep-s 60] [--realtime-s 60]
-       [--max-n 16] [--skip-realtime]
+       [--ns 2,4,6,8,10,12,14,16,20,24] [--skip-realtime]
 """
 from __future__ import annotations
 
@@ -105,7 +105,8 @@ def main() -> None:
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "distributed.json"))
     ap.add_argument("--lockstep-s", type=float, default=60.0, help="simulated seconds of each lock-step run")
     ap.add_argument("--realtime-s", type=float, default=60.0, help="simulated (= wall) seconds of each real-time run")
-    ap.add_argument("--max-n", type=int, default=16)
+    ap.add_argument("--ns", default="2,4,6,8,10,12,14,16,20,24",
+                    help="aircraft counts of the real-time runs, tried in order until one misses a tick")
     ap.add_argument("--skip-realtime", action="store_true")
     a = ap.parse_args()
     out = {"machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine(),
@@ -117,7 +118,7 @@ def main() -> None:
             out["lockstep"].append(lockstep_overhead(n, equipped, a.lockstep_s))
     if not a.skip_realtime:
         best = None
-        for n in range(2, a.max_n + 1, 2):
+        for n in [int(x) for x in a.ns.split(",")]:
             row = realtime_run(n, a.realtime_s)
             out["realtime"]["runs"].append(row)
             if not row["keeps_real_time"]:

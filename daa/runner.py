@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from typing import Callable
 
+from threadpoolctl import threadpool_limits
+
 from agent.node import AgentNode
 from bus_schemas.bus import InMemoryBus
 from world.engine import RunResult, World
@@ -15,9 +17,19 @@ from world.node import WorldNode
 from world.scenario import Scenario
 
 
+# The MPC's matrices are small (about 240 x 120): a second BLAS thread gains nothing on them and,
+# with one process per core (sweep workers, agents), only contends for the cores.
+BLAS_THREADS = 1
+
+
 def run_inprocess(scenario: Scenario, run_id: str = "local",
                   on_step: Callable[[World, dict], None] | None = None) -> RunResult:
     """Run one scenario to its end in this process (lock-step, deterministic)."""
+    with threadpool_limits(limits=BLAS_THREADS, user_api="blas"):
+        return _run(scenario, run_id, on_step)
+
+
+def _run(scenario: Scenario, run_id: str, on_step) -> RunResult:
     bus = InMemoryBus()
     world = World(scenario, run_id)
     wnode = WorldNode(bus, world)
