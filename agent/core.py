@@ -57,7 +57,8 @@ def mpc_config(cfg: msg.AgentConfig) -> MpcLogicConfig:
     return MpcLogicConfig(variant=variant, policy=cfg.policy, nominal_delay_s=cfg.nominal_delay_s,
                           reference=str(prm.get("reference", "route" if sided else "intent")), mpc=mpc,
                           solver=str(prm.get("solver", default_solver(variant))),
-                          sqp=replace(SqpSettings(), max_iter=int(prm.get("sqp_max_iter", SqpSettings().max_iter))))
+                          sqp=replace(SqpSettings(), max_iter=int(prm.get("sqp_max_iter", SqpSettings().max_iter)),
+                                      step_tol_deg=float(prm.get("sqp_step_tol_deg", SqpSettings().step_tol_deg))))
 
 
 def default_solver(variant: str) -> str:

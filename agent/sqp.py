@@ -2,22 +2,25 @@
 
 What is solved each step. The same problem as ``agent.mpc.MpcSolver`` builds for IPOPT with
 ``disk_constraints=False`` (same objective, same scaling, same soft side rows), condensed to its
-real unknowns: the free turn rates u_k (the leading controls already on their way are fixed) and
-one side slack per step that has a side row. The states are not unknowns: they are the exact
-rollout of the unicycle, so every iterate is a flyable plan.
+real unknowns: the free turn rates u_k (the leading controls already on their way are fixed). The
+states are not unknowns: they are the exact rollout of the unicycle, so every iterate is a flyable
+plan.
 
-Method. Gauss-Newton sequential quadratic programming. At the current controls the rollout, the
-residuals of the least-squares objective and their Jacobians (closed form, O(N^2)) are computed;
-the side rows are linearised in the controls; the dense QP (about N + slacks variables, one row
-per active side constraint, box bounds on u) is solved by DAQP (dual active set; the active set
-of the previous QP of the same step warm-starts the next). The step is accepted by a backtracking
-line search on the exact soft-constrained objective (the soft rows make it an exact penalty), and
-iterations stop when no control moves by more than ``step_tol_deg``. A fixed point satisfies the
-NLP's KKT conditions, so a converged plan is a local optimum of the IPOPT build's problem.
+Method. Sequential quadratic programming. At the current controls the rollout, the residuals of
+the least-squares objective and their Jacobians (closed form: positions are cumulative sums of the
+headings) are computed; the Hessian is Gauss-Newton plus the convex part of the second-order term
+(``_qp``); the side rows are linearised in the controls. The QP is solved by DAQP (dual active
+set) without slack variables (``_solve_qp_substituted``), on the rows near activity only; the
+step is accepted by a backtracking line search on the exact soft-constrained objective (an exact
+penalty). By default one iteration is made per step (a real-time iteration): the plan converges
+over successive steps. A fixed point satisfies the NLP's KKT conditions, so a converged plan is a
+local optimum of the IPOPT build's problem.
 
-Warm start: the previous step's plan shifted by one (last control repeated), as for IPOPT.
-Failure: a QP that DAQP cannot solve, or a non-finite value, returns ``success=False``; the MPC
-logic then flies its previous plan shifted (``info['fallback']``) and the run counts it.
+Warm start: the previous step's plan shifted by one (last control repeated), as for IPOPT, and its
+final active set moved one step earlier as DAQP's initial working set.
+Failure: a QP that DAQP cannot solve (in both forms) or a non-finite value returns
+``success=False``; the MPC logic then flies its previous plan shifted (``info['fallback']``) and
+the world counts it.
 Sizing: rows exist only for intruder slots and steps with a finite side offset; no conflict means
 no rows, and the QP is box-bounded only.
 """
@@ -32,8 +35,8 @@ import numpy as np
 
 from agent.mpc import DEG, KM, OBJ_SCALE, MpcParams, MpcSolution
 
-STATUS_CONVERGED = "sqp_converged"
-STATUS_ITERATION_LIMIT = "sqp_iteration_limit"  # the normal status of a real-time iteration (max_iter 1)
+STATUS_CONVERGED = "sqp_converged"  # the last step moved no turn rate by more than step_tol_deg
+STATUS_ITERATION_LIMIT = "sqp_iteration_limit"  # max_iter reached: the plan is flyable and better than the warm start
 STATUS_NO_DESCENT = "sqp_no_descent"
 QP_INF = 1e30  # DAQP's infinity for an absent bound
 # DAQP exit flags with a usable primal solution (daqp/include/constants.h: 1 optimal, 2 soft optimal)
@@ -44,14 +47,17 @@ EXPLICIT_ROUNDS = 20  # QP solves of the explicit-slack form while rows or slack
 
 @dataclass(frozen=True)
 class SqpSettings:
-    """Iteration limits of the fast path (ours, chosen on the stored problems of tests/data)."""
+    """Settings of the fast path (ours: chosen on the paper grid and tests/data/mpc_problems.npz)."""
 
-    # SQP iterations per step. 1 = real-time iteration (Diehl et al.): one QP per step from the
-    # shifted previous plan, so the plan converges over successive steps; measured on the paper
-    # grid to give the converged solver's HMD and AFD (benchmarks/results/mpc.json), at a third
-    # of its time. Raise it (logic parameter sqp_max_iter) to solve each step to convergence.
-    max_iter: int = 1
-    step_tol_deg: float = 1e-3  # deg/s: converged when no turn rate moves more than this
+    # Iterations per step, real-time style (Diehl et al.): the first QP starts from the shifted
+    # previous plan; more iterations are made only while a step still moves some turn rate by
+    # more than step_tol_deg (a new conflict, a side switch), up to max_iter. In steady flight one
+    # iteration a step, so the plan converges over successive steps. With one iteration only, a
+    # conflict that starts 150 s before the closest approach ended 11 % inside rho (HMD 2976 m,
+    # IPOPT 3311 m); with these settings the plan matched IPOPT's (tests/test_encounters.py).
+    # Logic parameters sqp_max_iter / sqp_step_tol_deg; (40, 0.001) solves each step to convergence.
+    max_iter: int = 3
+    step_tol_deg: float = 1.0  # deg/s: no further iteration once no turn rate moves more than this
     decrease_tol: float = 1e-10  # converged when the QP model predicts less relative decrease than this
     ls_steps: int = 8  # backtracking halvings of the step before the iteration gives up
     armijo: float = 1e-4  # sufficient decrease, as a share of the QP model's predicted decrease
@@ -59,12 +65,12 @@ class SqpSettings:
     max_qp_rounds: int = 3  # QP solves per SQP iteration while steps switch soft/hard (then the step is taken)
     screen_km: float = 0.1  # a side row farther than this from active at the current iterate starts outside the QP
     row_tol_km: float = 1e-6  # an omitted row that the QP step violates by more than this (1 mm) joins it
-    exact_hessian: bool = True  # Newton (Lagrangian Hessian, when positive definite) instead of Gauss-Newton
+    exact_hessian: bool = True  # add the convex part of the second-order term to Gauss-Newton
     multiplier_curvature: bool = True  # include the side rows' curvature (multiplier-weighted) in the Hessian
 
 
 class SqpSolver:
-    """Gauss-Newton SQP for the sided MPC; the interface of ``agent.mpc.MpcSolver``."""
+    """SQP for the sided MPC, with the interface of ``agent.mpc.MpcSolver``."""
 
     def __init__(self, params: MpcParams, speed: float, settings: SqpSettings = SqpSettings()):
         if params.disk_constraints:

@@ -4,9 +4,9 @@ Each configuration flies the same 600 s paper encounters in this process, one af
 reports per MPC solve (steps that only follow the reference are not solves) the median, p95, p99
 and max, plus the wall time of the encounter and its HMD / AFD; then the fast path's speed-up over
 IPOPT as ratios of medians and of wall times measured in this same run (the machine is shared and
-noisy: compare ratios, not absolute figures). Configurations: sqp (default: one real-time SQP
-iteration a step), sqp converged (up to 10 iterations a step), ipopt; and the fast path at N = 240
-and 300. Timing only: the tests check behaviour.
+noisy: compare ratios, not absolute figures). Configurations: sqp (the default: real-time
+iterations, 1 a step in steady flight, up to 3 in transients), sqp converged (to 0.001 deg/s, up to
+40 iterations a step), ipopt; and the fast path at N = 240 and 300. Timing only: the tests check behaviour.
 
 Usage: python benchmarks/bench_mpc.py [--cases 90/120/partial/auto,45/120/all/slow] [--no-horizons]
        [--out benchmarks/results/mpc.json]
@@ -27,7 +27,7 @@ from world.grid import paper_encounter
 
 CONFIGS = {  # label: logic parameters
     "sqp": {"solver": "sqp"},
-    "sqp-converged": {"solver": "sqp", "sqp_max_iter": 10},
+    "sqp-converged": {"solver": "sqp", "sqp_max_iter": 40, "sqp_step_tol_deg": 0.001},
     "ipopt": {"solver": "ipopt"},
 }
 HORIZONS = (240, 300)

@@ -9,7 +9,7 @@ mean run times.
 
 Usage:
   python benchmarks/bench_sweep.py                          # default: 1 row x 8 encounters x mpc,acasxu, ~2-3 min
-  python benchmarks/bench_sweep.py --rows all --logic mpc,acasxu   # the full 16-row sweep (hours on 2 cores)
+  python benchmarks/bench_sweep.py --rows all --logic mpc,acasxu   # the full 16-row sweep (~25 min on 2 cores)
   python benchmarks/bench_sweep.py --scheduler tcp://host:8786     # on a user's cluster
 """
 from __future__ import annotations

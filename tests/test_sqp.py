@@ -67,7 +67,7 @@ def test_the_stored_problems_cover_side_rows_slack_and_delays():
 def test_converged_sqp_is_no_worse_than_ipopt_from_the_same_start(i):
     p = PROBLEMS[i]
     x0, ref, q, n, h, fixed = _args(p)
-    fast = _sqp(p, max_iter=40)
+    fast = _sqp(p, max_iter=40, step_tol_deg=1e-3)
     sol = fast.solve(x0, ref, q, n, h, fixed)
     assert sol.success, sol.status
     ipopt = MpcSolver(replace(p["params"], max_intruders=len(q)), p["speed"])
@@ -86,7 +86,7 @@ def test_converged_sqp_is_no_worse_than_ipopt_from_the_same_start(i):
 def test_one_real_time_iteration_never_makes_the_warm_start_worse(i):
     p = PROBLEMS[i]
     x0, ref, q, n, h, fixed = _args(p)
-    s = _sqp(p)  # the default: one SQP iteration per step
+    s = _sqp(p, max_iter=1)  # one SQP iteration from the shifted plan
     sol = s.solve(x0, ref, q, n, h, fixed)
     warm = p["warm_u"].copy()
     if fixed is not None:
