@@ -94,9 +94,7 @@ class SqpSolver:
         self._umax = params.max_turn_rate
         self._warm: np.ndarray | None = None  # previous plan's controls (rad/s)
         self._active = None  # the last QP's active set, by horizon step, to warm-start the next step's
-        self.last_iterations = self.last_qp_solves = 0
         self._structures: dict[int, dict] = {}
-        self.unsettled = self.explicit_retries = 0  # counters, for the benchmark
         self.last_rows = 0  # side rows of the last problem (before screening)
 
     # -- warm starts (same interface as MpcSolver) ---------------------------------------------
@@ -167,12 +165,11 @@ class SqpSolver:
         ws = self._working_set(nfix, rows)
         self.last_rows = 0 if rows is None else int(rows[0].size)
 
-        status, ok, it, qp_solves = STATUS_CONVERGED, True, 0, 0
+        status, ok, it = STATUS_CONVERGED, True, 0
         f, slack, model = self._merit(x0, u, ref, c_ref, s_ref, rows)
         for it in range(1, s.max_iter + 1):
             qp = self._qp(u, nfix, model, c_ref, s_ref, rows, ws.get("lam_r"))
-            dz, predicted, failure, n_qp = self._solve_qp(qp, ws, slack)
-            qp_solves += n_qp
+            dz, predicted, failure, _ = self._solve_qp(qp, ws, slack)
             if dz is None:
                 status, ok = failure, False
                 break
@@ -198,7 +195,6 @@ class SqpSolver:
             status = STATUS_ITERATION_LIMIT  # the last iterate is a flyable plan, better than the warm start
         if not np.isfinite(f):
             ok, status = False, "non-finite objective"
-        self.last_iterations, self.last_qp_solves = it, qp_solves
         self._active = self._shift_memory(ws, nfix, rows) if ok else None
         if ok:
             self._warm = u.copy()
@@ -267,7 +263,6 @@ class SqpSolver:
         DAQP fail on that form, the QP with explicit slack variables (``_solve_qp_explicit``)."""
         out = self._solve_qp_substituted(qp, ws, slack)
         if out[0] is None and qp[4] is not None:  # DAQP failed on it: the QP with explicit slacks
-            self.explicit_retries += 1
             out2 = self._solve_qp_explicit(qp, ws, slack)
             return out2[0], out2[1], out2[2], out[3] + out2[3]
         return out
@@ -284,7 +279,7 @@ class SqpSolver:
         0 becomes hard; a hard step whose rows' multipliers exceed w1 becomes soft (below w1 a
         zero slack is optimal, so the hard rows give the soft QP's solution). Omitted rows that
         the solution violates join. Ends when nothing changes (then it is the full soft QP's
-        solution), or reports "unsettled" after ``max_qp_rounds``."""
+        solution), or after ``max_qp_rounds`` solves (then its step is still a descent step)."""
         p, s, N = self.p, self.s, self.N
         Hd, gd, lo, hi, Ar, rhs, step = qp
         nf = gd.size
@@ -354,14 +349,11 @@ class SqpSolver:
             # hard steps whose rows carry more than w1 become soft
             hard = ~is_soft
             if hard.any():
-                per_step = np.zeros(N)
-                np.add.at(per_step, st[hard], np.abs(lr[hard]))
-                need = (per_step > w1 * (1.0 + 1e-9)) & ~soft
+                need = _overloaded_steps(st[hard], lr[hard], w1, N) & ~soft
                 if need.any():
                     soft |= need
                     again = True
-            # omitted rows the solution violates (against their step's slack)
-            viol = ~ws["in"] & (Ar @ z + S_step[step] < rhs - s.row_tol_km)
+            viol = self._violated_omitted(ws, Ar, rhs, step, z, S_step)
             if viol.any():
                 ws["in"] |= viol
                 again = True
@@ -371,7 +363,6 @@ class SqpSolver:
                 # Not settled: z solves the QP restricted to this classification, so it is
                 # feasible for the soft QP and decreases its model; the next SQP iteration
                 # classifies the steps again at the new iterate.
-                self.unsettled += 1
                 break
             if solves >= 4 * s.max_qp_rounds:
                 return None, 0.0, "QP rows did not settle", solves
@@ -449,16 +440,13 @@ class SqpSolver:
             # hard rows whose multipliers exceed the L1 weight: a slack there pays
             hard = idx[~has]
             if hard.size:
-                per_step = np.zeros(N)
-                np.add.at(per_step, step[hard], np.abs(lam_r[hard]))
-                need = per_step > p.side_slack_l1 * (1.0 + 1e-9)
+                need = _overloaded_steps(step[hard], lam_r[hard], p.side_slack_l1, N)
                 if need.any():
                     ws["slk"] |= need
                     again = True
-            # omitted rows the solution violates (their step's slack, if any, counts)
             s_step = np.zeros(N)
             s_step[steps] = sl
-            viol = ~ws["in"] & (Ar @ dz + s_step[step] < rhs - s.row_tol_km)
+            viol = self._violated_omitted(ws, Ar, rhs, step, dz, s_step)
             if viol.any():
                 ws["in"] |= viol
                 again = True
@@ -470,6 +458,10 @@ class SqpSolver:
         predicted = -(gd @ dz + 0.5 * dz @ (Hd @ dz)) + \
             p.side_slack_weight * (sl_now @ sl_now - sl @ sl) + p.side_slack_l1 * (sl_now.sum() - sl.sum())
         return dz, float(predicted), "", solves
+
+    def _violated_omitted(self, ws, Ar, rhs, step, dz, slack_by_step):
+        """Rows left out of the QP that its solution violates, against their step's slack."""
+        return ~ws["in"] & (Ar @ dz + slack_by_step[step] < rhs - self.s.row_tol_km)
 
     def _structure(self, nfix: int):
         """What the QP's derivatives share for a given number of fixed controls (cached)."""
@@ -552,6 +544,14 @@ class SqpSolver:
         Ar *= al / KM
         rhs = (h - (nx * (x[kk] - qx) + ny * (y[kk] - qy))) / KM
         return Hd, gd, lo, hi, Ar, rhs, kk - 1
+
+
+def _overloaded_steps(steps: np.ndarray, lam: np.ndarray, w1: float, n: int) -> np.ndarray:
+    """Steps (bool, by step) whose hard rows carry more multiplier than the slack's L1 weight w1:
+    below it a zero slack is optimal; above it the step needs its slack."""
+    per_step = np.zeros(n)
+    np.add.at(per_step, steps, np.abs(lam))
+    return per_step > w1 * (1.0 + 1e-9)
 
 
 def _suffix(z: np.ndarray) -> np.ndarray:

@@ -180,9 +180,10 @@ def table(
     for name, v in (("--t-cpa", t_cpa), ("--duration", duration)):
         if v is not None and not (0 < v < float("inf")):
             _fail(f"{name} must be a positive number of seconds, got {v}")
-    try:
+    try:  # --solver / --horizon checked against each MPC logic asked for (the others ignore them)
         for lg in logics:
-            _mpc_params(lg, solver, horizon) if tb.LOGICS[lg][0] == "mpc" else None
+            if tb.LOGICS[lg][0] == "mpc":
+                _mpc_params(lg, solver, horizon)
     except ValueError as err:
         _fail(str(err))
     specs = tb.specs_for(row_keys, logics, seeds, encounters=enc, t_cpa=t_cpa, duration=duration,
