@@ -3,6 +3,13 @@
 The paper predicts every aircraft by the Dubins path from its current state to its next waypoint,
 sampled at 1 s and continued straight past the waypoint (paper §III-A). A neighbour that publishes
 its planned trajectory (plan exchange) is predicted by that plan instead, extended straight.
+
+A plan is where the neighbour intends to be in its own navigation frame; the observer knows where
+the neighbour is only through surveillance. So the plan is positioned by the observation: shifted so
+that at the observation's time it passes through the observed position. The sensor error of the
+observation then applies to everything the observer learns of the neighbour (its shape, the turns it
+will fly, is what the plan adds). Without sensor errors the shift is the plan's own prediction error
+of one step, zero when the plan holds.
 """
 from __future__ import annotations
 
@@ -36,12 +43,15 @@ def predict_track(track: Track, t: float, max_turn_rate: float, n_steps: int, dt
     """Predicted positions (n_steps+1, 2) of a neighbour at times t, t+dt, ...
 
     With ``use_plan`` and a published plan, the plan is used (interpolated in time, extended
-    straight with its last velocity); otherwise the Dubins intent path from the estimated state,
-    propagated from the estimate's time to t.
+    straight with its last velocity, positioned by the observation: module docstring); otherwise
+    the Dubins intent path from the estimated state, propagated from the estimate's time to t.
     """
     times = t + np.arange(n_steps + 1) * dt
     if use_plan and track.plan is not None and len(track.plan.xy) >= 2:
-        return _plan_positions(track.plan.t0, track.plan.dt, np.asarray(track.plan.xy, float), times)
+        xy = np.asarray(track.plan.xy, float)
+        at_obs = _plan_positions(track.plan.t0, track.plan.dt, xy, np.array([track.t]))[0]
+        shift = np.array([track.x, track.y]) - at_obs
+        return _plan_positions(track.plan.t0, track.plan.dt, xy, times) + shift
     speed = max(track.speed, 1e-3)
     lead = max(0.0, t - track.t)
     nlead = int(round(lead / dt))

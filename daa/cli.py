@@ -158,6 +158,8 @@ def table(
     plot: bool = typer.Option(False, "--plot", help="also write the 2x2 trajectory panels per row"),
     solver: Optional[str] = typer.Option(None, help="MPC solver: sqp (default of mpc) | ipopt (default of mpc-paper)"),
     horizon: Optional[int] = typer.Option(None, help="MPC horizon N, steps of 1 s (default 120, the paper's)"),
+    bound_dir: Optional[Path] = typer.Option(None, "--bound", help="a `daa bound` output folder: adds each "
+                                             "logic's mean AFD / full-information bound per row"),
 ) -> None:
     """Run the paper's Table 1 rows on Dask; print Markdown beside the paper's figures; write CSV/LaTeX/JSON.
 
@@ -188,20 +190,31 @@ def table(
         _fail(str(err))
     specs = tb.specs_for(row_keys, logics, seeds, encounters=enc, t_cpa=t_cpa, duration=duration,
                          solver=solver, horizon=horizon)
+    bounds = None
+    if bound_dir is not None:
+        from daa.bound import BoundError, load_bounds
+
+        try:
+            bounds = load_bounds(bound_dir)
+        except BoundError as err:
+            _fail(f"--bound: {err}")
+        missing = sorted({s.scenario().name for s in specs} - {k for k, b in bounds.items() if "afd_bound_m" in b})
+        if missing:
+            _fail(f"--bound: {bound_dir} has no bound for {', '.join(missing)} (run `daa bound --out {bound_dir}`)")
     t0 = time.perf_counter()
     try:
         recs = tb.run_specs(specs, out, workers, progress=True, scheduler=scheduler, trajectories=trajectories)
     except SweepError as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(1)
-    rows_out = tb.aggregate(specs, recs)
+    rows_out = tb.aggregate(specs, recs, bounds)
     settings = {"rows": rows, "logics": {lg: tb.LOGICS[lg] for lg in logics}, "workers": workers,
                 "solver": {lg: tb.mpc_solver(lg, solver) for lg in logics}, "horizon": horizon or 120,
                 "scheduler": scheduler or "LocalCluster",
                 "grid": "paper §IV: AC2 relative track 45/90/135/180 deg x 120/140 kt, planned CPA at 300 s",
                 "encounters": encounters or "all 8", "t_cpa_s": t_cpa, "duration_s": duration,
                 "seeds": f"deterministic rows: seed 0; stochastic rows: seeds 0-{seeds - 1}",
-                "wall_s": time.perf_counter() - t0}
+                "wall_s": time.perf_counter() - t0, "bound": str(bound_dir) if bound_dir else None}
     md = tb.write_outputs(rows_out, recs, logics, out, settings)
     typer.echo(md)
     typer.echo(f"\nwritten: {out}/table.md, table.csv, table.tex, table.json, runs.jsonl")
@@ -249,6 +262,63 @@ def figures(
         raise typer.Exit(1)
     for p in paths:
         typer.echo(f"figure: {p}")
+
+
+@app.command("bound")
+def bound_cmd(
+    scenario: Optional[Path] = typer.Option(None, "--scenario", "-s", help="a two-aircraft TOML scenario "
+                                            "(instead of the paper grid)"),
+    encounters: Optional[str] = typer.Option(None, help="TRACK/SPEED pairs, e.g. 90/120,180/140 (default: the 8)"),
+    equipage: str = typer.Option("partial,all", help="comma-separated: partial (AC2 manoeuvres) | all (both)"),
+    out: Path = typer.Option(Path("results/bound"), help="output folder (bounds.jsonl, bounds.md)"),
+    results: Optional[Path] = typer.Option(None, help="a `daa table` output folder: each logic's AFD over the "
+                                           "bound, per encounter and row, into OUT/ratios.md"),
+) -> None:
+    """The full-information bound: the least AFD any logic could achieve in an encounter.
+
+    The manoeuvring aircraft's turn rates over the whole run are chosen at t = 0 with perfect
+    knowledge and no delay, within 2 deg/s, keeping rho = 1.8 NM at and between samples; both
+    passing sides are solved (CasADi/IPOPT). Bounds are appended to OUT/bounds.jsonl as found and
+    reused on a rerun. Exit code 1 if any encounter has no bound.
+    """
+    from daa import bound as bd
+    from daa import table as tb
+    from world.grid import AC2_SPEEDS_KT, EQUIPAGES, RELATIVE_TRACKS_DEG, paper_encounter
+    from world.scenario import ScenarioError, load_scenario
+
+    if scenario is not None:
+        try:
+            scs = [load_scenario(scenario)]
+        except ScenarioError as err:
+            _fail(str(err))
+    else:
+        eqs = [e.strip() for e in equipage.split(",") if e.strip()]
+        if not eqs or any(e not in EQUIPAGES for e in eqs):
+            _fail(f"--equipage: expected partial, all or both, got {equipage!r}")
+        try:
+            enc = tb.encounters_named(encounters)
+        except ValueError as err:
+            _fail(str(err))
+        scs = [paper_encounter(h, v, e) for e in eqs
+               for (h, v) in (enc or [(h, v) for h in RELATIVE_TRACKS_DEG for v in AC2_SPEEDS_KT])]
+    recs = bd.compute_bounds(scs, out, echo=lambda m: typer.echo(m, err=True))
+    text = bd.bounds_markdown(list(recs.values()))
+    if results is not None:
+        if not (results / "runs.jsonl").is_file():
+            _fail(f"--results: no runs.jsonl in {results}")
+        from daa.sweep import load_done
+
+        runs = list(load_done(results / "runs.jsonl").values())
+        ratios = bd.ratio_tables(runs, recs)
+        (out / "ratios.md").write_text(ratios + "\n")
+        text += "\n\n" + ratios
+    (out / "bounds.md").write_text(bd.bounds_markdown(list(recs.values())) + "\n")
+    (out / "bounds.json").write_text(json.dumps(list(recs.values()), indent=1) + "\n")
+    typer.echo(text)
+    failed = [k for k, r in recs.items() if "error" in r]
+    if failed:
+        typer.echo(f"error: no bound for {', '.join(failed)}", err=True)
+        raise typer.Exit(1)
 
 
 def _row_panels(specs, out: Path) -> None:

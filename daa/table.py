@@ -18,6 +18,7 @@ from daa.paper_table import PAPER, ROWS_ALL, ROWS_DETERMINISTIC
 from daa.sweep import RUNS_FILE, load_done, run_sweep  # noqa: F401  (load_done: kept importable here)
 from world.grid import AC2_SPEEDS_KT, DURATION_S, RELATIVE_TRACKS_DEG, T_CPA_S, paper_encounter
 from world.metrics import RunMetrics, aggregate_row
+from world.streams import STREAM_SCHEME
 
 MAX_HORIZON = 600  # steps (agent.mpc_logic.MAX_HORIZON): the whole of a paper encounter
 SOLVERS = ("sqp", "ipopt")  # the MPC's fast path (agent/sqp.py) and its IPOPT reference (agent/mpc.py)
@@ -45,9 +46,15 @@ class RunSpec:
     horizon: int | None = None  # MPC horizon N in steps; None: the paper's 120
 
     @property
+    def stochastic(self) -> bool:
+        return self.delay == "stoch" or self.sensor_errors
+
+    @property
     def key(self) -> str:
         k = (f"{self.logic}|{self.delay}|{'sens' if self.sensor_errors else 'nosens'}|{self.equipage}|"
              f"{int(self.rel_track)}|{int(self.speed_kt)}|{self.seed}")
+        if self.stochastic:  # a run drawn under an earlier stream scheme is a different run
+            k += f"|streams={STREAM_SCHEME}"
         # the optional fields join the key only when set, so keys of the paper grid never change
         for name in ("policy", "t_cpa", "duration", "solver", "horizon"):
             v = getattr(self, name)
@@ -137,7 +144,11 @@ def _metrics(rec: dict) -> RunMetrics:
                       first_ldwc_t=rec.get("first_ldwc_t"))
 
 
-def aggregate(specs: list[RunSpec], recs: dict[str, dict]) -> list[dict]:
+def aggregate(specs: list[RunSpec], recs: dict[str, dict], bounds: dict[str, dict] | None = None) -> list[dict]:
+    """Each (row, logic): LDWC/NMAC %, HMD and AFD mean and SD, the median solve time and, with
+    ``bounds`` (``daa.bound.load_bounds``), the mean over the row's runs of AFD / the encounter's bound."""
+    from daa.bound import afd_ratio
+
     rows = []
     groups: dict[tuple, list[dict]] = {}
     for s in specs:
@@ -147,6 +158,10 @@ def aggregate(specs: list[RunSpec], recs: dict[str, dict]) -> list[dict]:
         rows.append({"delay": delay, "sensor_errors": sens, "equipage": eq, "logic": logic, **st,
                      "solve_median_s": _median([r["solve_time_s"][k].get("median") for r in rs
                                                 for k in r["solve_time_s"] if r["solve_time_s"][k].get("n")])})
+        if bounds is not None:
+            ratios = [afd_ratio(r, bounds) for r in rs]
+            ok = [x for x in ratios if x is not None]
+            rows[-1]["afd_bound_ratio_mean"] = sum(ok) / len(ok) if len(ok) == len(ratios) else None
     return rows
 
 
@@ -159,6 +174,9 @@ def markdown(rows: list[dict], logics: list[str]) -> str:
     head = ["delay", "sensor", "DAA equipped"]
     for lg in logics:
         head += [f"{lg} LDWC %", f"{lg} NMAC %", f"{lg} HMD mean (SD)", f"{lg} AFD mean (SD)"]
+    ratio = any(r.get("afd_bound_ratio_mean") is not None for r in rows)
+    if ratio:
+        head += [f"{lg} AFD / bound" for lg in logics]
     head += ["paper MPC LDWC / HMD / AFD", "paper ACAS Xu (CAVEAT) LDWC / HMD / AFD"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     keyed = {(r["delay"], r["sensor_errors"], r["equipage"], r["logic"]): r for r in rows}
@@ -172,6 +190,10 @@ def markdown(rows: list[dict], logics: list[str]) -> str:
                 continue
             cells += [f"{r['ldwc_pct']:.2f}", f"{r['nmac_pct']:.2f}", f"{r['hmd_mean']:.0f} ({r['hmd_sd']:.0f})",
                       f"{r['afd_mean']:.0f} ({r['afd_sd']:.0f})"]
+        if ratio:
+            for lg in logics:
+                v = (keyed.get((d, s, e, lg)) or {}).get("afd_bound_ratio_mean")
+                cells.append("" if v is None else f"{v:.2f}")
         for ref in ("mpc_paper", "acasxu_caveat"):
             p = PAPER[(d, s, e)][ref]
             cells.append(f"{p['ldwc_pct']:.2f} / {p['hmd_mean']:.0f} / {p['afd_mean']:.0f}")

@@ -14,12 +14,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bus_schemas import messages as msg
-from world import metrics
+from world import metrics, streams
 from world.delays import DELAY_PRESETS, LOGNORMAL_MEAN, draw_delay, quantize_delay
 from world.scenario import Scenario, to_toml_dict
 from world.sensor_noise import NoSensorErrors, SensorErrorModel
 
-DELAY_STREAM = 1  # SeedSequence spawn key of the delay draws (the sensor model uses its own keys)
+MAX_TURN_RATE_RAD_S = math.radians(2.0)  # each aircraft's turn-rate limit, 2 deg/s (paper §IV)
+LIMIT_TOL = 1e-9  # relative slack before a command counts as beyond the limit (float round-off)
 
 
 def nominal_delay(spec) -> float:
@@ -63,6 +64,9 @@ class AircraftTruth:
     line: deque = field(default_factory=deque)  # commands issued, not yet acting
     last_issued: float = 0.0
     in_effect: float = 0.0
+    max_turn_rate: float = MAX_TURN_RATE_RAD_S
+    clipped: int = 0  # commands beyond the turn-rate limit, applied clipped
+    refused: int = 0  # commands missing, non-finite or beyond the wire limit: the last one kept
 
 
 @dataclass
@@ -80,13 +84,32 @@ class RunResult:
     metrics: metrics.RunMetrics
     solve_times: dict[int, list[float]]
     events: list[dict]
+    streams: dict = field(default_factory=dict)  # what the random draws came from (world.streams.describe)
+    commands_clipped: dict[int, int] = field(default_factory=dict)
+    commands_refused: dict[int, int] = field(default_factory=dict)
+
+    @property
+    def degraded(self) -> list[str]:
+        """Why the run is not a clean run of its logics (empty if it is): the world had to clip or
+        refuse commands, or an agent flew a fallback plan."""
+        out = []
+        if any(self.commands_clipped.values()):
+            out.append("commands_clipped")
+        if any(self.commands_refused.values()):
+            out.append("commands_refused")
+        if any(e["kind"] == "solver_fallback" for e in self.events):
+            out.append("solver_fallback")
+        return out
 
     def summary(self) -> dict:
-        return {"scenario": self.scenario["name"], "seed": self.seed,
+        return {"scenario": self.scenario["name"], "seed": self.seed, "streams": self.streams,
+                "status": "degraded" if self.degraded else "ok", "degraded": self.degraded,
                 "delays_s": {str(k): v for k, v in self.delays_s.items()},
                 **self.metrics.to_dict(),
                 "solve_time_s": {str(k): _stats(v) for k, v in self.solve_times.items()},
                 "solver_fallbacks": sum(1 for e in self.events if e["kind"] == "solver_fallback"),
+                "commands_clipped": {str(k): v for k, v in self.commands_clipped.items()},
+                "commands_refused": {str(k): v for k, v in self.commands_refused.items()},
                 "events": self.events}
 
 
@@ -107,17 +130,19 @@ class World:
         self.dt = scenario.dt_s
         self.n_steps = scenario.n_steps
         self.k = 0
-        seq = np.random.SeedSequence(scenario.seed)
-        delay_rng = np.random.Generator(np.random.PCG64(seq.spawn(DELAY_STREAM + 1)[DELAY_STREAM]))
+        enc = streams.encounter_key(scenario.name)
+        self.streams = streams.describe(scenario.seed, scenario.name)
         self.ac: dict[int, AircraftTruth] = {}
         for spec in scenario.aircraft:
-            d = draw_delay(delay_rng, scenario.aircraft_delay(spec))  # one draw per aircraft per run
+            # one draw per aircraft per run, from that aircraft's own delay stream
+            d = draw_delay(streams.stream(scenario.seed, enc, streams.DELAY, spec.id), scenario.aircraft_delay(spec))
             steps = quantize_delay(d, self.dt)
             self.ac[spec.id] = AircraftTruth(spec.id, spec.x_m, spec.y_m, spec.z, spec.sigma, spec.speed, d,
                                              steps, deque([0.0] * steps))
         ids = sorted(self.ac)
         pairs = [(i, j) for i in ids for j in ids if i != j]
-        self.noise = SensorErrorModel(scenario.seed, pairs) if scenario.sensor_errors else NoSensorErrors(None, pairs)
+        self.noise = (SensorErrorModel(scenario.seed, pairs, encounter=enc) if scenario.sensor_errors
+                      else NoSensorErrors(None, pairs))
         T = self.n_steps
         self._states = {i: np.zeros((T + 1, 4)) for i in ids}
         self._issued = {i: np.zeros(T) for i in ids}
@@ -143,7 +168,7 @@ class World:
             run=self.run_id, ac_id=ac_id, speed=spec.speed, z=spec.z,
             initial=msg.Waypoint(spec.x_m, spec.y_m, spec.sigma), route=route, equipped=spec.equipped,
             logic=s.aircraft_logic(spec), policy=s.policy, nominal_delay_s=nominal_delay(s.aircraft_delay(spec)),
-            max_turn_rate=math.radians(2.0), params={**s.logic_params, "variant": s.variant},
+            max_turn_rate=self.ac[ac_id].max_turn_rate, params={**s.logic_params, "variant": s.variant},
         )
 
     def own_state(self, ac_id: int) -> msg.AircraftState:
@@ -166,15 +191,24 @@ class World:
     def step(self, commands: dict[int, float], solve_times: dict[int, float] | None = None) -> None:
         """Issue the commands of tick t, apply what the delay lines release, advance to t+dt.
 
-        An aircraft with no command this tick keeps its last issued command (recorded as an event).
-        A non-finite or out-of-range command is refused the same way, never applied.
+        An aircraft with no command this tick keeps its last issued command. A non-finite command,
+        or one beyond the wire limit, is refused the same way (counted, and recorded as an event),
+        never applied. A command beyond the aircraft's turn-rate limit is applied clipped to it,
+        counted, and recorded as an event when clipping starts: the aircraft cannot turn faster.
         """
         for i, a in self.ac.items():
             c = commands.get(i)
             if c is None or not math.isfinite(c) or abs(c) > msg.MAX_TURN_RATE:
                 if c is not None:
-                    self.event("warning", i, f"refused command {c!r}; keeping {a.last_issued}")
+                    a.refused += 1
+                    self.event("command_refused", i, f"refused command {c!r}; keeping {a.last_issued}")
                 c = a.last_issued
+            elif abs(c) > a.max_turn_rate * (1.0 + LIMIT_TOL):
+                if a.clipped == 0 or abs(a.last_issued) < a.max_turn_rate * (1.0 - LIMIT_TOL):
+                    self.event("command_clipped", i, f"command {math.degrees(c):.3f} deg/s beyond the "
+                               f"{math.degrees(a.max_turn_rate):.3f} deg/s limit; applied clipped")
+                a.clipped += 1
+                c = math.copysign(a.max_turn_rate, c)
             a.last_issued = float(c)
             a.line.append(float(c))
             a.in_effect = a.line.popleft()
@@ -216,5 +250,7 @@ class World:
             states={i: s[: T + 1].copy() for i, s in self._states.items()}, planned=plan,
             issued={i: v[:T].copy() for i, v in self._issued.items()},
             applied={i: v[:T].copy() for i, v in self._applied.items()},
-            metrics=m, solve_times=self.solve_times, events=self.events,
+            metrics=m, solve_times=self.solve_times, events=self.events, streams=self.streams,
+            commands_clipped={i: a.clipped for i, a in self.ac.items()},
+            commands_refused={i: a.refused for i, a in self.ac.items()},
         )

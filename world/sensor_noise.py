@@ -10,8 +10,9 @@ stationary distribution, e_0 ~ N(0, sigma^2). The step length is not stated in t
 the project's assumption (domain-notes).
 
 Every (observer, target) pair has its own independent position process and velocity process, each
-2-D (east, north). Their random streams are derived from the seed and the pair alone, so a pair's
-errors do not depend on which other pairs exist or on the order in which pairs are queried.
+2-D (east, north). Their random streams are derived from the seed, the encounter and the pair alone
+(``world.streams``), so a pair's errors do not depend on which other pairs exist or on the order in
+which pairs are queried, and two encounters drawn with one seed have independent errors.
 """
 from __future__ import annotations
 
@@ -20,15 +21,13 @@ from typing import Iterable
 
 import numpy as np
 
+from world import streams
+
 SENSOR_POS_SD_M = 37.8  # m; stationary SD of position error, each axis (paper §II-C, Stroeve 2020)
 SENSOR_VEL_SD_MPS = 4.08  # m/s; stationary SD of velocity error, each axis (paper §II-C, Stroeve 2020)
 SENSOR_AR1_COEF = 0.997  # autocorrelation factor per step (paper §II-C, Stroeve 2020)
 SENSOR_STEP_S = 1.0  # s; step of the AR(1) processes: an assumption (domain-notes "Sensor errors")
 
-# Fixed first word of every sensor-error spawn key, so these streams cannot coincide with streams
-# another module derives from the same seed with SeedSequence(seed).spawn() or its own spawn keys.
-_SENSOR_STREAM_TAG = 0x5E5
-_POS, _VEL = 0, 1  # last word of the spawn key: which process of the pair
 
 
 class AR1Noise:
@@ -59,14 +58,10 @@ class AR1Noise:
         return e
 
 
-def _pair_rng(seed: int, observer: int, target: int, kind: int) -> np.random.Generator:
-    ss = np.random.SeedSequence(entropy=seed, spawn_key=(_SENSOR_STREAM_TAG, int(observer), int(target), kind))
-    return np.random.Generator(np.random.PCG64(ss))
-
-
 class SensorErrorModel:
     """AR(1) sensor errors of each observer's estimate of each target.
 
+    ``encounter``: the encounter's stream key (``world.streams.encounter_key`` of its name).
     ``pairs``: the (observer, target) aircraft-id pairs (non-negative ints, observer != target).
     ``errors(observer, target)`` returns ``(dpos (2,), dvel (2,))`` (m, m/s, east/north) and advances
     that pair's processes one step: call it exactly once per pair per 1 s tick.
@@ -79,8 +74,10 @@ class SensorErrorModel:
         pos_sd: float = SENSOR_POS_SD_M,
         vel_sd: float = SENSOR_VEL_SD_MPS,
         a: float = SENSOR_AR1_COEF,
+        encounter: int = 0,
     ):
         self.seed = int(seed)
+        self.encounter = int(encounter)
         self._proc: dict[tuple[int, int], tuple[AR1Noise, AR1Noise]] = {}
         for obs, tgt in pairs:
             obs, tgt = int(obs), int(tgt)
@@ -91,8 +88,8 @@ class SensorErrorModel:
             if (obs, tgt) in self._proc:
                 continue
             self._proc[(obs, tgt)] = (
-                AR1Noise(_pair_rng(self.seed, obs, tgt, _POS), 2, pos_sd, a),
-                AR1Noise(_pair_rng(self.seed, obs, tgt, _VEL), 2, vel_sd, a),
+                AR1Noise(streams.stream(self.seed, self.encounter, streams.SENSOR_POS, obs, tgt), 2, pos_sd, a),
+                AR1Noise(streams.stream(self.seed, self.encounter, streams.SENSOR_VEL, obs, tgt), 2, vel_sd, a),
             )
 
     @property

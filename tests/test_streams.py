@@ -1,0 +1,122 @@
+"""Per-run random streams, the world's turn-rate limit, and intent that carries the sensor error."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import agent.mpc_logic as mpc_logic
+from daa.runner import run_inprocess
+from daa.table import RunSpec, specs_for
+from world.engine import MAX_TURN_RATE_RAD_S, World
+from world.grid import paper_encounter, paper_grid
+from world.streams import STREAM_SCHEME, encounter_key
+
+
+def _delays(sc) -> dict[int, float]:
+    return {i: a.delay_s for i, a in World(sc).ac.items()}
+
+
+def _first_errors(sc) -> np.ndarray:
+    w = World(sc)
+    return np.concatenate([np.concatenate(w.noise.errors(1, 2)), np.concatenate(w.noise.errors(2, 1))])
+
+
+def test_draws_differ_across_the_encounters_of_one_seed():
+    row = paper_grid("all", delay="stoch", sensor_errors=True, seed=3)
+    delays = [tuple(_delays(sc).values()) for sc in row]
+    errors = [_first_errors(sc) for sc in row]
+    assert len({d for d in delays}) == len(row)  # 8 encounters, 8 different delay pairs
+    for i in range(len(row)):
+        for j in range(i + 1, len(row)):
+            assert not np.allclose(errors[i], errors[j])
+    # and the aircraft of one encounter draw from streams of their own
+    assert all(d[0] != d[1] for d in delays)
+
+
+def test_draws_are_reproducible_and_recorded():
+    a = paper_encounter(90, 120, "all", delay="stoch", sensor_errors=True, seed=5)
+    b = paper_encounter(90, 120, "all", delay="stoch", sensor_errors=True, seed=5)
+    c = paper_encounter(90, 120, "all", delay="stoch", sensor_errors=True, seed=6)
+    assert _delays(a) == _delays(b) and np.array_equal(_first_errors(a), _first_errors(b))
+    assert _delays(a) != _delays(c)
+    w = World(a)
+    assert w.streams["seed"] == 5 and w.streams["scheme"] == STREAM_SCHEME
+    assert w.streams["encounter_key"] == encounter_key(a.name)
+
+
+def test_stochastic_run_keys_carry_the_stream_scheme():
+    specs = specs_for([("auto", False, "partial"), ("stoch", True, "partial")], ["mpc"], seeds_stochastic=2)
+    det, sto = specs[0], specs[-1]
+    assert "streams=" not in det.key  # deterministic runs draw nothing: their keys are unchanged
+    assert f"|streams={STREAM_SCHEME}|" in sto.key
+    assert RunSpec("acasxu", "auto", True, "all", 45, 120, 0).key.endswith(f"|streams={STREAM_SCHEME}")
+
+
+def test_world_clips_a_command_beyond_the_turn_limit_and_records_it():
+    sc = paper_encounter(90, 120, "partial", logic="none", delay=0.0, duration=20, t_cpa=10)
+    w = World(sc)
+    for _ in range(5):
+        w.step({1: math.radians(10.0), 2: 0.0})
+    w.step({1: math.radians(-1.0), 2: 0.0})
+    res = w.result()
+    assert res.applied[1][:5] == pytest.approx([MAX_TURN_RATE_RAD_S] * 5)
+    assert res.applied[1][5] == pytest.approx(math.radians(-1.0))
+    assert res.states[1][5, 3] - res.states[1][0, 3] == pytest.approx(5 * math.radians(2.0))
+    s = res.summary()
+    assert s["commands_clipped"] == {"1": 5, "2": 0}
+    assert s["status"] == "degraded" and "commands_clipped" in s["degraded"]
+    clip_events = [e for e in s["events"] if e["kind"] == "command_clipped"]
+    assert len(clip_events) == 1 and clip_events[0]["ac_id"] == 1 and "10.000 deg/s" in clip_events[0]["detail"]
+
+
+def test_world_refuses_a_non_finite_command_and_says_so():
+    sc = paper_encounter(90, 120, "partial", logic="none", delay=0.0, duration=5, t_cpa=3)
+    w = World(sc)
+    w.step({1: math.radians(1.0), 2: 0.0})
+    w.step({1: float("nan"), 2: 0.0})
+    res = w.result()
+    assert res.applied[1][1] == pytest.approx(math.radians(1.0))
+    assert res.summary()["commands_refused"] == {"1": 1, "2": 0}
+    assert res.summary()["status"] == "degraded"
+
+
+def test_a_clean_run_is_ok():
+    res = run_inprocess(paper_encounter(90, 120, "partial", duration=60, t_cpa=40))
+    assert res.summary()["status"] == "ok" and res.degraded == []
+
+
+def _plan_predictions(monkeypatch, sensor_errors: bool):
+    """Run an all-equipped encounter; return each plan-based prediction made and the truth."""
+    seen = []
+    real = mpc_logic.predict_track
+
+    def spy(track, t, umax, n, dt=1.0, use_plan=True):
+        out = real(track, t, umax, n, dt, use_plan)
+        if use_plan and track.plan is not None:
+            seen.append((track.ac_id, t, out.copy()))
+        return out
+
+    monkeypatch.setattr(mpc_logic, "predict_track", spy)
+    sc = paper_encounter(90, 120, "all", sensor_errors=sensor_errors, seed=2, duration=160, t_cpa=110)
+    res = run_inprocess(sc)
+    assert seen, "no plan-based prediction was made"
+    return seen, res
+
+
+@pytest.mark.parametrize("sensor_errors", [True, False])
+def test_plan_based_prediction_carries_the_sensor_error(monkeypatch, sensor_errors):
+    seen, res = _plan_predictions(monkeypatch, sensor_errors)
+    off_now = []
+    for ac, t, pred in seen:
+        k = int(round(t))
+        truth = res.states[ac][k, :2]
+        off_now.append(float(np.hypot(*(pred[0] - truth))))
+    off_now = np.array(off_now)
+    if sensor_errors:
+        # where the observer thinks the neighbour is now is never exactly where it is
+        assert off_now.min() > 1e-3
+        assert 5.0 < np.median(off_now) < 150.0  # of the order of the 37.8 m per-axis SD
+    else:
+        assert off_now.max() < 1e-6  # perfect surveillance: the plan holds to the metre
