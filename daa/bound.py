@@ -86,14 +86,15 @@ def segment_min_distance(rel: np.ndarray) -> float:
     return float(np.sqrt(np.einsum("ij,ij->i", p, p)).min())
 
 
-def _aircraft(sc: Scenario):
+def _aircraft(sc: Scenario, moving: set[int] | None = None):
+    """(spec, planned positions, manoeuvres?) of each aircraft; ``moving`` restricts who manoeuvres."""
     if len(sc.aircraft) != 2:
         raise BoundError(f"the bound is defined for two-aircraft encounters; {sc.name} has {len(sc.aircraft)}")
     out = []
     T = sc.n_steps
     for a in sc.aircraft:
         plan = planned_trajectory(a.x_m, a.y_m, a.speed, [(w.x_m, w.y_m, w.sigma) for w in a.route], T, sc.dt_s)
-        moves = a.equipped and sc.aircraft_logic(a) != "none"
+        moves = a.equipped and sc.aircraft_logic(a) != "none" and (moving is None or a.id in moving)
         out.append((a, plan, moves))
     if not any(m for _, _, m in out):
         raise BoundError(f"{sc.name}: no aircraft is equipped, so no logic can change the AFD (it is 0)")
@@ -123,24 +124,27 @@ def _guess(acs, side: int, dt: float, T: int):
     guess = []
     for (a, p, m), sgn in ((acs[0], -1.0), (acs[1], 1.0)):
         xy = p + (sgn * side * share * bump * n if m else 0.0)
-        d = np.diff(xy, axis=0)
-        sig = np.unwrap(np.concatenate([[a.sigma], np.arctan2(d[1:, 1], d[1:, 0])]))
-        sig = np.concatenate([sig, sig[-1:]])
+        sig = _headings(a, xy)
         u = np.clip(np.diff(sig) / dt, -MAX_TURN_RATE_RAD_S, MAX_TURN_RATE_RAD_S)
         guess.append((xy, sig, u))
     return guess, n, kc
 
 
-def solve_side(sc: Scenario, side: int, print_level: int = 0) -> SideSolution:
+def solve_side(sc: Scenario, side: int, print_level: int = 0, moving: set[int] | None = None,
+               start: "SideSolution | None" = None) -> SideSolution:
+    """One passing side's NLP. ``moving``: only these aircraft manoeuvre (default: every equipped
+    one). ``start``: a solution to start from instead of the lateral-bump guess."""
     import casadi as ca
 
-    acs = _aircraft(sc)
+    acs = _aircraft(sc, moving)
     dt, T = sc.dt_s, sc.n_steps
     for a, plan, m in acs:
         if not m and not _straight_route(a, plan, dt):
             raise BoundError(f"{sc.name}: aircraft {a.id} does not manoeuvre but its route turns; the bound "
                              "models a non-manoeuvring aircraft on a straight route only")
     guess, n, kc = _guess(acs, side, dt, T)
+    if start is not None:
+        guess = [(start.xy[a.id], _headings(a, start.xy[a.id]), start.u[a.id]) for a, _, _ in acs]
     umax = MAX_TURN_RATE_RAD_S
     chord = dt * sum(a.speed for a, _, _ in acs)
     r_sample = math.sqrt(SEPARATION_M ** 2 + (chord / 2.0) ** 2)
@@ -194,11 +198,35 @@ def solve_side(sc: Scenario, side: int, print_level: int = 0) -> SideSolution:
                         min_sep, u, xy, afd, solve_s)
 
 
+def _headings(a, xy: np.ndarray) -> np.ndarray:
+    """Headings (T+1,) of positions xy (T+1, 2): sigma_k is the direction of step k (the last repeated)."""
+    d = np.diff(xy, axis=0)
+    sig = np.unwrap(np.concatenate([[a.sigma], np.arctan2(d[1:, 1], d[1:, 0])]))
+    return np.concatenate([sig, sig[-1:]])
+
+
+def _best_of_side(sc: Scenario, side: int, print_level: int) -> SideSolution:
+    """A side's NLP from the lateral-bump guess and, when both aircraft manoeuvre, also from each
+    one-aircraft solution (the other flying straight): IPOPT is local, and a start that is already
+    separated keeps it out of poor local minima. The best converged, separated result is kept."""
+    tries = [solve_side(sc, side, print_level)]
+    movers = [a.id for a, _, m in _aircraft(sc) if m]
+    if len(movers) == 2:
+        for j in movers:
+            one = solve_side(sc, side, print_level, moving={j})
+            if one.success:
+                tries.append(solve_side(sc, side, print_level, start=one))
+    good = [t for t in tries if t.success]
+    best = min(good, key=lambda t: t.afd_m) if good else tries[0]
+    best.solve_s = sum(t.solve_s for t in tries)
+    return best
+
+
 def bound(sc: Scenario, print_level: int = 0) -> Bound:
     """Both passing sides solved; the bound is the smaller AFD of the sides that converged and hold rho.
     Raises BoundError if neither does (a failure is never reported as a bound)."""
     acs = _aircraft(sc)
-    sides = [solve_side(sc, s, print_level) for s in (+1, -1)]
+    sides = [_best_of_side(sc, s, print_level) for s in (+1, -1)]
     good = [s for s in sides if s.success]
     if not good:
         raise BoundError(f"{sc.name}: no passing side converged to a separated solution "

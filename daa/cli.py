@@ -1,6 +1,8 @@
 """`daa`: the user's command. Runs one encounter or the paper's Table 1, in this process.
 
-Exit codes: 0 ok, 1 a run failed, 2 bad input (scenario file, option value, missing data).
+Exit codes: 0 ok, 1 a run failed, 2 bad input (scenario file, option value, missing data),
+3 finished but degraded (the world clipped or refused commands, or an MPC flew a fallback plan:
+the results are written, and say so, but are not a clean run of the logic).
 """
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Intent-aware MPC detect-and-avoid vs ACAS Xu: encounters, Table 1, figures.")
 
 EXIT_BAD_INPUT = 2
+EXIT_DEGRADED = 3
 
 
 def _fail(message: str) -> None:
@@ -137,6 +140,10 @@ def run(
         typer.echo(f"figure: {plot}")
     if record is not None:
         typer.echo(f"recording: {record}  (open it with `daa review {record}`)")
+    if res.degraded:
+        typer.echo(f"warning: degraded run ({', '.join(res.degraded)}): clipped {summary['commands_clipped']}, "
+                   f"refused {summary['commands_refused']}, solver fallbacks {summary['solver_fallbacks']}", err=True)
+        raise typer.Exit(EXIT_DEGRADED)
 
 
 @app.command()
@@ -220,6 +227,12 @@ def table(
     typer.echo(f"\nwritten: {out}/table.md, table.csv, table.tex, table.json, runs.jsonl")
     if plot:
         _row_panels(specs, out)
+    degraded = [s.key for s in specs if recs[s.key].get("status", "ok") != "ok"]
+    if degraded:
+        typer.echo(f"warning: {len(degraded)} degraded run(s) (their status and reasons are in runs.jsonl; "
+                   f"counted per row in table.csv): {', '.join(degraded[:5])}{' ...' if len(degraded) > 5 else ''}",
+                   err=True)
+        raise typer.Exit(EXIT_DEGRADED)
 
 
 @app.command()

@@ -156,6 +156,7 @@ def aggregate(specs: list[RunSpec], recs: dict[str, dict], bounds: dict[str, dic
     for (delay, sens, eq, logic), rs in groups.items():
         st = aggregate_row([_metrics(r) for r in rs]).to_dict()
         rows.append({"delay": delay, "sensor_errors": sens, "equipage": eq, "logic": logic, **st,
+                     "runs": len(rs), "degraded_runs": sum(1 for r in rs if r.get("status", "ok") != "ok"),
                      "solve_median_s": _median([r["solve_time_s"][k].get("median") for r in rs
                                                 for k in r["solve_time_s"] if r["solve_time_s"][k].get("n")])})
         if bounds is not None:

@@ -120,3 +120,25 @@ def test_plan_based_prediction_carries_the_sensor_error(monkeypatch, sensor_erro
         assert 5.0 < np.median(off_now) < 150.0  # of the order of the 37.8 m per-axis SD
     else:
         assert off_now.max() < 1e-6  # perfect surveillance: the plan holds to the metre
+
+
+def test_cli_run_that_needed_clipping_exits_degraded(monkeypatch, tmp_path):
+    """A logic that commands beyond the limit: the run finishes, its results say so, exit code 3."""
+    from typer.testing import CliRunner
+
+    from daa.cli import EXIT_DEGRADED, app
+
+    real_step = World.step
+
+    def step(self, commands, solve_times=None):
+        if self.k == 5:
+            commands = {**commands, 2: math.radians(10.0)}
+        return real_step(self, commands, solve_times)
+
+    monkeypatch.setattr(World, "step", step)
+    out = tmp_path / "r.json"
+    r = CliRunner().invoke(app, ["run", "--logic", "acasxu", "--track", "180", "--out", str(out)])
+    assert r.exit_code == EXIT_DEGRADED, r.output
+    assert "degraded run (commands_clipped)" in r.output
+    s = __import__("json").loads(out.read_text())
+    assert s["status"] == "degraded" and s["commands_clipped"]["2"] == 1

@@ -42,6 +42,7 @@ events, plus ``settings``), plus a ``distributed`` section: clock, agents, timin
 commands, decode statistics and a SHA-256 of the true trajectories (for bit-for-bit comparisons).
 
 Exit codes: 0 the run completed, 1 a failure, 2 bad input, 3 the agents did not join in time,
+4 completed but degraded (commands clipped or refused, or solver fallbacks; results written),
 130 interrupted (partial results written).
 """
 from __future__ import annotations
@@ -71,6 +72,7 @@ from world.scenario import Scenario, ScenarioError, load_scenario, scenario_from
 log = logging.getLogger("daa.world")
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_NO_AGENTS, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+EXIT_DEGRADED = 4  # finished and written, but commands were clipped or refused, or an MPC flew a fallback
 CLOCKS = ("lockstep", "realtime")
 # The `daa run --logic` presets (daa.table.LOGICS; a test checks they agree): logic, variant, policy.
 LOGIC_PRESETS = {
@@ -474,6 +476,11 @@ def main(argv: list[str] | None = None) -> int:
               f"{summary['distributed']['commands_missed_live']} commands missed)", flush=True)
         if a.out is not None:
             print(f"results: {a.out}", flush=True)
+        if res.degraded:
+            print(f"warning: degraded run ({', '.join(res.degraded)}): clipped {summary['commands_clipped']}, "
+                  f"refused {summary['commands_refused']}, solver fallbacks {summary['solver_fallbacks']}",
+                  file=sys.stderr)
+            code = EXIT_DEGRADED
         return code
     except Exception:
         log.exception("run failed")
