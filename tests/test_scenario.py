@@ -62,3 +62,29 @@ def test_bad_cli_values_exit_2():
 def test_acasxu_dir_option_names_a_missing_folder(tmp_path):
     res = CliRunner().invoke(app, ["run", "--logic", "acasxu", "--acasxu-dir", str(tmp_path / "nets")])
     assert res.exit_code == 2 and "nets" in res.output
+
+
+def test_a_delay_longer_than_the_run_is_refused_at_once():
+    import time
+
+    for args in (["run", "--delay", "1e9"], ["run", "--delay", "100000"]):
+        t0 = time.perf_counter()
+        res = CliRunner().invoke(app, args)
+        assert res.exit_code == 2 and "longer than the run" in res.output, res.output
+        assert time.perf_counter() - t0 < 5.0  # refused before any delay line is built
+
+
+def test_a_delay_longer_than_the_run_in_a_file_names_the_aircraft(tmp_path):
+    p = tmp_path / "d.toml"
+    p.write_text('name = "d"\nduration_s = 60\n[[aircraft]]\nid = 7\nx_m = 0\ny_m = 0\ntrack_deg = 0\n'
+                 'speed_kt = 100\ndelay = 1e9\nroute = [ { x_m = 0, y_m = 1000, track_deg = 0 } ]\n')
+    res = CliRunner().invoke(app, ["run", "--scenario", str(p)])
+    assert res.exit_code == 2 and "aircraft id 7: delay" in res.output
+
+
+def test_non_finite_grid_options_are_refused_with_their_name():
+    for opt in ("--track", "--speed"):
+        for v in ("nan", "inf", "-inf"):
+            res = CliRunner().invoke(app, ["run", opt, v])
+            assert res.exit_code == 2, (opt, v, res.output)
+            assert opt.strip("-") in res.output and "finite" in res.output

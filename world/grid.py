@@ -40,6 +40,10 @@ def paper_encounter(rel_track_deg: float, ac2_speed_kt: float, equipage: str = "
                     duration: float = DURATION_S, logic_params: dict | None = None) -> Scenario:
     if equipage not in EQUIPAGES:
         raise ValueError(f"equipage must be one of {EQUIPAGES}, got {equipage!r}")
+    for what, v, positive in (("track", rel_track_deg, False), ("speed", ac2_speed_kt, True),
+                              ("t_cpa", t_cpa, True), ("duration", duration, True)):
+        if not isinstance(v, (int, float)) or not math.isfinite(v) or (positive and v <= 0):
+            raise ValueError(f"{what} must be a finite number{' > 0' if positive else ''}, got {v!r}")
     name = f"paper-{int(rel_track_deg)}deg-{int(ac2_speed_kt)}kt-{equipage}"
     data = {
         "name": name, "duration_s": duration, "seed": seed, "delay": delay,

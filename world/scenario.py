@@ -118,6 +118,16 @@ class Scenario(_Strict):
             raise ValueError(f"aircraft ids must be unique, got {ids}")
         return self
 
+    @model_validator(mode="after")
+    def _delay_within_run(self):
+        # a delay line holds one command per step of the delay: one longer than the run would never
+        # act, and a huge one would exhaust memory before the run starts
+        for where, d in [("delay", self.delay)] + [(f"aircraft id {a.id}: delay", a.delay) for a in self.aircraft]:
+            if isinstance(d, float) and d > self.duration_s:
+                raise ValueError(f"{where} = {d:g} s is longer than the run (duration_s = {self.duration_s:g} s): "
+                                 "no command would ever act")
+        return self
+
     def aircraft_logic(self, ac: AircraftSpec) -> str:
         if not ac.equipped:
             return "none"
