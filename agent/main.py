@@ -169,6 +169,10 @@ class DistributedAgentNode(AgentNode):
     def _on_config(self, key: str, payload: bytes) -> None:
         old = self.core
         super()._on_config(key, payload)
+        if self.failure is not None and self.core is None:
+            print(f"error: {self.failure}", file=sys.stderr)
+            self._finish("logic failed")  # exit 1; the world does not see it join and fails the run
+            return
         if self.core is None or self.core is old:
             return
         p = self.core.cfg.params
@@ -295,7 +299,7 @@ def _main(argv: list[str] | None) -> int:
     w = node.intent_waits
     log.info("aircraft %d: exit (%s): %d decisions, intent waits %d (%.2f s, %d timeouts), %d states skipped",
              a.id, node.stop_reason, node.decisions, w["n"], w["total_s"], w["timeouts"], node.skipped_states)
-    return 1 if node.stop_reason == "world lost" else 0
+    return 1 if node.stop_reason in ("world lost", "logic failed") else 0
 
 
 def cli() -> None:

@@ -19,6 +19,7 @@ class AgentNode:
     def __init__(self, bus, run: str, ac_id: int, config: msg.AgentConfig | None = None):
         self.bus, self.run, self.ac_id = bus, run, ac_id
         self.stats = codec.DecodeStats()
+        self.failure: str | None = None  # why this aircraft's logic could not be built
         self.core: AgentCore | None = AgentCore(config) if config is not None else None
         self._obs: dict[int, msg.Observation] = {}
         self._subs = [
@@ -34,7 +35,12 @@ class AgentNode:
     def _on_config(self, key: str, payload: bytes) -> None:
         cfg = self._decode(payload, msg.AgentConfig)
         if cfg is not None and cfg.ac_id == self.ac_id:
-            self.core = AgentCore(cfg)
+            try:
+                self.core = AgentCore(cfg)
+            except Exception as err:  # the aircraft cannot decide: never fly it on as if unequipped
+                self.core = None
+                self.failure = f"aircraft {self.ac_id}: its {cfg.logic} logic cannot be built: {err}"
+                log.error("%s", self.failure)
 
     def _on_intent(self, key: str, payload: bytes) -> None:
         it = self._decode(payload, msg.Intent)

@@ -116,12 +116,18 @@ def run(
         except (ScenarioError, ValueError) as err:
             _fail(str(err))
     t0 = time.perf_counter()
-    if record is not None:
-        from daa.recording import record_run
+    from daa.runner import RunFailed
 
-        res = record_run(sc, record)
-    else:
-        res = run_inprocess(sc)
+    try:
+        if record is not None:
+            from daa.recording import record_run
+
+            res = record_run(sc, record)
+        else:
+            res = run_inprocess(sc)
+    except RunFailed as err:
+        typer.echo(f"error: the run failed, no result: {err}", err=True)
+        raise typer.Exit(1)
     wall = time.perf_counter() - t0
     typer.echo(f"{sc.name}  logic={sc.logic}/{sc.variant}  policy={sc.policy}  delay={sc.delay}  seed={sc.seed}")
     typer.echo(_metrics_line(res.metrics) + f"  ({wall:.1f} s wall)")

@@ -22,9 +22,14 @@ from world.scenario import Scenario
 BLAS_THREADS = 1
 
 
+class RunFailed(RuntimeError):
+    """A run that cannot give a result: an aircraft's logic could not be built."""
+
+
 def run_inprocess(scenario: Scenario, run_id: str = "local",
                   on_step: Callable[[World, dict], None] | None = None) -> RunResult:
-    """Run one scenario to its end in this process (lock-step, deterministic)."""
+    """Run one scenario to its end in this process (lock-step, deterministic). Raises RunFailed if
+    an aircraft's logic cannot be built (never flies it on as unequipped)."""
     with threadpool_limits(limits=BLAS_THREADS, user_api="blas"):
         return _run(scenario, run_id, on_step)
 
@@ -36,6 +41,10 @@ def _run(scenario: Scenario, run_id: str, on_step) -> RunResult:
     agents = {i: AgentNode(bus, run_id, i) for i in sorted(world.ac)}
     wnode.send_configs()
     try:
+        failed = [a.failure or f"aircraft {i}: no logic (its config was not taken)"
+                  for i, a in agents.items() if a.core is None]
+        if failed:
+            raise RunFailed("; ".join(failed))
         while not world.done:
             wnode.tick()
             if on_step is not None:

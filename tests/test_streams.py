@@ -142,3 +142,50 @@ def test_cli_run_that_needed_clipping_exits_degraded(monkeypatch, tmp_path):
     assert "degraded run (commands_clipped)" in r.output
     s = __import__("json").loads(out.read_text())
     assert s["status"] == "degraded" and s["commands_clipped"]["2"] == 1
+
+
+def _damaged_networks(tmp_path, monkeypatch):
+    """A copy of the network folder with network 1_1 cut to half its size (and no checksums, so the
+    parser, not the checksum, meets the damage). ``--acasxu-dir`` sets DAA_ACASXU_DIR for the
+    process: monkeypatch puts the original back after the test."""
+    import os
+    import shutil
+
+    src = os.environ.get("DAA_ACASXU_DIR") or str(__import__("pathlib").Path(__file__).resolve().parents[2]
+                                                   / "shared" / "acasxu")
+    monkeypatch.setenv("DAA_ACASXU_DIR", src)
+    dst = tmp_path / "nets"
+    shutil.copytree(src, dst)
+    (dst / "SHA256SUMS").unlink()
+    f = dst / "ACASXU_run2a_1_1_batch_2000.nnet"
+    data = f.read_bytes()
+    f.write_bytes(data[: len(data) // 2])
+    return dst
+
+
+def test_a_damaged_network_fails_the_run_loudly(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from daa.cli import app
+
+    nets = _damaged_networks(tmp_path, monkeypatch)
+    out = tmp_path / "r.json"
+    r = CliRunner().invoke(app, ["run", "--logic", "acasxu", "--acasxu-dir", str(nets), "--out", str(out)])
+    assert r.exit_code == 1, r.output
+    assert "the run failed, no result" in r.output and "ACASXU_run2a_1_1_batch_2000.nnet" in r.output
+    assert not out.exists()  # nothing that looks like a result
+
+
+def test_a_damaged_network_fails_the_sweep_and_records_no_run(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from daa.cli import app
+
+    nets = _damaged_networks(tmp_path, monkeypatch)
+    out = tmp_path / "t"
+    r = CliRunner().invoke(app, ["table", "--logic", "acasxu", "--rows", "auto-nosens-partial",
+                                 "--encounters", "90/120", "--workers", "1", "--acasxu-dir", str(nets),
+                                 "--out", str(out), "--t-cpa", "60", "--duration", "120"])
+    assert r.exit_code == 1, r.output
+    runs = out / "runs.jsonl"
+    assert not runs.exists() or runs.read_text().strip() == ""

@@ -91,7 +91,7 @@ class RunResult:
     @property
     def degraded(self) -> list[str]:
         """Why the run is not a clean run of its logics (empty if it is): the world had to clip or
-        refuse commands, or an agent flew a fallback plan."""
+        refuse commands, an agent flew a fallback plan, or an agent's command did not come."""
         out = []
         if any(self.commands_clipped.values()):
             out.append("commands_clipped")
@@ -99,6 +99,8 @@ class RunResult:
             out.append("commands_refused")
         if any(e["kind"] == "solver_fallback" for e in self.events):
             out.append("solver_fallback")
+        if any(e["kind"] == "command_missed" for e in self.events):
+            out.append("commands_missed")  # an agent did not decide in time: its last command was kept
         return out
 
     def summary(self) -> dict:
@@ -108,6 +110,7 @@ class RunResult:
                 **self.metrics.to_dict(),
                 "solve_time_s": {str(k): _stats(v) for k, v in self.solve_times.items()},
                 "solver_fallbacks": sum(1 for e in self.events if e["kind"] == "solver_fallback"),
+                "commands_missed": sum(1 for e in self.events if e["kind"] == "command_missed"),
                 "commands_clipped": {str(k): v for k, v in self.commands_clipped.items()},
                 "commands_refused": {str(k): v for k, v in self.commands_refused.items()},
                 "events": self.events}
