@@ -69,9 +69,20 @@ def _metrics_line(m) -> str:
             f"HMD {m.hmd_m:.0f} m  AFD {m.afd_m:.0f} m")
 
 
+GRID_OPTIONS = ("track", "speed", "delay", "equipage", "logic", "policy", "sensor_errors", "solver", "horizon")
+
+
+def _given(ctx: typer.Context, names) -> list[str]:
+    """The options among ``names`` set on the command line (or by environment), not by default."""
+    srcs = {n: ctx.get_parameter_source(n) for n in names}
+    return [n for n, src in srcs.items() if src is not None and src.name != "DEFAULT"]  # by name: typer may vendor click
+
+
 @app.command()
 def run(
-    scenario: Optional[Path] = typer.Option(None, "--scenario", "-s", help="TOML scenario file (overrides the grid options)"),
+    ctx: typer.Context,
+    scenario: Optional[Path] = typer.Option(None, "--scenario", "-s", help="TOML scenario file, instead of the "
+                                            "grid options (which are then refused); --seed overrides its seed"),
     track: float = typer.Option(90.0, help="AC2 relative track, deg (paper grid: 45, 90, 135, 180)"),
     speed: float = typer.Option(120.0, help="AC2 speed, kt (paper grid: 120 or 140)"),
     delay: str = typer.Option("auto", help="auto (1 s) | quick (4 s) | slow (12 s) | stoch | seconds"),
@@ -97,8 +108,16 @@ def run(
     from world.scenario import ScenarioError, load_scenario
 
     if scenario is not None:
+        clash = _given(ctx, GRID_OPTIONS)
+        if clash:
+            _fail(f"--scenario sets the whole encounter; {', '.join('--' + n.replace('_', '-') for n in clash)} "
+                  "would be ignored: set it in the file instead")
         try:
             sc = load_scenario(scenario)
+            if _given(ctx, ["seed"]):
+                from world.scenario import scenario_from_dict, to_toml_dict
+
+                sc = scenario_from_dict({**to_toml_dict(sc), "seed": seed}, str(scenario))
         except ScenarioError as err:
             _fail(str(err))
     else:

@@ -88,3 +88,10 @@ def test_non_finite_grid_options_are_refused_with_their_name():
             res = CliRunner().invoke(app, ["run", opt, v])
             assert res.exit_code == 2, (opt, v, res.output)
             assert opt.strip("-") in res.output and "finite" in res.output
+
+
+def test_scenario_file_with_grid_options_is_refused_naming_them(tmp_path):
+    p = Path(__file__).resolve().parents[1] / "scenarios" / "paper_90deg_120kt_partial.toml"
+    res = CliRunner().invoke(app, ["run", "--scenario", str(p), "--logic", "acasxu", "--delay", "slow"])
+    assert res.exit_code == 2
+    assert "--logic" in res.output and "--delay" in res.output and "ignored" in res.output
