@@ -192,6 +192,8 @@ def table(
     horizon: Optional[int] = typer.Option(None, help="MPC horizon N, steps of 1 s (default 120, the paper's)"),
     bound_dir: Optional[Path] = typer.Option(None, "--bound", help="a `daa bound` output folder: adds each "
                                              "logic's mean AFD / full-information bound per row"),
+    only_done: bool = typer.Option(False, "--only-done", help="run nothing: aggregate the runs already in "
+                                   "OUT/runs.jsonl (also while a sweep is writing it); incomplete rows are named"),
 ) -> None:
     """Run the paper's Table 1 rows on Dask; print Markdown beside the paper's figures; write CSV/LaTeX/JSON.
 
@@ -234,11 +236,26 @@ def table(
         if missing:
             _fail(f"--bound: {bound_dir} has no bound for {', '.join(missing)} (run `daa bound --out {bound_dir}`)")
     t0 = time.perf_counter()
-    try:
-        recs = tb.run_specs(specs, out, workers, progress=True, scheduler=scheduler, trajectories=trajectories)
-    except SweepError as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(1)
+    incomplete = {}
+    if only_done:
+        from daa.sweep import RUNS_FILE, load_done
+
+        recs = load_done(out / RUNS_FILE)
+        planned = specs
+        specs = [s for s in specs if s.key in recs]
+        if not specs:
+            _fail(f"--only-done: no finished run of these rows in {out / RUNS_FILE}")
+        for s in planned:
+            rid = f"{tb.row_id((s.delay, s.sensor_errors, s.equipage))} {s.logic}"
+            n_done, n_all = incomplete.get(rid, (0, 0))
+            incomplete[rid] = (n_done + (s.key in recs), n_all + 1)
+        incomplete = {k: v for k, v in incomplete.items() if v[0] < v[1]}
+    else:
+        try:
+            recs = tb.run_specs(specs, out, workers, progress=True, scheduler=scheduler, trajectories=trajectories)
+        except SweepError as err:
+            typer.echo(f"error: {err}", err=True)
+            raise typer.Exit(1)
     rows_out = tb.aggregate(specs, recs, bounds)
     settings = {"rows": rows, "logics": {lg: tb.LOGICS[lg] for lg in logics}, "workers": workers,
                 "solver": {lg: tb.mpc_solver(lg, solver) for lg in logics}, "horizon": horizon or 120,
@@ -246,8 +263,13 @@ def table(
                 "grid": "paper §IV: AC2 relative track 45/90/135/180 deg x 120/140 kt, planned CPA at 300 s",
                 "encounters": encounters or "all 8", "t_cpa_s": t_cpa, "duration_s": duration,
                 "seeds": f"deterministic rows: seed 0; stochastic rows: seeds 0-{seeds - 1}",
-                "wall_s": time.perf_counter() - t0, "bound": str(bound_dir) if bound_dir else None}
+                "wall_s": time.perf_counter() - t0, "bound": str(bound_dir) if bound_dir else None,
+                "incomplete_rows": {k: f"{a} of {b} runs" for k, (a, b) in incomplete.items()}}
     md = tb.write_outputs(rows_out, recs, logics, out, settings)
+    if incomplete:
+        md += "\n\nIncomplete rows (aggregated over the runs finished so far): " + "; ".join(
+            f"{k}: {a} of {b} runs" for k, (a, b) in incomplete.items())
+        (out / "table.md").write_text(md + "\n")
     typer.echo(md)
     typer.echo(f"\nwritten: {out}/table.md, table.csv, table.tex, table.json, runs.jsonl")
     if plot:

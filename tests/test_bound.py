@@ -119,3 +119,18 @@ def test_cli_bound_writes_and_reuses_its_results(tmp_path):
     assert r.exit_code == 2 and "--equipage" in r.output
     r = runner.invoke(app, ["table", "--encounters", "90/120", "--bound", str(out), "--out", str(tmp_path / "t")])
     assert r.exit_code == 2 and "has no bound for" in r.output and "paper-90deg-120kt-partial" in r.output
+
+
+def test_table_only_done_aggregates_without_running_and_names_incomplete_rows(tmp_path):
+    runner = CliRunner()
+    out = tmp_path / "t"
+    short = ["--logic", "acasxu", "--encounters", "90/120", "--t-cpa", "60", "--duration", "120", "--out", str(out)]
+    r = runner.invoke(app, ["table", "--rows", "auto-nosens-partial", "--workers", "1", *short])
+    assert r.exit_code == 0, r.output
+    n_runs = len((out / "runs.jsonl").read_text().splitlines())
+    r = runner.invoke(app, ["table", "--rows", "auto-nosens-partial,quick-nosens-partial", "--only-done", *short])
+    assert r.exit_code == 0, r.output
+    assert "Incomplete rows" in r.output and "quick-nosens-partial acasxu: 0 of 1 runs" in r.output
+    assert len((out / "runs.jsonl").read_text().splitlines()) == n_runs  # nothing was run
+    r = runner.invoke(app, ["table", "--rows", "quick-nosens-partial", "--only-done", *short])
+    assert r.exit_code == 2 and "no finished run" in r.output
