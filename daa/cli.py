@@ -152,6 +152,9 @@ def run(
     typer.echo(_metrics_line(res.metrics) + f"  ({wall:.1f} s wall)")
     summary = res.summary()
     summary["settings"] = res.scenario
+    from world.provenance import provenance
+
+    summary["provenance"] = provenance()
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(summary, indent=1))
@@ -257,6 +260,8 @@ def table(
             typer.echo(f"error: {err}", err=True)
             raise typer.Exit(1)
     rows_out = tb.aggregate(specs, recs, bounds)
+    from world.provenance import provenance
+
     settings = {"rows": rows, "logics": {lg: tb.LOGICS[lg] for lg in logics}, "workers": workers,
                 "solver": {lg: tb.mpc_solver(lg, solver) for lg in logics}, "horizon": horizon or 120,
                 "scheduler": scheduler or "LocalCluster",
@@ -264,6 +269,7 @@ def table(
                 "encounters": encounters or "all 8", "t_cpa_s": t_cpa, "duration_s": duration,
                 "seeds": f"deterministic rows: seed 0; stochastic rows: seeds 0-{seeds - 1}",
                 "wall_s": time.perf_counter() - t0, "bound": str(bound_dir) if bound_dir else None,
+                "provenance": provenance(),
                 "incomplete_rows": {k: f"{a} of {b} runs" for k, (a, b) in incomplete.items()}}
     md = tb.write_outputs(rows_out, recs, logics, out, settings)
     if incomplete:

@@ -95,3 +95,16 @@ def test_scenario_file_with_grid_options_is_refused_naming_them(tmp_path):
     res = CliRunner().invoke(app, ["run", "--scenario", str(p), "--logic", "acasxu", "--delay", "slow"])
     assert res.exit_code == 2
     assert "--logic" in res.output and "--delay" in res.output and "ignored" in res.output
+
+
+def test_run_results_say_what_made_them(tmp_path):
+    import json
+
+    out = tmp_path / "r.json"
+    res = CliRunner().invoke(app, ["run", "--logic", "acasxu", "--track", "180", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    p = json.loads(out.read_text())["provenance"]
+    assert p["package"] == "daa-mpc" and p["version"] and p["created_utc"].endswith("+00:00")
+    assert p["libraries"]["casadi"] and p["libraries"]["numpy"]
+    assert len(p["acasxu_sha256sums_sha256"]) == 64  # the network set in use is pinned
+    assert p["git"]["commit"] is None or len(p["git"]["commit"]) == 40

@@ -67,6 +67,7 @@ from bus_schemas import messages as msg
 from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, DEFAULT_PORT, ZenohBus
 from world.engine import RunResult, World
 from world.node import FALLBACK_PREFIX, WorldNode
+from world.provenance import provenance
 from world.scenario import Scenario, ScenarioError, load_scenario, scenario_from_dict, to_toml_dict
 
 log = logging.getLogger("daa.world")
@@ -298,6 +299,7 @@ class DistributedWorld:
     def summary(self, res: RunResult, wall_s: float) -> dict:
         out = res.summary()
         out["settings"] = res.scenario
+        out["provenance"] = provenance()
         ticks = np.asarray(self.tick_wall_s) if self.tick_wall_s else np.zeros(1)
         solve = [t for v in res.solve_times.values() for t in v]
         out["distributed"] = {
