@@ -241,8 +241,18 @@ class DistributedAgentNode(AgentNode):
 
 
 # --- command line --------------------------------------------------------------------------------
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("daa-mpc")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="daa-agent", description="One aircraft's DAA agent, connected to daa-world over Zenoh.")
+    p.add_argument("--version", action="version", version=f"daa-agent {_version()}")
     p.add_argument("--id", type=int, required=True, help="aircraft id (as in the scenario)")
     p.add_argument("--connect", action="append", default=None,
                    help=f"world's zenoh endpoint, repeatable (default tcp/127.0.0.1:{DEFAULT_PORT})")

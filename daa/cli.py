@@ -22,6 +22,20 @@ EXIT_BAD_INPUT = 2
 EXIT_DEGRADED = 3
 
 
+def _version_cb(value: bool) -> None:
+    if value:
+        from world.provenance import provenance
+
+        typer.echo(f"daa {provenance()['version']}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main_options(version: bool = typer.Option(False, "--version", callback=_version_cb, is_eager=True,
+                                               help="print the version and exit")) -> None:
+    """Intent-aware MPC detect-and-avoid vs ACAS Xu: encounters, Table 1, figures."""
+
+
 def _fail(message: str) -> None:
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(EXIT_BAD_INPUT)
@@ -176,7 +190,8 @@ def run(
 
 @app.command()
 def table(
-    rows: str = typer.Option("deterministic", help="deterministic (6 rows) | all (16 rows)"),
+    rows: str = typer.Option("deterministic", help="deterministic (6 rows) | stochastic (10) | all (16) | row ids "
+                             "such as auto-nosens-partial,stoch-sens-all (DELAY-sens|nosens-partial|all)"),
     acasxu_dir: Optional[Path] = typer.Option(None, "--acasxu-dir", envvar="DAA_ACASXU_DIR",
                                               help="folder of the ACAS Xu .nnet files (default ../shared/acasxu)"),
     logic: str = typer.Option("mpc", help="comma-separated: mpc, mpc-paper, acasxu"),

@@ -108,3 +108,15 @@ def test_run_results_say_what_made_them(tmp_path):
     assert p["libraries"]["casadi"] and p["libraries"]["numpy"]
     assert len(p["acasxu_sha256sums_sha256"]) == 64  # the network set in use is pinned
     assert p["git"]["commit"] is None or len(p["git"]["commit"]) == 40
+
+
+def test_every_command_has_version(capsys):
+    from agent.main import main as agent_main
+    from world.main import main as world_main
+
+    r = CliRunner().invoke(app, ["--version"])
+    assert r.exit_code == 0 and r.output.startswith("daa ")
+    for prog, fn in (("daa-world", world_main), ("daa-agent", agent_main)):
+        with pytest.raises(SystemExit) as e:
+            fn(["--version"])
+        assert e.value.code == 0 and capsys.readouterr().out.startswith(prog + " ")

@@ -365,6 +365,7 @@ def build_scenario(a: argparse.Namespace) -> Scenario:
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="daa-world", description="Host one DAA run for daa-agent processes over Zenoh.")
+    p.add_argument("--version", action="version", version=f"daa-world {provenance()['version']}")
     g = p.add_argument_group("scenario (a file, or the paper grid options of `daa run`)")
     g.add_argument("--scenario", "-s", type=Path, help="TOML scenario file (overrides the grid options)")
     g.add_argument("--track", type=float, default=90.0, help="AC2 relative track, deg (default 90)")
