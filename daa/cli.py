@@ -162,7 +162,8 @@ def run(
         typer.echo(f"error: the run failed, no result: {err}", err=True)
         raise typer.Exit(1)
     wall = time.perf_counter() - t0
-    typer.echo(f"{sc.name}  logic={sc.logic}/{sc.variant}  policy={sc.policy}  delay={sc.delay}  seed={sc.seed}")
+    variant = f"/{sc.variant}" if sc.logic == "mpc" else ""  # only the MPC has variants
+    typer.echo(f"{sc.name}  logic={sc.logic}{variant}  policy={sc.policy}  delay={sc.delay}  seed={sc.seed}")
     typer.echo(_metrics_line(res.metrics) + f"  ({wall:.1f} s wall)")
     summary = res.summary()
     summary["settings"] = res.scenario

@@ -22,14 +22,14 @@ def test_shipped_scenario_matches_the_grid():
 
 @pytest.mark.parametrize("edit,field", [
     (lambda s: s.replace("seed = 0", "seed = 0\ncolour = 3"), "colour"),
-    (lambda s: s.replace("speed_kt = 120.0", "speed_kt = -120.0", 1), "aircraft.0.speed_kt"),
+    (lambda s: s.replace("speed_kt = 120.0", "speed_kt = -120.0", 1), "aircraft.0 (id 1).speed_kt"),
     (lambda s: s.replace("x_m = 0.0", "x_m = nan", 1), "aircraft.0.x_m"),
     (lambda s: s.replace("y_m = -18520.0", "y_m = inf", 1), "aircraft.0.y_m"),
     (lambda s: s.replace("""route = [
     { x_m = 18520.0, y_m = 0.0, track_deg = 90.0 },
-]""", "route = []"), "aircraft.1.route"),
+]""", "route = []"), "aircraft.1 (id 2).route"),
     (lambda s: s.replace("delay = \"auto\"", "delay = \"sometimes\""), "delay"),
-    (lambda s: s.replace("track_deg = 90.0\nspeed_kt", "speed_kt"), "aircraft.1.track_deg"),
+    (lambda s: s.replace("track_deg = 90.0\nspeed_kt", "speed_kt"), "aircraft.1 (id 2).track_deg"),
 ])
 def test_bad_file_names_the_field(tmp_path, edit, field):
     bad = edit(GOOD)

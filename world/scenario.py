@@ -141,10 +141,18 @@ class Scenario(_Strict):
         return int(round(self.duration_s / self.dt_s))
 
 
-def _describe(err: ValidationError) -> str:
+def _describe(err: ValidationError, data: dict | None = None) -> str:
+    """One line per error, its field named; an aircraft is named by its id as well as its position
+    in the list (``aircraft.1 (id 2).track_deg``), since positions count from 0."""
     lines = []
+    acs = data.get("aircraft") if isinstance(data, dict) else None
     for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"] if not (isinstance(p, str) and p.startswith("function-")))
+        parts = [str(p) for p in e["loc"] if not (isinstance(p, str) and p.startswith("function-"))]
+        if len(parts) >= 2 and parts[0] == "aircraft" and parts[1].isdigit() and isinstance(acs, list):
+            i = int(parts[1])
+            if i < len(acs) and isinstance(acs[i], dict) and "id" in acs[i]:
+                parts[1] = f"{i} (id {acs[i]['id']})"
+        loc = ".".join(parts)
         lines.append(f"  {loc or '<root>'}: {e['msg']}")
     return "\n".join(lines)
 
@@ -153,7 +161,7 @@ def scenario_from_dict(data: dict, source: str = "<dict>") -> Scenario:
     try:
         return Scenario.model_validate(data)
     except ValidationError as err:
-        raise ScenarioError(f"{source}: invalid scenario\n{_describe(err)}") from None
+        raise ScenarioError(f"{source}: invalid scenario\n{_describe(err, data)}") from None
 
 
 def load_scenario(path: str | Path) -> Scenario:
