@@ -37,10 +37,12 @@ import sys
 import threading
 import time
 from collections import deque
+from pathlib import Path
 
 from agent.node import AgentNode
 from bus_schemas import codec, keys
 from bus_schemas import messages as msg
+from bus_schemas.security import CredentialsError, aircraft_name, secure_config
 from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, DEFAULT_PORT, ZenohBus
 
 log = logging.getLogger("daa.agent")
@@ -116,6 +118,9 @@ class DistributedAgentNode(AgentNode):
     def _on_intent(self, key: str, payload: bytes) -> None:
         it = self._decode(payload, msg.Intent)
         if it is None or it.ac_id == self.ac_id:
+            return
+        if keys.parse_ac(key) != it.ac_id:  # bound to its key (what the transport's access control proves)
+            self.stats.record("Intent.ac_id: not the aircraft of its key")
             return
         with self._cv:
             self._seen.setdefault(it.ac_id, deque(maxlen=8)).append(it.t)
@@ -255,7 +260,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"daa-agent {_version()}")
     p.add_argument("--id", type=int, required=True, help="aircraft id (as in the scenario)")
     p.add_argument("--connect", action="append", default=None,
-                   help=f"world's zenoh endpoint, repeatable (default tcp/127.0.0.1:{DEFAULT_PORT})")
+                   help=f"world's zenoh endpoint, repeatable (default tcp/127.0.0.1:{DEFAULT_PORT}, "
+                        f"tls/... with --secure)")
+    p.add_argument("--secure", type=Path, default=None, metavar="DIR",
+                   help="credentials folder made by `daa keys` (this aircraft's aircraft-N.pem/.key and ca.pem): "
+                        "mTLS to the world, which admits it only on its own keys")
     p.add_argument("--mode", default="client", choices=("client", "peer"), help="zenoh mode (default client)")
     p.add_argument("--run", default="dist", help="run id, as given to daa-world (default dist)")
     p.add_argument("--connect-timeout", type=float, default=60.0, help="seconds to keep trying to connect (default 60)")
@@ -283,9 +292,21 @@ def _main(argv: list[str] | None) -> int:
     if not (0 <= a.id <= msg.AC_ID_MAX) or not re.fullmatch(msg.RUN_ID_PATTERN, a.run):
         print(f"error: --id must be in 0..{msg.AC_ID_MAX} and --run must match {msg.RUN_ID_PATTERN}", file=sys.stderr)
         return 2
-    connect = a.connect or [f"tcp/127.0.0.1:{DEFAULT_PORT}"]
+    connect = a.connect or [f"{'tls' if a.secure else 'tcp'}/127.0.0.1:{DEFAULT_PORT}"]
+    extra = None
     try:
-        bus = ZenohBus(mode=a.mode, connect=connect, lease_ms=a.lease_ms, open_timeout_s=a.connect_timeout)
+        if a.secure is not None:
+            plain = [ep for ep in connect if not ep.startswith("tls/")]
+            if plain:
+                print(f"error: --secure needs tls/ endpoints, got {', '.join(plain)}", file=sys.stderr)
+                return 2
+            extra = secure_config(a.secure, aircraft_name(a.id))
+    except CredentialsError as err:
+        print(f"error: --secure: {err}", file=sys.stderr)
+        return 2
+    try:
+        bus = ZenohBus(mode=a.mode, connect=connect, lease_ms=a.lease_ms, open_timeout_s=a.connect_timeout,
+                       extra_config=extra)
     except (ConnectionError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 1

@@ -44,6 +44,9 @@ class AgentNode:
 
     def _on_intent(self, key: str, payload: bytes) -> None:
         it = self._decode(payload, msg.Intent)
+        if it is not None and keys.parse_ac(key) != it.ac_id:  # bound to its key, as the world binds commands
+            self.stats.record("Intent.ac_id: not the aircraft of its key")
+            return
         if it is not None and self.core is not None:
             self.core.on_intent(it)
 

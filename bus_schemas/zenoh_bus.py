@@ -61,9 +61,19 @@ _log = logging.getLogger(__name__)
 _zenoh_log_initialised = False
 
 
+def _merge(base: dict, extra: dict) -> dict:
+    """``extra`` laid over ``base``, recursively for nested sections."""
+    out = dict(base)
+    for k, v in extra.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
 def zenoh_config(mode: str = "client", listen: Iterable[str] = (), connect: Iterable[str] = (), *,
-                 lease_ms: int = DEFAULT_LEASE_MS, connect_timeout_ms: int = 1000) -> zenoh.Config:
-    """A Zenoh configuration: ``mode``, endpoints, no scouting, a short lease."""
+                 lease_ms: int = DEFAULT_LEASE_MS, connect_timeout_ms: int = 1000,
+                 extra: dict | None = None) -> zenoh.Config:
+    """A Zenoh configuration: ``mode``, endpoints, no scouting, a short lease; ``extra`` (for
+    example ``bus_schemas.security.secure_config``, or a user's own file) laid over it."""
     if mode not in MODES:
         raise ValueError(f"zenoh mode must be one of {', '.join(MODES)}, got {mode!r}")
     listen, connect = list(listen), list(connect)
@@ -82,7 +92,12 @@ def zenoh_config(mode: str = "client", listen: Iterable[str] = (), connect: Iter
         cfg["listen"] = {"endpoints": []}
     if connect:
         cfg["connect"] = {"endpoints": connect, "timeout_ms": int(connect_timeout_ms)}
-    return zenoh.Config.from_json5(json.dumps(cfg))
+    if extra:
+        cfg = _merge(cfg, extra)
+    try:
+        return zenoh.Config.from_json5(json.dumps(cfg))
+    except zenoh.ZError as err:
+        raise ValueError(f"invalid zenoh configuration: {err}") from None
 
 
 def _init_zenoh_log() -> None:
@@ -118,11 +133,12 @@ class ZenohBus:
 
     def __init__(self, session: zenoh.Session | None = None, *, mode: str = "client",
                  listen: Iterable[str] = (), connect: Iterable[str] = (), lease_ms: int = DEFAULT_LEASE_MS,
-                 open_timeout_s: float = 30.0):
+                 open_timeout_s: float = 30.0, extra_config: dict | None = None):
         _init_zenoh_log()
         self._owns = session is None
         self.session = session if session is not None else self._open(
-            zenoh_config(mode, listen, connect, lease_ms=lease_ms), bool(list(connect)), open_timeout_s)
+            zenoh_config(mode, listen, connect, lease_ms=lease_ms, extra=extra_config), bool(list(connect)),
+            open_timeout_s)
         self.mode = mode
         self._lock = threading.Lock()
         self._handles: list[_Handle] = []

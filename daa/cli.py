@@ -403,6 +403,43 @@ def bound_cmd(
         raise typer.Exit(1)
 
 
+@app.command("keys")
+def keys_cmd(
+    folder: Path = typer.Argument(..., help="folder to write the credentials into (created; files replaced)"),
+    aircraft: Optional[str] = typer.Option(None, help="aircraft ids, e.g. 1,2 or 1-6 (default: those of --scenario)"),
+    scenario: Optional[Path] = typer.Option(None, "--scenario", "-s", help="take the aircraft ids from this file"),
+    host: list[str] = typer.Option(["localhost", "127.0.0.1"], "--host",
+                                   help="name or address agents use to reach the world, repeatable"),
+) -> None:
+    """Create a run's credentials for `daa-world --secure DIR` / `daa-agent --secure DIR`: a CA, and a
+    key and certificate for the world and for each aircraft (mTLS; the world's access control admits
+    aircraft N only on its own keys). Give each agent host only ca.pem and its aircraft-N files."""
+    from bus_schemas.security import make_credentials
+
+    ids: list[int] = []
+    if scenario is not None:
+        from world.scenario import ScenarioError, load_scenario
+
+        try:
+            ids += [a.id for a in load_scenario(scenario).aircraft]
+        except ScenarioError as err:
+            _fail(str(err))
+    for tok in (t.strip() for t in (aircraft or "").split(",") if t.strip()):
+        try:
+            lo, _, hi = tok.partition("-")
+            ids += list(range(int(lo), int(hi or lo) + 1))
+        except ValueError:
+            _fail(f"--aircraft: expected ids such as 1,2 or 1-6, got {tok!r}")
+    if not ids:
+        _fail("give the aircraft: --aircraft 1,2 or --scenario FILE")
+    try:
+        written = make_credentials(folder, ids, host)
+    except ValueError as err:
+        _fail(str(err))
+    typer.echo(f"wrote {len(written)} files to {folder}: ca, world, " + ", ".join(f"aircraft-{i}" for i in sorted(set(ids))))
+    typer.echo(f"world:  daa-world --secure {folder} ...   agent N:  daa-agent --id N --secure DIR --connect tls/HOST:7447")
+
+
 def _row_panels(specs, out: Path) -> None:
     from daa.plots import trajectory_panels
     from daa.runner import run_inprocess

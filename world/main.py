@@ -64,6 +64,8 @@ import numpy as np
 
 from bus_schemas import codec, keys
 from bus_schemas import messages as msg
+from bus_schemas.security import WORLD as WORLD_ROLE
+from bus_schemas.security import CredentialsError, is_loopback, secure_config
 from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, DEFAULT_PORT, ZenohBus
 from world.engine import RunResult, World
 from world.node import FALLBACK_PREFIX, WorldNode
@@ -381,7 +383,11 @@ def parser() -> argparse.ArgumentParser:
     n = p.add_argument_group("network")
     n.add_argument("--run", default="dist", help="run id: the agents must use the same (default dist)")
     n.add_argument("--listen", action="append", default=None,
-                   help=f"zenoh endpoint to listen on, repeatable (default tcp/0.0.0.0:{DEFAULT_PORT})")
+                   help=f"zenoh endpoint to listen on, repeatable (default tcp/127.0.0.1:{DEFAULT_PORT}, or "
+                        f"tls/0.0.0.0:{DEFAULT_PORT} with --secure)")
+    n.add_argument("--secure", type=Path, default=None, metavar="DIR",
+                   help="credentials folder made by `daa keys`: mTLS links and access control (aircraft N may "
+                        "publish only its own intent, command and token; only the world configures and ticks)")
     n.add_argument("--connect", action="append", default=[], help="zenoh endpoint to connect to (optional)")
     n.add_argument("--mode", default="router", choices=("router", "peer"), help="zenoh mode (default router)")
     n.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS,
@@ -396,6 +402,22 @@ def parser() -> argparse.ArgumentParser:
                    help="print the simulated time every SECONDS simulated seconds (default: never)")
     p.add_argument("--verbose", "-v", action="store_true")
     return p
+
+
+def _network(a: argparse.Namespace, sc: Scenario) -> tuple[list[str], dict | None]:
+    """Listen endpoints and the Zenoh settings of --secure; warns about an open, insecure world."""
+    if a.secure is None:
+        listen = a.listen if a.listen is not None else [f"tcp/127.0.0.1:{DEFAULT_PORT}"]
+        exposed = [ep for ep in listen if not is_loopback(ep)]
+        if exposed:
+            print(f"warning: listening on {', '.join(exposed)} without --secure: any process that reaches it "
+                  "can read the run and steer any aircraft (see `daa keys`)", file=sys.stderr, flush=True)
+        return listen, None
+    listen = a.listen if a.listen is not None else [f"tls/0.0.0.0:{DEFAULT_PORT}"]
+    plain = [ep for ep in listen + list(a.connect) if not ep.startswith("tls/")]
+    if plain:
+        raise ValueError(f"--secure needs tls/ endpoints, got {', '.join(plain)}")
+    return listen, secure_config(a.secure, WORLD_ROLE, [ac.id for ac in sc.aircraft])
 
 
 def _write(out: Path | None, summary: dict) -> None:
@@ -431,9 +453,12 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    listen = a.listen if a.listen is not None else [f"tcp/0.0.0.0:{DEFAULT_PORT}"]
     try:
-        bus = ZenohBus(mode=a.mode, listen=listen, connect=a.connect, lease_ms=a.lease_ms)
+        listen, extra = _network(a, sc)
+        bus = ZenohBus(mode=a.mode, listen=listen, connect=a.connect, lease_ms=a.lease_ms, extra_config=extra)
+    except CredentialsError as err:
+        print(f"error: --secure: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except (ConnectionError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_FAILED

@@ -31,6 +31,9 @@ class WorldNode:
         c = codec.safe_decode(payload, msg.Command, self.stats, log)
         if c is None:
             return
+        if keys.parse_ac(key) != c.ac_id:  # the key is what the transport's access control proves
+            self.stats.record("Command.ac_id: not the aircraft of its key")
+            return
         if c.ac_id not in self.world.ac or c.t != self.world.t:
             self.stats.record("Command.t: not for this tick")
             return

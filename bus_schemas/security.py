@@ -1,0 +1,186 @@
+"""A run's credentials and the Zenoh settings that enforce them: mTLS plus access control.
+
+Zenoh's own mechanisms (zenoh 1.x), nothing home-made:
+- **Transport**: TLS with mutual authentication (mTLS). The world (the router) and every agent hold
+  a certificate signed by the run's CA; a process without one cannot open a link at all.
+- **Identity**: the certificate's common name, ``world`` or ``aircraft-N``.
+- **Access control** on the router (``access_control``, default deny): aircraft N may publish only
+  its own intent and command and its own liveliness token, and may receive only its own state,
+  observations and config, the others' intents, and the run's tick and control messages. Only the
+  world publishes configs, states, ticks and control messages (it is the router: its own messages
+  are not subject to the rules; every other session's are).
+
+``make_credentials(DIR, ids)`` writes ``ca.pem`` (and ``ca.key``, keep it safe), ``world.pem`` /
+``world.key``, and ``aircraft-N.pem`` / ``aircraft-N.key`` for each id. ``secure_config(DIR, role)``
+returns the Zenoh configuration fragment of one role. Keys are ECDSA P-256; certificates last
+``VALID_DAYS``.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import ipaddress
+import os
+from pathlib import Path
+
+from .keys import ROOT
+from .messages import AC_ID_MAX
+
+VALID_DAYS = 30  # a run's credentials are short-lived: make new ones per campaign
+WORLD = "world"
+CA = "ca"
+DEFAULT_HOSTS = ("localhost", "127.0.0.1")  # names the world's certificate is valid for
+
+
+class CredentialsError(ValueError):
+    """Missing or unusable credentials; the message names the file."""
+
+
+def aircraft_name(ac_id: int) -> str:
+    if isinstance(ac_id, bool) or not isinstance(ac_id, int) or not 0 <= ac_id <= AC_ID_MAX:
+        raise ValueError(f"aircraft id must be an int in 0..{AC_ID_MAX}, got {ac_id!r}")
+    return f"aircraft-{ac_id}"
+
+
+def _write(path: Path, data: bytes, private: bool) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600 if private else 0o644)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+
+
+def make_credentials(folder: str | os.PathLike, aircraft_ids, world_hosts=DEFAULT_HOSTS) -> list[Path]:
+    """A CA and one key pair + certificate for the world and for each aircraft, in ``folder``.
+    ``world_hosts``: the DNS names and IP addresses agents use to reach the world (its certificate
+    is checked against them). Returns the files written."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    now = _dt.datetime.now(_dt.timezone.utc)
+    until = now + _dt.timedelta(days=VALID_DAYS)
+
+    def name(cn: str):
+        return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn)])
+
+    def key_pem(key) -> bytes:
+        return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                                 serialization.NoEncryption())
+
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_cert = (x509.CertificateBuilder().subject_name(name("daa run CA")).issuer_name(name("daa run CA"))
+               .public_key(ca_key.public_key()).serial_number(x509.random_serial_number())
+               .not_valid_before(now).not_valid_after(until)
+               .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+               .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
+                                            content_commitment=False, key_encipherment=False,
+                                            data_encipherment=False, key_agreement=False,
+                                            encipher_only=False, decipher_only=False), critical=True)
+               .sign(ca_key, hashes.SHA256()))
+    written = []
+    for fname, data, private in ((f"{CA}.pem", ca_cert.public_bytes(serialization.Encoding.PEM), False),
+                                 (f"{CA}.key", key_pem(ca_key), True)):
+        _write(folder / fname, data, private)
+        written.append(folder / fname)
+
+    sans = []
+    for h in world_hosts:
+        try:
+            sans.append(x509.IPAddress(ipaddress.ip_address(h)))
+        except ValueError:
+            sans.append(x509.DNSName(h))
+    ids = sorted({int(i) for i in aircraft_ids})
+    for cn, alt in [(WORLD, sans)] + [(aircraft_name(i), [x509.DNSName(aircraft_name(i))]) for i in ids]:
+        key = ec.generate_private_key(ec.SECP256R1())
+        cert = (x509.CertificateBuilder().subject_name(name(cn)).issuer_name(ca_cert.subject)
+                .public_key(key.public_key()).serial_number(x509.random_serial_number())
+                .not_valid_before(now).not_valid_after(until)
+                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+                .add_extension(x509.SubjectAlternativeName(alt), critical=False)
+                .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
+                                                      ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
+                .sign(ca_key, hashes.SHA256()))
+        for fname, data, private in ((f"{cn}.pem", cert.public_bytes(serialization.Encoding.PEM), False),
+                                     (f"{cn}.key", key_pem(key), True)):
+            _write(folder / fname, data, private)
+            written.append(folder / fname)
+    return written
+
+
+def _need(folder: Path, *names: str) -> list[str]:
+    out = []
+    for n in names:
+        p = folder / n
+        if not p.is_file():
+            raise CredentialsError(f"missing credential file {p} (make them with `daa keys {folder}`)")
+        out.append(str(p.resolve()))
+    return out
+
+
+def acl_rules(aircraft_ids) -> dict:
+    """The router's ``access_control`` section: default deny; per aircraft, its own keys only."""
+    any_run = f"{ROOT}/*"
+    rules, subjects, policies = [], [], []
+    for i in sorted({int(x) for x in aircraft_ids}):
+        me = f"{any_run}/ac/{i}"
+        cn = aircraft_name(i)
+        rid = f"{cn}"
+        rules += [
+            {"id": f"{rid} sends", "permission": "allow", "flows": ["ingress"],
+             "messages": ["put"], "key_exprs": [f"{me}/intent", f"{me}/cmd", f"{any_run}/events"]},
+            {"id": f"{rid} token", "permission": "allow", "flows": ["ingress"],
+             "messages": ["liveliness_token"], "key_exprs": [f"{me}/alive"]},
+            {"id": f"{rid} subscribes", "permission": "allow", "flows": ["ingress"],
+             "messages": ["declare_subscriber"],
+             "key_exprs": [f"{me}/state", f"{me}/obs", f"{me}/config", f"{any_run}/ac/*/intent",
+                           f"{any_run}/tick", f"{any_run}/control"]},
+            {"id": f"{rid} watches", "permission": "allow", "flows": ["ingress"],
+             "messages": ["declare_liveliness_subscriber", "liveliness_query"],
+             "key_exprs": [f"{any_run}/world/alive", f"{any_run}/ac/*/alive"]},
+            # a client publishes only where it knows of a subscriber, so it must learn of the ones on
+            # what it sends; they are declared on wildcards (the world's ac/*/cmd), so the rule is one
+            {"id": f"{rid} learns its readers", "permission": "allow", "flows": ["egress"],
+             "messages": ["declare_subscriber"],
+             "key_exprs": [f"{any_run}/ac/*/intent", f"{any_run}/ac/*/cmd", f"{any_run}/events"]},
+            {"id": f"{rid} receives", "permission": "allow", "flows": ["egress"],
+             "messages": ["put"],
+             "key_exprs": [f"{me}/state", f"{me}/obs", f"{me}/config", f"{any_run}/ac/*/intent",
+                           f"{any_run}/tick", f"{any_run}/control"]},
+            {"id": f"{rid} sees who is there", "permission": "allow", "flows": ["egress"],
+             "messages": ["liveliness_token"], "key_exprs": [f"{any_run}/world/alive", f"{any_run}/ac/*/alive"]},
+        ]
+        subjects.append({"id": cn, "cert_common_names": [cn]})
+        policies.append({"id": f"{cn} policy", "subjects": [cn],
+                         "rules": [r["id"] for r in rules if r["id"].startswith(rid + " ")]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+def secure_config(folder: str | os.PathLike, role: str, aircraft_ids=()) -> dict:
+    """The Zenoh settings of ``role`` (``"world"`` or ``aircraft-N``) from the credentials in
+    ``folder``: mTLS with the run's CA, and on the world the access-control rules of ``aircraft_ids``."""
+    folder = Path(folder)
+    ca, = _need(folder, f"{CA}.pem")
+    cert, key = _need(folder, f"{role}.pem", f"{role}.key")
+    tls = {"root_ca_certificate": ca, "enable_mtls": True, "verify_name_on_connect": True,
+           "listen_certificate": cert, "listen_private_key": key,
+           "connect_certificate": cert, "connect_private_key": key}
+    out: dict = {"transport": {"link": {"tls": tls}}}
+    if role == WORLD:
+        out["access_control"] = acl_rules(aircraft_ids)
+    return out
+
+
+def is_loopback(endpoint: str) -> bool:
+    """True for an endpoint such as ``tcp/127.0.0.1:7447`` or ``tls/localhost:7447``."""
+    try:
+        host = endpoint.split("/", 1)[1].rsplit(":", 1)[0].strip("[]")
+    except IndexError:
+        return False
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False

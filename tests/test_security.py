@@ -1,0 +1,141 @@
+"""Secure runs: mTLS credentials from `daa keys`, Zenoh access control on the world, ids bound to keys."""
+from __future__ import annotations
+
+import json
+import stat
+import subprocess
+import time
+
+import pytest
+from typer.testing import CliRunner
+
+from bus_schemas import codec, keys
+from bus_schemas import messages as msg
+from bus_schemas.bus import InMemoryBus
+from bus_schemas.security import acl_rules, is_loopback, make_credentials, secure_config
+from bus_schemas.zenoh_bus import ZenohBus
+from daa.cli import app
+from tests.dist_util import PY, Procs, free_port
+from world.engine import World
+from world.grid import paper_encounter
+from world.node import WorldNode
+
+SHORT = ["--track", "90", "--speed", "120", "--t-cpa", "60", "--duration", "90"]
+
+
+@pytest.fixture(scope="module")
+def creds(tmp_path_factory):
+    d = tmp_path_factory.mktemp("creds")
+    make_credentials(d, [1, 2, 3])
+    return d
+
+
+def test_daa_keys_writes_private_keys_for_their_owner_only(tmp_path):
+    r = CliRunner().invoke(app, ["keys", str(tmp_path / "k"), "--aircraft", "1-3"])
+    assert r.exit_code == 0, r.output
+    names = sorted(p.name for p in (tmp_path / "k").iterdir())
+    assert names == sorted(["ca.pem", "ca.key", "world.pem", "world.key"]
+                           + [f"aircraft-{i}.{x}" for i in (1, 2, 3) for x in ("pem", "key")])
+    for p in (tmp_path / "k").glob("*.key"):
+        assert stat.S_IMODE(p.stat().st_mode) == 0o600
+    assert CliRunner().invoke(app, ["keys", str(tmp_path / "k2")]).exit_code == 2  # no aircraft given
+
+
+def test_acl_gives_each_aircraft_only_its_own_keys():
+    acl = acl_rules([2])
+    assert acl["default_permission"] == "deny"
+    sends = next(r for r in acl["rules"] if r["id"] == "aircraft-2 sends")
+    assert sends["key_exprs"] == ["daa/*/ac/2/intent", "daa/*/ac/2/cmd", "daa/*/events"]
+    assert not any("config" in k or "tick" in k or "control" in k
+                   for r in acl["rules"] if r["flows"] == ["ingress"] and "put" in r["messages"]
+                   for k in r["key_exprs"])
+    assert is_loopback("tcp/127.0.0.1:7447") and is_loopback("tls/localhost:1") and not is_loopback("tcp/0.0.0.0:1")
+
+
+def _secure_router(creds, port):
+    return ZenohBus(mode="router", listen=[f"tls/127.0.0.1:{port}"],
+                    extra_config=secure_config(creds, "world", [1, 2, 3]))
+
+
+def test_aircraft_3_cannot_publish_or_read_on_aircraft_2_keys(creds):
+    port = free_port()
+    world = _secure_router(creds, port)
+    ep = [f"tls/127.0.0.1:{port}"]
+    a2 = ZenohBus(connect=ep, extra_config=secure_config(creds, "aircraft-2"), open_timeout_s=10)
+    a3 = ZenohBus(connect=ep, extra_config=secure_config(creds, "aircraft-3"), open_timeout_s=10)
+    try:
+        got, seen = [], []
+        world.subscribe("daa/r/ac/*/cmd", lambda k, p: got.append((k, p)))
+        a2.subscribe("daa/r/ac/2/state", lambda k, p: seen.append(("a2", k)))
+        a3.subscribe("daa/r/ac/2/state", lambda k, p: seen.append(("a3", k)))
+        time.sleep(1.0)
+        a2.publish("daa/r/ac/2/cmd", b"from 2")
+        a3.publish("daa/r/ac/2/cmd", b"forged by 3")
+        a3.publish("daa/r/ac/3/cmd", b"from 3")
+        a3.publish("daa/r/ac/3/config", b"forged config")
+        world.publish("daa/r/ac/2/state", b"state of 2")
+        t_end = time.monotonic() + 5
+        while len(got) < 2 and time.monotonic() < t_end:
+            time.sleep(0.1)
+        time.sleep(0.5)
+        assert sorted(got) == [("daa/r/ac/2/cmd", b"from 2"), ("daa/r/ac/3/cmd", b"from 3")]
+        assert seen == [("a2", "daa/r/ac/2/state")]
+    finally:
+        for b in (a2, a3, world):
+            b.close()
+
+
+def test_unauthenticated_clients_cannot_connect_to_a_secure_world(creds):
+    port = free_port()
+    world = _secure_router(creds, port)
+    try:
+        no_cert = {"transport": {"link": {"tls": {"root_ca_certificate": str(creds / "ca.pem")}}}}
+        with pytest.raises(ConnectionError):
+            ZenohBus(connect=[f"tls/127.0.0.1:{port}"], extra_config=no_cert, open_timeout_s=2)
+        with pytest.raises(ConnectionError):
+            ZenohBus(connect=[f"tcp/127.0.0.1:{port}"], open_timeout_s=2)
+    finally:
+        world.close()
+
+
+def test_world_refuses_a_command_whose_id_is_not_its_key():
+    bus = InMemoryBus()
+    w = World(paper_encounter(90, 120, "partial", duration=5, t_cpa=3))
+    node = WorldNode(bus, w)
+    forged = msg.Command(w.run_id, 2, 0.0, 0.01, 0.0, "")
+    bus.publish(keys.cmd(w.run_id, 1), codec.encode(forged))  # aircraft 2's command on aircraft 1's key
+    assert node.commands == {}
+    assert node.stats.rejected and "not the aircraft of its key" in " ".join(node.stats.rejected)
+    bus.publish(keys.cmd(w.run_id, 2), codec.encode(forged))
+    assert set(node.commands) == {2}
+
+
+def test_world_warns_when_it_listens_openly_without_credentials(tmp_path):
+    port = free_port()
+    p = subprocess.run([PY, "-m", "world.main", "--listen", f"tcp/0.0.0.0:{port}", "--join-timeout", "1", *SHORT],
+                       capture_output=True, text=True, timeout=120)
+    assert "without --secure" in p.stderr
+    p = subprocess.run([PY, "-m", "world.main", "--secure", str(tmp_path / "none"), "--join-timeout", "1", *SHORT],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "missing credential file" in p.stderr
+
+
+def test_secure_distributed_run_equals_the_inprocess_run(creds, tmp_path):
+    procs = Procs(tmp_path)
+    try:
+        port, out, ref = free_port(), tmp_path / "dist.json", tmp_path / "ref.json"
+        scen = [*SHORT, "--equipage", "partial"]
+        r = procs.reference(ref, scen)
+        w = procs.start("world", [PY, "-m", "world.main", "--secure", str(creds), "--listen",
+                                  f"tls/127.0.0.1:{port}", "--run", "sec", "--out", str(out), *scen])
+        for i in (1, 2):
+            procs.start(f"agent{i}", [PY, "-m", "agent.main", "--id", str(i), "--secure", str(creds),
+                                      "--connect", f"tls/localhost:{port}", "--run", "sec"])
+        assert procs.wait(w, 600) == 0, procs.logs()
+        assert procs.wait(r, 600) == 0, procs.logs()
+        dist, inproc = json.loads(out.read_text()), json.loads(ref.read_text())
+        assert dist["distributed"]["status"] == "completed", procs.logs()
+        assert dist["distributed"]["trajectory_sha256"] == inproc["trajectory_sha256"]
+        assert dist["status"] == "ok"
+    finally:
+        procs.close()
