@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from tests.dist_util import PY, Procs, free_port, metrics_of, wait_for_line
+from world.main import EXIT_DEGRADED
 
 SHORT = ["--track", "90", "--speed", "120", "--t-cpa", "150", "--duration", "200"]
 ROOT = Path(__file__).resolve().parents[1]
@@ -74,8 +75,9 @@ def test_killed_agent_is_seen_leaving_and_the_run_is_scored(procs, tmp_path):
     wait_for_line(w.logfile, "t=20 s", 300, w)
     agents[2].send_signal(signal.SIGKILL)  # the equipped aircraft's agent dies mid-run
     t_kill = time.monotonic()
-    assert procs.wait(w, 300) == 0, procs.logs()
+    assert procs.wait(w, 300) == EXIT_DEGRADED, procs.logs()  # finished and scored, but not clean
     res = json.loads(out.read_text())
+    assert res["status"] == "degraded" and "commands_missed" in res["degraded"]
     left = [e for e in res["events"] if e["kind"] == "agent_left"]
     assert [e["ac_id"] for e in left] == [2] and left[0]["t"] >= 20.0
     d = res["distributed"]
@@ -97,8 +99,9 @@ def test_restarted_agent_rejoins(procs, tmp_path):
     agents[2].send_signal(signal.SIGKILL)
     wait_for_line(w.logfile, "aircraft 2: agent left", 10, w)
     again = procs.agent(2, port, run="rejoin", name="agent2-again")
-    assert procs.wait(w, 300) == 0, procs.logs()
+    assert procs.wait(w, 300) == EXIT_DEGRADED, procs.logs()
     res = json.loads(out.read_text())
+    assert res["status"] == "degraded" and "commands_missed" in res["degraded"]
     d = res["distributed"]
     assert d["status"] == "completed" and d["steps"] == 200 and d["joins"] == {"1": 1, "2": 2}
     kinds = [(e["kind"], e["ac_id"]) for e in res["events"]]
