@@ -262,6 +262,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", action="append", default=None,
                    help=f"world's zenoh endpoint, repeatable (default tcp/127.0.0.1:{DEFAULT_PORT}, "
                         f"tls/... with --secure)")
+    p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
+                   help="a Zenoh JSON5 configuration of your own as the base (the options here are written over it)")
     p.add_argument("--secure", type=Path, default=None, metavar="DIR",
                    help="credentials folder made by `daa keys` (this aircraft's aircraft-N.pem/.key and ca.pem): "
                         "mTLS to the world, which admits it only on its own keys")
@@ -306,8 +308,11 @@ def _main(argv: list[str] | None) -> int:
         return 2
     try:
         bus = ZenohBus(mode=a.mode, connect=connect, lease_ms=a.lease_ms, open_timeout_s=a.connect_timeout,
-                       extra_config=extra)
-    except (ConnectionError, ValueError) as err:
+                       extra_config=extra, config_file=a.zenoh_config)
+    except ValueError as err:  # endpoints, --zenoh-config: bad input, named
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except ConnectionError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
     node = DistributedAgentNode(bus, a.run, a.id)

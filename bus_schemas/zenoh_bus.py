@@ -69,11 +69,23 @@ def _merge(base: dict, extra: dict) -> dict:
     return out
 
 
+def _leaves(d: dict, prefix: str = ""):
+    """(path, value) of every leaf of a nested dict, paths as Zenoh's ``a/b/c``; lists are leaves."""
+    for k, v in d.items():
+        path = f"{prefix}/{k}" if prefix else k
+        if isinstance(v, dict) and v:
+            yield from _leaves(v, path)
+        else:
+            yield path, v
+
+
 def zenoh_config(mode: str = "client", listen: Iterable[str] = (), connect: Iterable[str] = (), *,
                  lease_ms: int = DEFAULT_LEASE_MS, connect_timeout_ms: int = 1000,
-                 extra: dict | None = None) -> zenoh.Config:
+                 extra: dict | None = None, base_file: str | None = None) -> zenoh.Config:
     """A Zenoh configuration: ``mode``, endpoints, no scouting, a short lease; ``extra`` (for
-    example ``bus_schemas.security.secure_config``, or a user's own file) laid over it."""
+    example ``bus_schemas.security.secure_config``) laid over it. With ``base_file`` (a user's own
+    Zenoh JSON5 file) that file is the base and only the settings above are written over it, one
+    leaf at a time: everything else in the file (TLS, ACL, buffers, ...) is kept."""
     if mode not in MODES:
         raise ValueError(f"zenoh mode must be one of {', '.join(MODES)}, got {mode!r}")
     listen, connect = list(listen), list(connect)
@@ -94,6 +106,17 @@ def zenoh_config(mode: str = "client", listen: Iterable[str] = (), connect: Iter
         cfg["connect"] = {"endpoints": connect, "timeout_ms": int(connect_timeout_ms)}
     if extra:
         cfg = _merge(cfg, extra)
+    if base_file is not None:
+        try:
+            out = zenoh.Config.from_file(str(base_file))
+        except (zenoh.ZError, OSError, ValueError) as err:
+            raise ValueError(f"--zenoh-config {base_file}: cannot read it as a Zenoh configuration: {err}") from None
+        for path, value in _leaves(cfg):
+            try:
+                out.insert_json5(path, json.dumps(value))
+            except (zenoh.ZError, ValueError) as err:
+                raise ValueError(f"--zenoh-config {base_file}: cannot set {path}: {err}") from None
+        return out
     try:
         return zenoh.Config.from_json5(json.dumps(cfg))
     except zenoh.ZError as err:
@@ -133,12 +156,12 @@ class ZenohBus:
 
     def __init__(self, session: zenoh.Session | None = None, *, mode: str = "client",
                  listen: Iterable[str] = (), connect: Iterable[str] = (), lease_ms: int = DEFAULT_LEASE_MS,
-                 open_timeout_s: float = 30.0, extra_config: dict | None = None):
+                 open_timeout_s: float = 30.0, extra_config: dict | None = None, config_file: str | None = None):
         _init_zenoh_log()
         self._owns = session is None
         self.session = session if session is not None else self._open(
-            zenoh_config(mode, listen, connect, lease_ms=lease_ms, extra=extra_config), bool(list(connect)),
-            open_timeout_s)
+            zenoh_config(mode, listen, connect, lease_ms=lease_ms, extra=extra_config, base_file=config_file),
+            bool(list(connect)), open_timeout_s)
         self.mode = mode
         self._lock = threading.Lock()
         self._handles: list[_Handle] = []

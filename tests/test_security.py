@@ -139,3 +139,24 @@ def test_secure_distributed_run_equals_the_inprocess_run(creds, tmp_path):
         assert dist["status"] == "ok"
     finally:
         procs.close()
+
+
+def test_a_users_zenoh_config_is_the_base_and_our_settings_are_written_over_it(tmp_path):
+    from bus_schemas.zenoh_bus import zenoh_config
+
+    f = tmp_path / "mine.json5"
+    f.write_text('{\n  // mine\n  "mode": "peer",\n  "queries_default_timeout": 4321,\n'
+                 '  "transport": { "link": { "tx": { "batch_size": 8192 } } },\n}\n')
+    cfg = zenoh_config("client", connect=["tcp/127.0.0.1:7447"], lease_ms=2500, base_file=str(f))
+    assert json.loads(cfg.get_json("mode")) == "client"  # ours
+    assert json.loads(cfg.get_json("queries_default_timeout")) == 4321  # theirs, kept
+    tx = json.loads(cfg.get_json("transport/link/tx"))
+    assert tx["batch_size"] == 8192 and tx["lease"] == 2500  # both, in one section
+    assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ not json")
+    with pytest.raises(ValueError, match="bad.json5"):
+        zenoh_config("client", base_file=str(bad))
+    p = subprocess.run([PY, "-m", "world.main", "--zenoh-config", str(bad), "--join-timeout", "1", *SHORT],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "bad.json5" in p.stderr

@@ -385,6 +385,9 @@ def parser() -> argparse.ArgumentParser:
     n.add_argument("--listen", action="append", default=None,
                    help=f"zenoh endpoint to listen on, repeatable (default tcp/127.0.0.1:{DEFAULT_PORT}, or "
                         f"tls/0.0.0.0:{DEFAULT_PORT} with --secure)")
+    n.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
+                   help="a Zenoh JSON5 configuration of your own as the base: the options here (mode, endpoints, "
+                        "lease, no scouting, --secure) are written over it, the rest of the file is kept")
     n.add_argument("--secure", type=Path, default=None, metavar="DIR",
                    help="credentials folder made by `daa keys`: mTLS links and access control (aircraft N may "
                         "publish only its own intent, command and token; only the world configures and ticks)")
@@ -455,11 +458,15 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     try:
         listen, extra = _network(a, sc)
-        bus = ZenohBus(mode=a.mode, listen=listen, connect=a.connect, lease_ms=a.lease_ms, extra_config=extra)
+        bus = ZenohBus(mode=a.mode, listen=listen, connect=a.connect, lease_ms=a.lease_ms, extra_config=extra,
+                       config_file=a.zenoh_config)
     except CredentialsError as err:
         print(f"error: --secure: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except (ConnectionError, ValueError) as err:
+    except ValueError as err:  # endpoints, --secure, --zenoh-config: bad input, named
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except ConnectionError as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_FAILED
     dw = DistributedWorld(bus, sc, a.run, clock=a.clock, deadline_s=a.deadline, speed_factor=a.speed_factor,
