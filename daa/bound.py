@@ -28,11 +28,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bus_schemas.units import NM
 from world.engine import MAX_TURN_RATE_RAD_S, planned_trajectory
 from world.metrics import additional_flight_distance
 from world.scenario import Scenario
 
-NM = 1852.0
 SEPARATION_M = 1.8 * NM  # rho, the MPC's separation radius (paper §IV), 3333.6 m
 AFD_SMOOTHING_M = 0.1  # m; |d| is minimised as sqrt(d^2 + eps^2) - eps, so the objective is smooth at 0
 SIDE_GUESS_OFFSET = 1.1  # initial guess: the pass offset, in rho, split between the manoeuvring aircraft

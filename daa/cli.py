@@ -24,9 +24,9 @@ EXIT_DEGRADED = 3
 
 def _version_cb(value: bool) -> None:
     if value:
-        from world.provenance import provenance
+        from world.provenance import package_version
 
-        typer.echo(f"daa {provenance()['version']}")
+        typer.echo(f"daa {package_version()}")
         raise typer.Exit()
 
 
@@ -222,6 +222,7 @@ def table(
     _use_acasxu_dir(acasxu_dir)
     from daa import table as tb
     from daa.sweep import SweepError
+    from world.provenance import provenance
 
     logics = [s.strip() for s in logic.split(",") if s.strip()]
     bad = [lg for lg in logics if lg not in tb.LOGICS]
@@ -276,8 +277,6 @@ def table(
             typer.echo(f"error: {err}", err=True)
             raise typer.Exit(1)
     rows_out = tb.aggregate(specs, recs, bounds)
-    from world.provenance import provenance
-
     settings = {"rows": rows, "logics": {lg: tb.LOGICS[lg] for lg in logics}, "workers": workers,
                 "solver": {lg: tb.mpc_solver(lg, solver) for lg in logics}, "horizon": horizon or 120,
                 "scheduler": scheduler or "LocalCluster",

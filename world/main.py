@@ -69,7 +69,7 @@ from bus_schemas.security import CredentialsError, is_loopback, secure_config
 from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, DEFAULT_PORT, ZenohBus
 from world.engine import RunResult, World
 from world.node import FALLBACK_PREFIX, WorldNode
-from world.provenance import provenance
+from world.provenance import package_version, provenance
 from world.scenario import Scenario, ScenarioError, load_scenario, scenario_from_dict, to_toml_dict
 
 log = logging.getLogger("daa.world")
@@ -367,7 +367,7 @@ def build_scenario(a: argparse.Namespace) -> Scenario:
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="daa-world", description="Host one DAA run for daa-agent processes over Zenoh.")
-    p.add_argument("--version", action="version", version=f"daa-world {provenance()['version']}")
+    p.add_argument("--version", action="version", version=f"daa-world {package_version()}")
     g = p.add_argument_group("scenario (a file, or the paper grid options of `daa run`)")
     g.add_argument("--scenario", "-s", type=Path, help="TOML scenario file (overrides the grid options)")
     g.add_argument("--track", type=float, default=90.0, help="AC2 relative track, deg (default 90)")

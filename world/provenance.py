@@ -26,6 +26,11 @@ def _version(dist: str) -> str | None:
         return None
 
 
+def package_version() -> str | None:
+    """This package's installed version (no git, no time stamp: cheap enough for --version)."""
+    return _version(PACKAGE)
+
+
 def git_state(repo: Path = _REPO) -> dict:
     """The commit of a source checkout and whether it has uncommitted changes (None outside git)."""
     try:
@@ -46,7 +51,7 @@ def acasxu_checksum(folder: str | os.PathLike | None = None) -> str | None:
 
 
 def provenance() -> dict:
-    return {"package": PACKAGE, "version": _version(PACKAGE), "git": git_state(),
+    return {"package": PACKAGE, "version": package_version(), "git": git_state(),
             "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
             "python": platform.python_version(), "libraries": {d: _version(d) for d in LIBRARIES},
             "acasxu_sha256sums_sha256": acasxu_checksum()}
