@@ -168,10 +168,15 @@ def _sample(q0, path: DubinsPath, speed: float, n_steps: int, dt: float) -> np.n
     return _poses(q0, path, speed * dt * np.arange(n_steps + 1, dtype=float))
 
 
+def sample_path(q0: Sequence[float], path: DubinsPath, speed: float, n_steps: int, dt: float = 1.0) -> np.ndarray:
+    """States (n_steps+1, 3) at t = 0, dt, ... flying `path` from q0 at `speed`, then straight."""
+    return _sample(q0, path, speed, n_steps, dt)
+
+
 def dubins_trajectory(q0: Sequence[float], q1: Sequence[float], radius: float, speed: float,
                       n_steps: int, dt: float = 1.0) -> np.ndarray:
     """States (n_steps+1, 3) at t = 0, dt, ... flying the shortest path at `speed`, then straight."""
-    return _sample(q0, dubins_shortest(q0, q1, radius), speed, n_steps, dt)
+    return sample_path(q0, dubins_shortest(q0, q1, radius), speed, n_steps, dt)
 
 
 def turn_rates_along(path: DubinsPath, speed: float, n_steps: int, dt: float = 1.0) -> np.ndarray:

@@ -9,14 +9,14 @@ world send it again), builds its logic, answers ``Event(agent_joined, "configure
 world's token ``daa/{run}/world/alive`` goes away (exit code 1).
 
 Threads. Zenoh calls the callbacks on its own threads; they only decode small messages and queue
-them. One worker thread handles config, observations and states in arrival order and runs the
+them. One worker thread handles configs and percepts in arrival order and runs the
 decision (the MPC solve), so Zenoh's threads -- and with them liveliness and keep-alives -- are
 never blocked by a solve.
 
 Lock-step determinism (the agent's half; the world's half is in ``world.main``). ``AgentCore``
 decides at tick t with each neighbour's newest intent published *before* t, which in an in-process
 run is its intent of t-1. Over Zenoh the neighbours' intents travel on other links than the
-world's states, so the state of t can arrive before a neighbour's intent of t-1. Before deciding at
+world's percepts, so the percept of t can arrive before a neighbour's intent of t-1. Before deciding at
 t the agent therefore waits (at most ``dist.intent_wait_s``, sent by the world in the config, half
 the world's deadline) until it holds the intent of t-1 of every *expected* neighbour: one whose
 liveliness token is present, that the world reports (an observation at t), and that published an
@@ -24,7 +24,7 @@ intent at t-2 -- or, at the first tick after tick 0, every such neighbour, since
 only once every agent is configured. A neighbour that died, or that did not publish at t-2 (it is
 new, it missed a tick), is not waited for, so a failure costs at most one bounded wait and never a
 deadlock. Intents are taken on the Zenoh thread and handed to the core just before each decision.
-In the real-time clock (``dist.clock = "realtime"``) the agent does not wait, and when states queue
+In the real-time clock (``dist.clock = "realtime"``) the agent does not wait, and when percepts queue
 up behind a slow solve it skips to the newest one.
 """
 from __future__ import annotations
@@ -59,7 +59,7 @@ class _Dispatch:
     def __init__(self, bus, agent: DistributedAgentNode, run: str, ac_id: int):
         self.bus, self.agent = bus, agent
         self.direct = keys.intent_all(run)
-        self.state_key = keys.state(run, ac_id)
+        self.percept_key = keys.percept(run, ac_id)
 
     def publish(self, key: str, payload: bytes) -> None:
         self.bus.publish(key, payload)
@@ -67,7 +67,7 @@ class _Dispatch:
     def subscribe(self, key_expr: str, callback):
         if key_expr == self.direct:
             return self.bus.subscribe(key_expr, callback)
-        is_state = key_expr == self.state_key
+        is_state = key_expr == self.percept_key
         return self.bus.subscribe(key_expr, lambda k, p: self.agent._enqueue(callback, k, p, is_state))
 
     def close(self) -> None:  # the real bus is closed by its owner
@@ -79,6 +79,7 @@ class DistributedAgentNode(AgentNode):
 
     def __init__(self, bus: ZenohBus, run: str, ac_id: int):
         self.raw_bus = bus
+        self._own_intent_key = keys.intent(run, ac_id)
         self._cv = threading.Condition()
         self._queue: deque = deque()
         self._state_seq = 0
@@ -116,6 +117,8 @@ class DistributedAgentNode(AgentNode):
             self._cv.notify_all()
 
     def _on_intent(self, key: str, payload: bytes) -> None:
+        if key == self._own_intent_key:
+            return  # its own intent, echoed back: not worth a decode
         it = self._decode(payload, msg.Intent)
         if it is None or it.ac_id == self.ac_id:
             return
@@ -164,7 +167,7 @@ class DistributedAgentNode(AgentNode):
                     return
                 callback, key, payload, seq = self._queue.popleft()
                 if seq and self.clock == "realtime" and seq < self._state_seq:
-                    self.skipped_states += 1  # a newer state is queued: decide on that one
+                    self.skipped_states += 1  # a newer percept is queued: decide on that one
                     continue
             try:
                 callback(key, payload)
@@ -189,28 +192,24 @@ class DistributedAgentNode(AgentNode):
         self.configured.set()
         log.info("aircraft %d: configured (logic %s, clock %s)", self.ac_id, self.core.cfg.logic, self.clock)
 
-    def _on_state(self, key: str, payload: bytes) -> None:
-        try:
-            st = codec.decode(payload, msg.AircraftState)
-        except Exception:
-            st = None  # AgentNode counts and logs it
-        if st is not None and self.core is not None and not self._stopping:
-            if self.clock == "lockstep":
-                self._await_intents(st.t)
-            with self._cv:
-                items, self._pending = self._pending, []
-            for it in items:
-                self.core.on_intent(it)
-        super()._on_state(key, payload)
-        if st is not None and self.core is not None:
-            self._prev = (self._prev + [st.t])[-2:]
-            self.decisions += 1
+    def decide(self, p: msg.Percept) -> None:
+        if self._stopping:
+            return
+        if self.clock == "lockstep":
+            self._await_intents(p)
+        with self._cv:
+            items, self._pending = self._pending, []
+        for it in items:
+            self.core.on_intent(it)
+        super().decide(p)
+        self._prev = (self._prev + [p.t])[-2:]
+        self.decisions += 1
 
-    def _await_intents(self, t: float) -> None:
+    def _await_intents(self, p: msg.Percept) -> None:
         if not self._prev:
             return
-        t1 = self._prev[-1]
-        reported = {j for j, o in self._obs.items() if o.t == t}  # neighbours the world reports at t
+        t, t1 = p.t, self._prev[-1]
+        reported = {o.target for o in p.observations}  # neighbours the world reports at t
         with self._cv:
             if len(self._prev) >= 2:
                 t2 = self._prev[-2]

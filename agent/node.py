@@ -1,8 +1,8 @@
 """The agent on a bus: subscribes to what its aircraft is told, publishes intent and commands.
 
 Transport-agnostic: works on any ``bus_schemas.bus.Bus`` (the in-memory bus or Zenoh).
-Each tick the world sends this aircraft its observations of the neighbours, then its own state;
-the state is the trigger to decide. Corrupt messages are counted and dropped, never fatal.
+Each tick the world sends this aircraft one ``Percept`` (its own state and its observations of
+the neighbours); the percept is the trigger to decide. Corrupt messages are counted and dropped, never fatal.
 """
 from __future__ import annotations
 
@@ -21,12 +21,10 @@ class AgentNode:
         self.stats = codec.DecodeStats()
         self.failure: str | None = None  # why this aircraft's logic could not be built
         self.core: AgentCore | None = AgentCore(config) if config is not None else None
-        self._obs: dict[int, msg.Observation] = {}
         self._subs = [
             bus.subscribe(keys.config(run, ac_id), self._on_config),
             bus.subscribe(keys.intent_all(run), self._on_intent),
-            bus.subscribe(keys.obs(run, ac_id), self._on_obs),
-            bus.subscribe(keys.state(run, ac_id), self._on_state),
+            bus.subscribe(keys.percept(run, ac_id), self._on_percept),
         ]
 
     def _decode(self, payload: bytes, kind: type):
@@ -50,20 +48,20 @@ class AgentNode:
         if it is not None and self.core is not None:
             self.core.on_intent(it)
 
-    def _on_obs(self, key: str, payload: bytes) -> None:
-        o = self._decode(payload, msg.Observation)
-        if o is not None:
-            self._obs[o.target] = o
-
-    def _on_state(self, key: str, payload: bytes) -> None:
-        st = self._decode(payload, msg.AircraftState)
-        if st is None or self.core is None:
+    def _on_percept(self, key: str, payload: bytes) -> None:
+        p = self._decode(payload, msg.Percept)
+        if p is None or self.core is None:
             return
-        obs = [o for o in self._obs.values() if o.t == st.t]
+        if p.ac_id != self.ac_id:
+            self.stats.record("Percept.ac_id: not this aircraft")
+            return
+        self.decide(p)
+
+    def decide(self, p: msg.Percept) -> None:
         try:
-            cmd, intent = self.core.step(st, obs)
+            cmd, intent = self.core.step(p.state, p.observations)
         except Exception:  # a failed decision must not kill the agent: the world holds the last command
-            log.exception("aircraft %d: decision failed at t=%.1f", self.ac_id, st.t)
+            log.exception("aircraft %d: decision failed at t=%.1f", self.ac_id, p.t)
             return
         self.bus.publish(keys.intent(self.run, self.ac_id), codec.encode(intent))
         self.bus.publish(keys.cmd(self.run, self.ac_id), codec.encode(cmd))

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.dubins import dubins_shortest, dubins_trajectory, turn_radius, turn_rates_along
+from agent.dubins import dubins_shortest, sample_path, turn_radius, turn_rates_along
 from agent.types import Pose, Track
 
 
@@ -33,8 +33,9 @@ def intent_path(pose: Pose, waypoint: Pose | None, speed: float, max_turn_rate: 
     r = turn_radius(speed, max_turn_rate)
     q0 = (pose.x, pose.y, pose.sigma)
     q1 = (waypoint.x, waypoint.y, waypoint.sigma)
-    states = dubins_trajectory(q0, q1, r, speed, n_steps, dt)
-    u = turn_rates_along(dubins_shortest(q0, q1, r), speed, n_steps, dt)
+    path = dubins_shortest(q0, q1, r)  # once: the states and the turn rates are of the same path
+    states = sample_path(q0, path, speed, n_steps, dt)
+    u = turn_rates_along(path, speed, n_steps, dt)
     return states, np.clip(u, -max_turn_rate, max_turn_rate)
 
 

@@ -31,6 +31,7 @@ from typing import Any, TypeVar
 import msgpack
 import numpy as np
 
+from .fastpath import Unfit, compile_struct
 from .messages import CHECKS, MAX_STR_LEN, MESSAGE_TYPES, RULES, SCHEMA_VERSION, Rule
 
 __all__ = [
@@ -125,6 +126,7 @@ _INF = float("inf")
 
 class _Float(_Node):
     """float64, finite; ints (not bools) are accepted and converted."""
+    kind = "float"  # for the fast path (bus_schemas.fastpath)
 
     def __init__(self, rule: Rule):
         self.rule = rule
@@ -167,6 +169,7 @@ class _Float(_Node):
 
 class _Int(_Node):
     """An integer (bools are not integers)."""
+    kind = "int"  # for the fast path (bus_schemas.fastpath)
 
     def __init__(self, rule: Rule):
         self.rule = rule
@@ -187,6 +190,7 @@ class _Int(_Node):
 
 
 class _Bool(_Node):
+    kind = "bool"  # for the fast path (bus_schemas.fastpath)
     def __init__(self, rule: Rule):
         self.rule = rule
 
@@ -200,6 +204,7 @@ class _Bool(_Node):
 
 
 class _Str(_Node):
+    kind = "str"  # for the fast path (bus_schemas.fastpath)
     def __init__(self, rule: Rule):
         if rule.max_len is None and rule.choices is None and rule.pattern is None:
             rule = dataclasses.replace(rule, max_len=MAX_STR_LEN)
@@ -225,6 +230,7 @@ class _Str(_Node):
 
 
 class _Optional(_Node):
+    kind = "optional"  # for the fast path (bus_schemas.fastpath)
     def __init__(self, inner: _Node):
         self.inner = inner
 
@@ -237,6 +243,7 @@ class _Optional(_Node):
 
 class _Scalar(_Node):
     """A union of scalar types, e.g. float | int | str | bool: each value keeps its own type."""
+    kind = "scalar"  # for the fast path (bus_schemas.fastpath)
 
     def __init__(self, members: list[type], rule: Rule):
         self.members = members
@@ -273,6 +280,7 @@ def _as_sequence(value: Any) -> Any:
 
 
 class _List(_Node):
+    kind = "list"  # for the fast path (bus_schemas.fastpath)
     def __init__(self, elem: _Node, rule: Rule):
         self.elem = elem
         self.rule = rule
@@ -284,18 +292,28 @@ class _List(_Node):
         """The bulk check of a list of float rows, or None to fall back to the element-wise one."""
         k = len(self.elem.items)
         # type scans in C (map/set): every row a list of k plain floats
-        if set(map(type, value)) != {list} or set(map(len, value)) != {k} or \
-                set(map(type, chain.from_iterable(value))) != {float}:
+        if set(map(type, value)) != {list} or set(map(len, value)) != {k}:
             return None
-        a = np.asarray(value, dtype=float)
-        if not np.isfinite(a).all():
+        flat = list(chain.from_iterable(value))
+        if set(map(type, flat)) != {float}:
+            return None
+        # a NaN or an infinity makes the sum non-finite (finite values in range cannot overflow it:
+        # MAX_PLAN_POINTS * 1e7); with every value finite, min and max are exact
+        if not math.isfinite(math.fsum(flat)):
             return None
         for j, node in enumerate(self.elem.items):
-            r, col = node.rule, a[:, j]
-            if r.lo is not None and not (np.all(col > r.lo) if r.lo_open else np.all(col >= r.lo)):
-                return None
-            if r.hi is not None and not (np.all(col < r.hi) if r.hi_open else np.all(col <= r.hi)):
-                return None
+            r = node.rule
+            if r.lo is None and r.hi is None:
+                continue
+            col = flat[j::k]
+            if r.lo is not None:
+                lo = min(col)
+                if lo < r.lo or (r.lo_open and lo == r.lo):
+                    return None
+            if r.hi is not None:
+                hi = max(col)
+                if hi > r.hi or (r.hi_open and hi == r.hi):
+                    return None
         return list(map(tuple, value))
 
     def check(self, value: Any, path: str) -> list:
@@ -329,6 +347,7 @@ class _List(_Node):
 
 class _Tuple(_Node):
     """A fixed-length tuple, on the wire an array of that length."""
+    kind = "tuple"  # for the fast path (bus_schemas.fastpath)
 
     def __init__(self, items: list[_Node]):
         self.items = items
@@ -356,6 +375,7 @@ class _Tuple(_Node):
 
 
 class _Dict(_Node):
+    kind = "dict"  # for the fast path (bus_schemas.fastpath)
     def __init__(self, key: _Str, value: _Node, rule: Rule):
         self.key = key
         self.value = value
@@ -379,6 +399,7 @@ class _Dict(_Node):
 
 class _Struct(_Node):
     """A message class: a map with exactly its fields."""
+    kind = "struct"  # for the fast path (bus_schemas.fastpath)
 
     def __init__(self, cls: type):
         self.cls = cls
@@ -472,6 +493,7 @@ def _build_struct(cls: type) -> _Struct:
 
 for _cls in MESSAGE_TYPES:
     _build_struct(_cls)
+_FAST = {cls: compile_struct(node) for cls, node in _STRUCTS.items()}  # after every struct is built
 
 TYPES_BY_NAME: dict[str, type] = {cls.__name__: cls for cls in MESSAGE_TYPES}
 
@@ -491,9 +513,12 @@ def encode(msg: Any, *, validate: bool = True) -> bytes:
     wire = spec.to_wire(msg)
     if validate:
         try:
-            spec.check(wire, spec.name)
-        except DecodeError as e:
-            raise EncodeError(e.reason, e.detail) from None
+            _FAST[spec.cls](wire)
+        except Unfit:  # the tree walk rejects it with the reason (or accepts it: fast path too strict)
+            try:
+                spec.check(wire, spec.name)
+            except DecodeError as e:
+                raise EncodeError(e.reason, e.detail) from None
     out = {"v": SCHEMA_VERSION, "type": spec.name}
     out.update(wire)
     try:
@@ -522,6 +547,11 @@ def decode(data: bytes | bytearray | memoryview, expected: type[T] | None = None
     ``expected``: the message class the caller accepts (any class in MESSAGE_TYPES otherwise).
     Nothing but ``DecodeError`` escapes for any payload (``TypeError`` only for a bad ``expected``).
     """
+    return _decode(data, expected, fast=True)
+
+
+def _decode(data, expected, fast: bool):
+    """``decode``; ``fast=False`` skips the compiled fast path (the tests compare the two)."""
     if expected is not None and expected not in _STRUCTS:
         raise TypeError(f"expected must be a bus message class, not {expected!r}")
     if not isinstance(data, (bytes, bytearray, memoryview)):
@@ -565,6 +595,11 @@ def decode(data: bytes | bytearray | memoryview, expected: type[T] | None = None
         raise DecodeError("type: unknown message type", _short(name))
     if expected is not None and cls is not expected:
         raise DecodeError(f"type: expected {expected.__name__}", f"got {name}")
+    if fast:
+        try:
+            return _FAST[cls](obj, len(_HEADER_KEYS))
+        except Unfit:  # the tree walk names the problem (or accepts what the fast path would not)
+            pass
     return _STRUCTS[cls].check_fields(obj, name, _HEADER_KEYS)
 
 

@@ -2,8 +2,8 @@
 
 Layout (``run`` matches messages.RUN_ID_PATTERN, ``ac`` is an ac_id 0..65535)::
 
-    daa/{run}/ac/{ac}/state     AircraftState   world -> aircraft ac (its true state)
-    daa/{run}/ac/{ac}/obs       Observation     world -> aircraft ac (what ac perceives of others)
+    daa/{run}/ac/{ac}/percept   Percept         world -> aircraft ac (its true state and what it
+                                                perceives of the others, once a tick)
     daa/{run}/ac/{ac}/intent    Intent          aircraft ac -> everyone
     daa/{run}/ac/{ac}/cmd       Command         aircraft ac -> world
     daa/{run}/ac/{ac}/config    AgentConfig     world -> aircraft ac
@@ -23,8 +23,7 @@ from .messages import AC_ID_MAX, RUN_ID_PATTERN
 
 __all__ = [
     "ROOT",
-    "state",
-    "obs",
+    "percept",
     "intent",
     "intent_all",
     "cmd",
@@ -65,13 +64,9 @@ def _all_ac(run: str, leaf: str) -> str:
     return f"{ROOT}/{_run(run)}/ac/*/{leaf}"
 
 
-def state(run: str, ac: int) -> str:
-    return _per_ac(run, ac, "state")
-
-
-def obs(run: str, ac: int) -> str:
-    """Observations delivered to aircraft ``ac`` (of the other aircraft)."""
-    return _per_ac(run, ac, "obs")
+def percept(run: str, ac: int) -> str:
+    """What aircraft ``ac`` is told each tick: its own state and its observations of the others."""
+    return _per_ac(run, ac, "percept")
 
 
 def intent(run: str, ac: int) -> str:

@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Mapping
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: one Percept (state + observations) per aircraft and tick, not one message each
 
 # --- limits ------------------------------------------------------------------------------------
 AC_ID_MAX = 65535  # ac_id is in 0..AC_ID_MAX
@@ -27,6 +27,7 @@ MAX_STR_LEN = 256  # characters, for every string without a tighter rule
 MAX_PLAN_POINTS = 1000
 MAX_WAYPOINTS = 100
 MAX_QUEUED = 100
+MAX_OBSERVATIONS = 1000  # neighbours in one Percept (~100 bytes each: well inside the payload limit)
 MAX_PARAMS = 64
 MAX_SPEED = 400.0  # m/s
 MAX_TURN_RATE = 1.0  # rad/s
@@ -103,6 +104,22 @@ class Observation:
     z: float
     vx: float
     vy: float
+
+
+@dataclass(frozen=True, slots=True)
+class Percept:
+    """Everything aircraft ``ac_id`` is told at tick t, in one message: its own true state and its
+    observations of the neighbours (one per neighbour the world reports, noise applied).
+
+    One message per aircraft and tick, not one per (observer, target) pair: with N aircraft the
+    world publishes N messages a tick instead of N², and the agent wakes once.
+    """
+
+    run: str
+    ac_id: int
+    t: float
+    state: AircraftState
+    observations: list[Observation]
 
 
 @dataclass(frozen=True, slots=True)
@@ -189,6 +206,7 @@ MESSAGE_TYPES: tuple[type, ...] = (
     Plan,
     AircraftState,
     Observation,
+    Percept,
     Intent,
     Command,
     Tick,
@@ -246,6 +264,7 @@ RULES: Mapping[str, Rule] = {
     "turn_rate": _TURN_RATE,
     "Plan.xy": Rule(min_len=1, max_len=MAX_PLAN_POINTS),
     "Plan.xy[][]": _XY,
+    "Percept.observations": Rule(max_len=MAX_OBSERVATIONS),
     "route": Rule(max_len=MAX_WAYPOINTS),
     "Intent.next_wp": Rule(lo=0, hi=MAX_WAYPOINTS),
     "Intent.queued_turn_rates": Rule(max_len=MAX_QUEUED),
@@ -272,6 +291,13 @@ RULES: Mapping[str, Rule] = {
 CHECKS: Mapping[str, tuple[tuple[str, str, Callable[[Mapping[str, object]], bool]], ...]] = {
     "Intent": (
         ("next_wp", "beyond end of route", lambda f: f["next_wp"] <= len(f["route"])),
+    ),
+    "Percept": (
+        ("state", "not this aircraft's or not at t",
+         lambda f: f["state"].ac_id == f["ac_id"] and f["state"].t == f["t"] and f["state"].run == f["run"]),
+        ("observations", "not this aircraft's or not at t",
+         lambda f: all(o.observer == f["ac_id"] and o.t == f["t"] and o.run == f["run"] for o in f["observations"])),
+        ("observations", "a target twice", lambda f: len({o.target for o in f["observations"]}) == len(f["observations"])),
     ),
     "Observation": (
         ("target", "equals observer", lambda f: f["target"] != f["observer"]),

@@ -31,6 +31,7 @@ from bus_schemas.messages import (
     Event,
     Intent,
     Observation,
+    Percept,
     Plan,
     RunControl,
     Tick,
@@ -64,6 +65,9 @@ def examples() -> list:
         RunControl("r", "abort", 0.0, 1e-3, 0),
         Event("r", 4.2, "command_missed", 3, "no command for tick 42"),
         Event("r", 0.0, "agent_joined", None, ""),
+        Percept("r", 4, 2.0, AircraftState("r", 4, 2.0, 1.0, 2.0, 3.0, 0.5, 60.0, 0.01),
+                [Observation("r", 4, j, 2.0, 1.0 / 3.0, -0.0, 10.0, 5e-324, -60.0) for j in (1, 2, 65535)]),
+        Percept("r", 1, 0.0, AircraftState("r", 1, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0), []),
     ]
 
 
@@ -122,7 +126,7 @@ def test_decoded_types_are_plain_python():
 
 
 def test_ints_accepted_for_floats_and_converted():
-    data = msgpack.packb({"v": 1, "type": "Tick", "run": "r", "t": 3, "seq": 1})
+    data = msgpack.packb({"v": SCHEMA_VERSION, "type": "Tick", "run": "r", "t": 3, "seq": 1})
     tick = decode(data)
     assert tick.t == 3.0 and type(tick.t) is float
     cmd = Command("r", 1, 2, 0, 0, "ok")  # ints in float fields, as a sender might write them
@@ -163,6 +167,8 @@ def pack(obj) -> bytes:
 
 CMD = Command("r", 1, 2.0, 0.1, 0.01, "ok")
 INTENT = Intent("r", 1, 0.0, 50.0, [Waypoint(0.0, 0.0, 0.0)] * 3, 1, Plan(0.0, 1.0, [(0.0, 0.0)] * 10), [0.0] * 3)
+PERCEPT = Percept("r", 1, 5.0, AircraftState("r", 1, 5.0, 0.0, 0.0, 0.0, 0.0, 50.0, 0.0),
+                  [Observation("r", 1, j, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0) for j in (2, 3)])
 CFG = AgentConfig("r", 1, 50.0, 100.0, Waypoint(0.0, 0.0, 0.0), [], True, "mpc", "p", 1.0, 0.5, {"k": 1.0})
 
 
@@ -208,7 +214,8 @@ REJECTIONS = [
     ("no version", mutated(CMD, v=DELETE), "v: missing"),
     ("version bool", mutated(CMD, v=True), "v: expected int"),
     ("version str", mutated(CMD, v="1"), "v: expected int"),
-    ("version 2", mutated(CMD, v=2), "v: unsupported version"),
+    ("next version", mutated(CMD, v=SCHEMA_VERSION + 1), "v: unsupported version"),
+    ("version 1 (before Percept)", mutated(CMD, v=1), "v: unsupported version"),
     ("version 0", mutated(CMD, v=0), "v: unsupported version"),
     ("no type", mutated(CMD, type=DELETE), "type: missing"),
     ("type int", mutated(CMD, type=3), "type: expected str"),
@@ -265,6 +272,15 @@ REJECTIONS = [
     ("seed < 0", mutated(RunControl("r", "start", 10.0, 0.1, 1), seed=-1), "RunControl.seed: out of range"),
     ("seq < 0", mutated(Tick("r", 0.0, 0), seq=-5), "Tick.seq: out of range"),
     ("next_wp beyond route", mutated(INTENT, next_wp=4), "Intent.next_wp: beyond end of route"),
+    ("percept: another's state", nested(PERCEPT, ["state", "ac_id"], 2), "Percept.state: not this aircraft's or not at t"),
+    ("percept: stale state", nested(PERCEPT, ["state", "t"], 4.0), "Percept.state: not this aircraft's or not at t"),
+    ("percept: another's observation", nested(PERCEPT, ["observations", 1, "observer"], 4),
+     "Percept.observations: not this aircraft's or not at t"),
+    ("percept: stale observation", nested(PERCEPT, ["observations", 0, "t"], 4.0),
+     "Percept.observations: not this aircraft's or not at t"),
+    ("percept: a target twice", nested(PERCEPT, ["observations", 1, "target"], 2), "Percept.observations: a target twice"),
+    ("percept: self-observation", nested(PERCEPT, ["observations", 0, "target"], 1),
+     "Percept.observations[0].target: equals observer"),
     ("self-observation", mutated(Observation("r", 1, 2, 0, 0, 0, 0, 0, 0), target=1), "Observation.target: equals observer"),
     # lengths
     ("plan 1001", nested(INTENT, ["plan", "xy"], [[0.0, 0.0]] * 1001), "Intent.plan.xy: too long"),
@@ -370,7 +386,7 @@ def test_encode_without_validation_and_unpackable_values():
         encode(Command("r", 1, 0.0, 0.0, 0.0, object()), validate=False)
     assert info.value.reason == "payload: cannot pack"
     with pytest.raises(TypeError):
-        encode({"v": 1, "type": "Command"})
+        encode({"v": SCHEMA_VERSION, "type": "Command"})
 
 
 # --- DecodeStats / safe_decode ----------------------------------------------------------------------
@@ -420,8 +436,7 @@ def test_safe_decode_swallows_internal_errors(monkeypatch, caplog):
 
 # --- keys ----------------------------------------------------------------------------------------
 def test_keys():
-    assert keys.state("r1", 3) == "daa/r1/ac/3/state"
-    assert keys.obs("r1", 3) == "daa/r1/ac/3/obs"
+    assert keys.percept("r1", 3) == "daa/r1/ac/3/percept"
     assert keys.intent("r1", 3) == "daa/r1/ac/3/intent"
     assert keys.intent_all("r1") == "daa/r1/ac/*/intent"
     assert keys.cmd("r1", 3) == "daa/r1/ac/3/cmd"
@@ -448,7 +463,7 @@ def test_keys():
 @pytest.mark.parametrize("run", ["", "a/b", "*", "**", "a b", "x" * 65, 5, None])
 def test_keys_reject_bad_run_ids(run):
     with pytest.raises(ValueError):
-        keys.state(run, 1)
+        keys.percept(run, 1)
 
 
 @pytest.mark.parametrize("ac", [-1, 65536, True, 1.0, "1", None])

@@ -34,6 +34,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from bus_schemas import codec as codec_module
 from bus_schemas.codec import DecodeError, decode, encode
 from bus_schemas.messages import (
     EVENT_KINDS,
@@ -44,7 +45,9 @@ from bus_schemas.messages import (
     Command,
     Event,
     Intent,
+    SCHEMA_VERSION as V,
     Observation,
+    Percept,
     Plan,
     RunControl,
     Tick,
@@ -84,19 +87,30 @@ CHECKED = {"payloads": 0, "accepted": 0}
 def check_payload(data: bytes, expected=None):
     """The property: a valid message of a known (and the expected) type, or a DecodeError with a reason."""
     CHECKED["payloads"] += 1
+    tree = tree_outcome(data, expected)
     try:
         msg = decode(data, expected)
     except DecodeError as e:
+        assert tree == ("rejected", e.reason), (tree, e.reason)  # the fast path never changes a verdict
         assert isinstance(e.reason, str) and e.reason.strip(), repr(e)
         assert ": " in e.reason, e.reason  # "<field>: <problem>"
         return None
     assert type(msg) in MESSAGE_TYPES
+    assert tree == ("accepted", bits(msg)), tree  # nor the value
     if expected is not None:
         assert type(msg) is expected
     # Accepted means valid: it re-encodes under full validation and decodes to the same thing.
     assert decode(encode(msg)) == msg
     CHECKED["accepted"] += 1
     return msg
+
+
+def tree_outcome(data: bytes, expected):
+    """What the codec's tree walk alone (no compiled fast path) makes of a payload."""
+    try:
+        return ("accepted", bits(codec_module._decode(data, expected, fast=False)))
+    except DecodeError as e:
+        return ("rejected", e.reason)
 
 
 def bits(obj):
@@ -186,6 +200,12 @@ def build_corpus(per_type: int = 30, seed: int = 20240601) -> list:
         return Observation(run(), observer, (observer + rng.randint(1, 65535)) % 65536, t(), xy(), xy(), z(),
                            num(-1e3, 1e3), num(-1e3, 1e3))
 
+    def percept():
+        me, when, r = ac(), t(), run()
+        targets = dict.fromkeys((me + rng.randint(1, 65535)) % 65536 for _ in range(length(20)))
+        return Percept(r, me, when, AircraftState(r, me, when, xy(), xy(), z(), sigma(), speed(), turn()),
+                       [Observation(r, me, j, when, xy(), xy(), z(), num(-1e3, 1e3), num(-1e3, 1e3)) for j in targets])
+
     def intent():
         route = [wp() for _ in range(length(100))]
         return Intent(run(), ac(), t(), speed(), route, rng.randint(0, len(route)),
@@ -196,6 +216,7 @@ def build_corpus(per_type: int = 30, seed: int = 20240601) -> list:
         Plan: plan,
         AircraftState: lambda: AircraftState(run(), ac(), t(), xy(), xy(), z(), sigma(), speed(), turn()),
         Observation: observation,
+        Percept: percept,
         Intent: intent,
         Command: lambda: Command(run(), ac(), t(), turn(), num(0.0, 10.0), text()),
         Tick: lambda: Tick(run(), t(), rng.choice([0, 2**63 - 1, rng.randint(0, 10**6)])),
@@ -263,11 +284,23 @@ def observations(draw):
                        draw(alts), draw(vel), draw(vel))
 
 
+@st.composite
+def percepts(draw):
+    me, when, r = draw(ac_ids), draw(times), draw(run_ids)
+    targets = draw(st.lists(st.integers(1, 65535), max_size=5, unique=True))
+    vel = finite(-1e3, 1e3)
+    return Percept(r, me, when, AircraftState(r, me, when, draw(coords), draw(coords), draw(alts), draw(sigmas),
+                                              draw(speeds), draw(turns)),
+                   [Observation(r, me, (me + k) % 65536, when, draw(coords), draw(coords), draw(alts), draw(vel),
+                                draw(vel)) for k in targets])
+
+
 valid_messages = st.one_of(
     waypoints,
     plans,
     st.builds(AircraftState, run_ids, ac_ids, times, coords, coords, alts, sigmas, speeds, turns),
     observations(),
+    percepts(),
     intents(),
     st.builds(Command, run_ids, ac_ids, times, turns, finite(0.0, 10.0), texts),
     st.builds(Tick, run_ids, times, st.integers(0, 2**63 - 1)),
@@ -324,7 +357,7 @@ map_keys = st.one_of(st.sampled_from(["v", "type", *FIELD_NAMES]), st.text(max_s
         st.lists(wild_values, max_size=4),
         st.dictionaries(map_keys, wild_values, max_size=10),
         st.builds(lambda d, v, t: {**d, "v": v, "type": t}, st.dictionaries(map_keys, wild_values, max_size=10),
-                  st.sampled_from([1, 1, 2, True]), st.sampled_from(TYPE_NAMES)),
+                  st.sampled_from([V, V, V + 1, True]), st.sampled_from(TYPE_NAMES)),
     ),
     EXPECTED,
 )
@@ -395,7 +428,7 @@ def message_shaped(draw):
     valid = msgpack.unpackb(draw(st.sampled_from(BY_TYPE[cls])))
     tape = Tape(draw(tapes))
     obj = {
-        "v": tape.choice([1, 1, 1, 1, 1, 1, 0, 2, True, 1.0, "1", None]),
+        "v": tape.choice([V] * 6 + [V - 1, V + 1, True, float(V), str(V), None]),
         "type": tape.choice([cls.__name__] * 12 + TYPE_NAMES + ["", "tick"]),
     }
     for f in dataclasses.fields(cls):
@@ -481,7 +514,7 @@ NON_FINITE = [float("nan"), -float("nan"), float("inf"), float("-inf")]
 HUGE = [1e308, -1e308, 1.7976931348623157e308, 5e-324, 2**64 - 1, -(2**63), 2**53 + 1, 10**18,
         "x" * 5000, "é" * 300, b"\x00" * 5000, [0.0] * 2000, [[0.0, 0.0]] * 1200, {str(i): i for i in range(300)},
         [0.0] * 40_000]  # the last one exceeds the payload size limit
-VERSIONS = [0, 2, -1, 255, 2**32, 2**64 - 1, "1", 1.0, True, None, [1]]
+VERSIONS = [0, V - 1, V + 1, -1, 255, 2**32, 2**64 - 1, str(V), float(V), True, None, [V]]
 # Field-level ops weighted up: a broken header hides everything after it.
 STRUCT_OPS = ["delete", "swap", "swap", "nonfinite", "nonfinite", "huge", "extra", "grow", "numeric", "numeric",
               "version", "type"]

@@ -66,20 +66,20 @@ def test_aircraft_3_cannot_publish_or_read_on_aircraft_2_keys(creds):
     try:
         got, seen = [], []
         world.subscribe("daa/r/ac/*/cmd", lambda k, p: got.append((k, p)))
-        a2.subscribe("daa/r/ac/2/state", lambda k, p: seen.append(("a2", k)))
-        a3.subscribe("daa/r/ac/2/state", lambda k, p: seen.append(("a3", k)))
+        a2.subscribe("daa/r/ac/2/percept", lambda k, p: seen.append(("a2", k)))
+        a3.subscribe("daa/r/ac/2/percept", lambda k, p: seen.append(("a3", k)))
         time.sleep(1.0)
         a2.publish("daa/r/ac/2/cmd", b"from 2")
         a3.publish("daa/r/ac/2/cmd", b"forged by 3")
         a3.publish("daa/r/ac/3/cmd", b"from 3")
         a3.publish("daa/r/ac/3/config", b"forged config")
-        world.publish("daa/r/ac/2/state", b"state of 2")
+        world.publish("daa/r/ac/2/percept", b"percept of 2")
         t_end = time.monotonic() + 5
         while len(got) < 2 and time.monotonic() < t_end:
             time.sleep(0.1)
         time.sleep(0.5)
         assert sorted(got) == [("daa/r/ac/2/cmd", b"from 2"), ("daa/r/ac/3/cmd", b"from 3")]
-        assert seen == [("a2", "daa/r/ac/2/state")]
+        assert seen == [("a2", "daa/r/ac/2/percept")]
     finally:
         for b in (a2, a3, world):
             b.close()

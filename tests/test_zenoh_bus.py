@@ -126,7 +126,7 @@ def test_corrupt_messages_are_counted_by_world_and_agent_never_fatal(pair):
             client.publish(keys.cmd(run, 1), g)  # to the world
             client.publish(keys.events(run), g)
             router.publish(keys.config(run, 1), g)  # to the agent
-            router.publish(keys.state(run, 1), g)
+            router.publish(keys.percept(run, 1), g)
             router.publish(keys.intent(run, 2), g)
             router.publish(keys.control(run), g)
         n = len(garbage)

@@ -190,6 +190,10 @@ class World:
                                        vx + dv[0], vy + dv[1]))
         return out
 
+    def percept(self, ac_id: int) -> msg.Percept:
+        """Everything ``ac_id`` is told at this tick: its own state and its observations."""
+        return msg.Percept(self.run_id, ac_id, self.t, self.own_state(ac_id), self.observations(ac_id))
+
     # -- advancing the truth --------------------------------------------------------------------
     def step(self, commands: dict[int, float], solve_times: dict[int, float] | None = None) -> None:
         """Issue the commands of tick t, apply what the delay lines release, advance to t+dt.

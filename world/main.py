@@ -25,7 +25,7 @@ Start. The world waits (``--join-timeout``) until every aircraft's agent is read
 Clocks.
 
 * ``lockstep`` (deterministic). Tick t: the world publishes, per aircraft in id order, the
-  observations and then the state (``WorldNode.tick``); then it waits until every agent that was
+  aircraft's ``Percept`` (its state and its observations, one message; ``WorldNode.tick``); then it waits until every agent that was
   ready when tick t was published and is still alive has sent its command for t, at most
   ``--deadline`` seconds; then it advances. A command that has not arrived is missing: the
   aircraft keeps its last command and ``command_missed`` is recorded. Late commands (for an earlier
@@ -135,9 +135,7 @@ class _DistWorldNode(WorldNode):
             self.commands = {}
         w = self.world
         for i in sorted(w.ac):  # as WorldNode.tick, outside the lock (commands may arrive meanwhile)
-            for o in w.observations(i):
-                self.bus.publish(keys.obs(self.run, i), codec.encode(o))
-            self.bus.publish(keys.state(self.run, i), codec.encode(w.own_state(i)))
+            self.bus.publish(keys.percept(self.run, i), codec.encode(w.percept(i)))
 
     def advance(self, live: set[int]) -> int:
         """Step the world with the commands received; return how many live agents missed."""

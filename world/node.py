@@ -1,4 +1,4 @@
-"""The world on a bus: publishes configs, observations and states; collects commands.
+"""The world on a bus: publishes configs and each tick one Percept per aircraft; collects commands.
 
 Lock-step clock: ``tick()`` publishes tick t to every aircraft and returns; the caller waits for
 the commands (in-process they have arrived when ``tick()`` returns), then calls ``advance()``.
@@ -45,9 +45,7 @@ class WorldNode:
         self.commands = {}
         w = self.world
         for i in sorted(w.ac):
-            for o in w.observations(i):
-                self.bus.publish(keys.obs(self.run, i), codec.encode(o))
-            self.bus.publish(keys.state(self.run, i), codec.encode(w.own_state(i)))
+            self.bus.publish(keys.percept(self.run, i), codec.encode(w.percept(i)))
 
     def advance(self) -> None:
         w = self.world
