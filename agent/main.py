@@ -49,6 +49,10 @@ log = logging.getLogger("daa.agent")
 
 CONFIG_RETRY_S = 5.0
 MAX_PENDING_INTENTS = 1000
+# Percepts (and, separately, other messages) waiting for the decision thread before the oldest is
+# dropped (ours): in lock-step one percept is ever waiting; in real time the worker skips to the
+# newest anyway.
+MAX_QUEUED = 16
 DEFAULT_INTENT_WAIT_S = 5.0
 
 
@@ -67,8 +71,9 @@ class _Dispatch:
     def subscribe(self, key_expr: str, callback):
         if key_expr == self.direct:
             return self.bus.subscribe(key_expr, callback)
-        is_state = key_expr == self.percept_key
-        return self.bus.subscribe(key_expr, lambda k, p: self.agent._enqueue(callback, k, p, is_state))
+        if key_expr == self.percept_key:  # decoded here, so garbage never queues as "the newest percept"
+            return self.bus.subscribe(key_expr, lambda k, p: self.agent._enqueue_percept(p))
+        return self.bus.subscribe(key_expr, lambda k, p: self.agent._enqueue(callback, k, p, False))
 
     def close(self) -> None:  # the real bus is closed by its owner
         pass
@@ -96,6 +101,7 @@ class DistributedAgentNode(AgentNode):
         self._world_seen = False
         self.intent_waits = {"n": 0, "timeouts": 0, "total_s": 0.0}
         self.skipped_states = 0
+        self.dropped_queued = 0
         self.decisions = 0
         super().__init__(_Dispatch(bus, self, run, ac_id), run, ac_id)
         self._worker = threading.Thread(target=self._work, name=f"agent-{ac_id}-decide", daemon=True)
@@ -107,14 +113,30 @@ class DistributedAgentNode(AgentNode):
         ]
 
     # -- Zenoh threads -------------------------------------------------------------------------------
-    def _enqueue(self, callback, key: str, payload: bytes, is_state: bool) -> None:
+    def _enqueue(self, callback, key: str, payload, is_percept: bool) -> None:
         with self._cv:
+            same = [i for i, item in enumerate(self._queue) if bool(item[3]) == is_percept]
+            if len(same) >= MAX_QUEUED:  # bounded: the oldest of its kind goes
+                del self._queue[same[0]]
+                self.dropped_queued += 1
+                if self.dropped_queued <= 5 or self.dropped_queued % 1000 == 0:
+                    log.warning("aircraft %d: %d queued messages dropped (more than %d waiting)",
+                                self.ac_id, self.dropped_queued, MAX_QUEUED)
             seq = 0
-            if is_state:
+            if is_percept:
                 self._state_seq += 1
                 seq = self._state_seq
             self._queue.append((callback, key, payload, seq))
             self._cv.notify_all()
+
+    def _enqueue_percept(self, payload: bytes) -> None:
+        p = self._take_percept(payload)
+        if p is not None:
+            self._enqueue(self._decide_queued, "", p, True)
+
+    def _decide_queued(self, key: str, p: msg.Percept) -> None:
+        if self.core is not None:
+            self.decide(p)
 
     def _on_intent(self, key: str, payload: bytes) -> None:
         if key == self._own_intent_key:
@@ -332,8 +354,9 @@ def _main(argv: list[str] | None) -> int:
         node.close()
         bus.close()
     w = node.intent_waits
-    log.info("aircraft %d: exit (%s): %d decisions, intent waits %d (%.2f s, %d timeouts), %d states skipped",
-             a.id, node.stop_reason, node.decisions, w["n"], w["total_s"], w["timeouts"], node.skipped_states)
+    log.info("aircraft %d: exit (%s): %d decisions, intent waits %d (%.2f s, %d timeouts), %d percepts skipped, "
+             "%d queued messages dropped, bus drops %s", a.id, node.stop_reason, node.decisions, w["n"], w["total_s"],
+             w["timeouts"], node.skipped_states, node.dropped_queued, bus.dropped or "none")
     return 1 if node.stop_reason in ("world lost", "logic failed") else 0
 
 

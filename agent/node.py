@@ -49,13 +49,17 @@ class AgentNode:
             self.core.on_intent(it)
 
     def _on_percept(self, key: str, payload: bytes) -> None:
+        p = self._take_percept(payload)
+        if p is not None and self.core is not None:
+            self.decide(p)
+
+    def _take_percept(self, payload: bytes) -> msg.Percept | None:
+        """The decoded percept if it is valid and this aircraft's, else None (counted)."""
         p = self._decode(payload, msg.Percept)
-        if p is None or self.core is None:
-            return
-        if p.ac_id != self.ac_id:
+        if p is not None and p.ac_id != self.ac_id:
             self.stats.record("Percept.ac_id: not this aircraft")
-            return
-        self.decide(p)
+            return None
+        return p
 
     def decide(self, p: msg.Percept) -> None:
         try:

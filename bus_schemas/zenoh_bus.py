@@ -26,6 +26,15 @@ callback that raises is logged and counted in ``callback_errors`` (as on ``InMem
 callback delays the ones after it: a node with slow work (an MPC solve) hands it to a worker
 thread (see ``agent.main``).
 
+Bounded memory. Each data subscription holds at most ``max_backlog`` samples (and
+``MAX_BACKLOG_BYTES``) not yet handed to its callback; beyond that its *oldest* sample is dropped
+and counted in ``dropped`` (per subscription key expression), with a rate-limited warning. So a
+flood on one key (a peer publishing faster than we read, or garbage from anyone who reaches the
+port without ``--secure``) costs a bounded amount of memory and drops only that key's oldest
+samples; the other subscriptions and the order between the samples kept are untouched. A sample
+larger than ``codec.MAX_PAYLOAD_BYTES`` is dropped on arrival (counted as ``oversized``): no
+receiver would accept it. Liveliness events are never dropped (they are declarations, not data).
+
 All publishers use the same priority, reliable delivery and ``CongestionControl.BLOCK``: Zenoh then
 delivers the messages one session publishes to one subscriber in publication order, and never
 drops one because a queue is full (the lock-step clock relies on both).
@@ -49,11 +58,17 @@ from collections.abc import Callable, Iterable
 import zenoh
 
 from .bus import Callback, validate_key_expr
+from .codec import MAX_PAYLOAD_BYTES
 
 __all__ = ["DEFAULT_PORT", "DEFAULT_LEASE_MS", "ZenohBus", "zenoh_config", "LivelinessCallback"]
 
 DEFAULT_PORT = 7447
 DEFAULT_LEASE_MS = 3000
+# Samples waiting per data subscription before its oldest is dropped (ours): a lock-step agent
+# needs one percept and one intent per neighbour per tick, so 1000 is minutes of backlog at 1 Hz.
+MAX_BACKLOG = 1000
+MAX_BACKLOG_BYTES = 16 * 1024 * 1024  # per subscription (ours): bounds memory whatever the sizes
+DROP_LOG_FIRST_N, DROP_LOG_EVERY = 5, 1000  # rate limit of the drop warnings, per subscription
 MODES = ("router", "peer", "client")
 LivelinessCallback = Callable[[str, bool], None]  # (token key, alive)
 
@@ -151,12 +166,45 @@ class _Handle:
         return f"<{self.what}{'' if self.active else ' (undeclared)'}>"
 
 
+class _Backlog:
+    """One subscription's samples not yet dispatched: bounded by count and bytes, drop-oldest."""
+
+    __slots__ = ("what", "limit", "limit_bytes", "items", "sizes", "bytes", "dropped")
+
+    def __init__(self, what: str, limit: int | None, limit_bytes: int | None):
+        self.what, self.limit, self.limit_bytes = what, limit, limit_bytes
+        self.items: deque = deque()
+        self.sizes: deque = deque()
+        self.bytes = 0
+        self.dropped = 0
+
+    def add(self, item, size: int) -> int:
+        """Append; return how many old items were dropped to make room."""
+        self.items.append(item)
+        self.sizes.append(size)
+        self.bytes += size
+        n = 0
+        while self.limit is not None and len(self.items) > 1 and (
+                len(self.items) > self.limit or self.bytes > self.limit_bytes):
+            self.pop()
+            n += 1
+        self.dropped += n
+        return n
+
+    def pop(self):
+        self.bytes -= self.sizes.popleft()
+        return self.items.popleft()
+
+
 class ZenohBus:
     """A ``Bus`` on a Zenoh session (owned by the bus unless ``session`` is given)."""
 
     def __init__(self, session: zenoh.Session | None = None, *, mode: str = "client",
                  listen: Iterable[str] = (), connect: Iterable[str] = (), lease_ms: int = DEFAULT_LEASE_MS,
-                 open_timeout_s: float = 30.0, extra_config: dict | None = None, config_file: str | None = None):
+                 open_timeout_s: float = 30.0, extra_config: dict | None = None, config_file: str | None = None,
+                 max_backlog: int = MAX_BACKLOG):
+        if not (isinstance(max_backlog, int) and max_backlog >= 1):
+            raise ValueError(f"max_backlog must be an int >= 1, got {max_backlog!r}")
         _init_zenoh_log()
         self._owns = session is None
         self.session = session if session is not None else self._open(
@@ -169,7 +217,11 @@ class ZenohBus:
         self._closed = False
         self.callback_errors = 0
         self.published = 0
-        self._queue: deque = deque()  # (handle, callback, args) in arrival order
+        self.max_backlog = max_backlog
+        self.dropped: dict[str, int] = {}  # per subscription key expression (and "oversized")
+        self._queues: dict[int, _Backlog] = {}  # per subscription: samples in arrival order
+        self._seq = 0  # arrival order across all subscriptions
+        self._pending = 0
         self._qcv = threading.Condition()
         self._dispatcher: threading.Thread | None = None
 
@@ -210,8 +262,14 @@ class ZenohBus:
 
         box: list[_Handle] = []
 
+        backlog = _Backlog(key_expr, self.max_backlog, MAX_BACKLOG_BYTES)
+
         def handler(sample: zenoh.Sample) -> None:  # on Zenoh's network thread: queue and return
-            self._push(box, callback, (str(sample.key_expr), sample.payload.to_bytes()))
+            if len(sample.payload) > MAX_PAYLOAD_BYTES:
+                self._count_drop("oversized", key_expr)
+                return
+            data = sample.payload.to_bytes()
+            self._push(box, callback, (str(sample.key_expr), data), backlog, len(data))
 
         return self._declare(lambda: self.session.declare_subscriber(key_expr, self._direct(handler)),
                              f"Subscription {key_expr!r}", box)
@@ -224,7 +282,8 @@ class ZenohBus:
             handles, self._handles = self._handles, []
             pubs, self._publishers = list(self._publishers.values()), {}
         with self._qcv:
-            self._queue.clear()
+            self._queues.clear()
+            self._pending = 0
             self._qcv.notify_all()
             dispatcher = self._dispatcher
         if dispatcher is not None and dispatcher is not threading.current_thread():
@@ -265,9 +324,10 @@ class ZenohBus:
         validate_key_expr(key_expr)
 
         box: list[_Handle] = []
+        backlog = _Backlog(f"liveliness {key_expr}", None, None)  # never dropped
 
         def handler(sample: zenoh.Sample) -> None:
-            self._push(box, callback, (str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+            self._push(box, callback, (str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT), backlog, 0)
 
         return self._declare(
             lambda: self.session.liveliness().declare_subscriber(key_expr, self._direct(handler),
@@ -279,25 +339,41 @@ class ZenohBus:
     def _direct(fn):
         return zenoh.handlers.Callback(fn, indirect=False)
 
-    def _push(self, box: list, callback, args: tuple) -> None:
+    def _push(self, box: list, callback, args: tuple, backlog: _Backlog, size: int) -> None:
         with self._qcv:
             if self._closed:
                 return
-            self._queue.append((box, callback, args))
+            self._queues.setdefault(id(backlog), backlog)
+            self._pending += 1 - backlog.add((self._seq, box, callback, args), size)
+            self._seq += 1
+            n = backlog.dropped
             if self._dispatcher is None:
                 self._dispatcher = threading.Thread(target=self._dispatch, name="zenoh-bus-dispatch",
                                                     daemon=True)
                 self._dispatcher.start()
             self._qcv.notify()
+        if n and n != self.dropped.get(backlog.what):
+            self._count_drop(backlog.what, None, n)
+
+    def _count_drop(self, what: str, key_expr: str | None, total: int | None = None) -> None:
+        with self._qcv:
+            n = self.dropped[what] = total if total is not None else self.dropped.get(what, 0) + 1
+        if n <= DROP_LOG_FIRST_N or n % DROP_LOG_EVERY == 0:
+            _log.warning("zenoh bus: %s: %d samples dropped%s", what, n,
+                         f" (larger than {MAX_PAYLOAD_BYTES} bytes, on {key_expr})" if key_expr else
+                         f" (oldest first: more than {self.max_backlog} waiting)")
 
     def _dispatch(self) -> None:
         while True:
             with self._qcv:
-                while not self._queue and not self._closed:
+                while not self._pending and not self._closed:
                     self._qcv.wait()
                 if self._closed:
                     return
-                box, callback, args = self._queue.popleft()
+                # the oldest sample of all subscriptions: arrival order across keys is kept
+                backlog = min((b for b in self._queues.values() if b.items), key=lambda b: b.items[0][0])
+                _, box, callback, args = backlog.pop()
+                self._pending -= 1
             if box and not box[0].active:
                 continue
             try:

@@ -143,3 +143,84 @@ def test_corrupt_messages_are_counted_by_world_and_agent_never_fatal(pair):
     finally:
         node.close()
         dw.close()
+
+
+def test_a_flood_on_one_key_is_bounded_drops_its_oldest_and_spares_the_others():
+    port = free_port()
+    router = ZenohBus(mode="router", listen=[f"tcp/127.0.0.1:{port}"])
+    client = ZenohBus(mode="client", connect=[f"tcp/127.0.0.1:{port}"], open_timeout_s=10, max_backlog=50)
+    gate, got, lock = threading.Event(), [], threading.Lock()
+
+    def slow(key, payload):  # a receiver that cannot keep up: blocked until the flood is over
+        gate.wait(30)
+        with lock:
+            got.append(payload)
+
+    def other(key, payload):
+        with lock:
+            got.append(payload)
+
+    try:
+        client.subscribe("daa/t/flood", slow)
+        client.subscribe("daa/t/other", other)
+        client.subscribe("daa/t/big", other)
+        time.sleep(0.3)
+        n = 2000
+        router.publish("daa/t/flood", b"first")  # taken by the dispatcher: it blocks in the callback
+        time.sleep(0.2)
+        for i in range(n):
+            router.publish("daa/t/flood", b"f%d" % i)
+        router.publish("daa/t/big", b"x" * (codec.MAX_PAYLOAD_BYTES + 1))
+        for i in range(10):
+            router.publish("daa/t/other", b"o%d" % i)
+        assert _until(lambda: client.dropped.get("daa/t/flood", 0) == n - 50)
+        assert _until(lambda: client.dropped.get("oversized", 0) == 1)
+        with client._qcv:
+            assert client._pending == 50 + 10  # the flood's newest 50 and all of the other key
+        gate.set()
+        assert _until(lambda: len(got) == 1 + 50 + 10)
+        with lock:
+            flood = [p for p in got if p.startswith(b"f") or p == b"first"]
+            others = [p for p in got if p.startswith(b"o")]
+        assert flood == [b"first"] + [b"f%d" % i for i in range(n - 50, n)]  # newest kept, in order
+        assert others == [b"o%d" % i for i in range(10)]
+    finally:
+        gate.set()
+        client.close()
+        router.close()
+
+
+def test_agent_queue_is_bounded_and_garbage_never_counts_as_a_percept(pair):
+    from agent.main import MAX_QUEUED, DistributedAgentNode
+
+    router, client = pair
+    run = "qbound"
+    node = DistributedAgentNode(client, run, 1)
+    gate, started = threading.Event(), threading.Event()
+
+    def blocked(key, p):  # the decision thread, stuck in a long solve
+        started.set()
+        gate.wait(30)
+
+    node._decide_queued = blocked
+    try:
+        def percept(t):
+            st = msg.AircraftState(run, 1, t, 0.0, 0.0, 0.0, 0.0, 60.0, 0.0)
+            return codec.encode(msg.Percept(run, 1, t, st, []))
+
+        node._enqueue_percept(percept(0.0))
+        assert started.wait(10)
+        seq = node._state_seq
+        node._enqueue_percept(b"\xc1garbage")
+        node._enqueue_percept(codec.encode(msg.Percept(run, 2, 1.0, msg.AircraftState(run, 2, 1.0, 0, 0, 0, 0, 60, 0), [])))
+        assert node._state_seq == seq  # neither queued: garbage cannot displace a genuine percept
+        assert node.stats.total_rejected == 2
+        for k in range(1, 31):
+            node._enqueue_percept(percept(float(k)))
+        with node._cv:
+            kept = [item[2].t for item in node._queue if item[3]]
+        assert kept == [float(k) for k in range(31 - MAX_QUEUED, 31)]  # the newest, in order
+        assert node.dropped_queued == 30 - MAX_QUEUED
+    finally:
+        gate.set()
+        node.close()
