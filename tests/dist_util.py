@@ -24,8 +24,8 @@ METRIC_KEYS = ("ldwc", "nmac", "hmd_m", "afd_m", "first_ldwc_t", "hmd_by_pair", 
                "delays_s", "seed")
 
 
-def free_port() -> int:
-    with socket.socket() as s:
+def free_port(udp: bool = False) -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM if udp else socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
