@@ -8,7 +8,8 @@ address; tested here against ``daa-sitl`` (``world.sitl``), which speaks the sam
 * ``connect()``: wait for the autopilot's HEARTBEAT; ``set_guided()``: MAV_CMD_DO_SET_MODE with
   custom mode 15 (GUIDED), then both the COMMAND_ACK (ACCEPTED) and a heartbeat in GUIDED.
 * Own state from telemetry: GLOBAL_POSITION_INT -> local ENU around the run's origin with
-  ``pymap3d.geodetic2enu`` (no hand-written geodesy); course and ground speed from its NED velocity.
+  ``pymap3d.geodetic2enu`` (no hand-written geodesy); course and ground speed from its NED velocity,
+  rotated into the origin's frame (``enu2uvw`` / ``uvw2enu``).
 * Guidance. The logic decides a turn rate u (rad/s, positive = left, ENU). ArduPlane has no turn-
   rate command; it has a heading target and a centripetal acceleration limit a, flown with a bank
   of at most atan(a / g), i.e. a turn rate of at most a / V. So u becomes: target course = current
@@ -95,9 +96,13 @@ class AutopilotLink:
             self.mode = int(m.custom_mode)
             self.last_heartbeat = self.clock()
         elif kind == "GLOBAL_POSITION_INT":
-            e, n, u = pymap3d.geodetic2enu(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3,
-                                            self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m)
-            vn, ve = m.vx * 0.01, m.vy * 0.01
+            lat, lon = m.lat * 1e-7, m.lon * 1e-7
+            o = self.origin
+            e, n, u = pymap3d.geodetic2enu(lat, lon, m.alt * 1e-3, o.lat_deg, o.lon_deg, o.alt_m)
+            # the velocity is north/east at the aircraft; the run's frame is north/east at the origin
+            # (they differ by the meridians' convergence, 0.17 deg at 18 km east of 47 deg N)
+            ve, vn, _ = pymap3d.uvw2enu(*pymap3d.enu2uvw(m.vy * 0.01, m.vx * 0.01, 0.0, lat, lon),
+                                        o.lat_deg, o.lon_deg)
             self.fix = OwnFix(self.clock(), float(e), float(n), float(u), math.atan2(vn, ve), math.hypot(vn, ve))
         elif kind == "COMMAND_ACK":
             self.acks[int(m.command)] = int(m.result)

@@ -83,7 +83,16 @@ def _metrics_line(m) -> str:
             f"HMD {m.hmd_m:.0f} m  AFD {m.afd_m:.0f} m")
 
 
-GRID_OPTIONS = ("track", "speed", "delay", "equipage", "logic", "policy", "sensor_errors", "solver", "horizon")
+GRID_OPTIONS = ("track", "speed", "delay", "equipage", "logic", "policy", "sensor_errors", "solver", "horizon",
+                "dynamics")
+DYNAMICS_HELP = ("unicycle (default, the paper's) | sitl: every equipped aircraft flies daa-sitl (JSBSim DHC-6 "
+                 "behind the MAVLink adapter, in GUIDED)")
+
+
+def _dynamics(value: str) -> str | None:
+    if value not in ("unicycle", "sitl"):
+        raise ValueError(f"--dynamics must be unicycle or sitl, got {value!r}")
+    return None if value == "unicycle" else value
 
 
 def _given(ctx: typer.Context, names) -> list[str]:
@@ -110,6 +119,7 @@ def run(
     solver: Optional[str] = typer.Option(None, help="MPC solver: sqp (the fast path, default of mpc) | ipopt "
                                          "(the reference; default of mpc-paper)"),
     horizon: Optional[int] = typer.Option(None, help="MPC horizon N, steps of 1 s (default 120, the paper's)"),
+    dynamics: str = typer.Option("unicycle", help=DYNAMICS_HELP),
     plot: Optional[Path] = typer.Option(None, help="write the run's figure (PNG) to this file"),
     out: Optional[Path] = typer.Option(None, help="write the run's results (JSON) to this file"),
     record: Optional[Path] = typer.Option(None, help="record the run in Rerun to this .rrd file (see `daa review`)"),
@@ -145,7 +155,8 @@ def run(
         try:
             params = _mpc_params(logic, solver, horizon)
             sc = paper_encounter(track, speed, equipage, delay=_delay_value(delay), sensor_errors=sensor_errors,
-                                 seed=seed, logic=lg, variant=variant, policy=policy or pol, logic_params=params)
+                                 seed=seed, logic=lg, variant=variant, policy=policy or pol, logic_params=params,
+                                 dynamics=_dynamics(dynamics))
         except (ScenarioError, ValueError) as err:
             _fail(str(err))
     t0 = time.perf_counter()
@@ -209,6 +220,7 @@ def table(
     plot: bool = typer.Option(False, "--plot", help="also write the 2x2 trajectory panels per row"),
     solver: Optional[str] = typer.Option(None, help="MPC solver: sqp (default of mpc) | ipopt (default of mpc-paper)"),
     horizon: Optional[int] = typer.Option(None, help="MPC horizon N, steps of 1 s (default 120, the paper's)"),
+    dynamics: str = typer.Option("unicycle", help=DYNAMICS_HELP),
     bound_dir: Optional[Path] = typer.Option(None, "--bound", help="a `daa bound` output folder: adds each "
                                              "logic's mean AFD / full-information bound per row"),
     only_done: bool = typer.Option(False, "--only-done", help="run nothing: aggregate the runs already in "
@@ -240,10 +252,11 @@ def table(
         for lg in logics:
             if tb.LOGICS[lg][0] == "mpc":
                 _mpc_params(lg, solver, horizon)
+        dyn = _dynamics(dynamics)
     except ValueError as err:
         _fail(str(err))
     specs = tb.specs_for(row_keys, logics, seeds, encounters=enc, t_cpa=t_cpa, duration=duration,
-                         solver=solver, horizon=horizon)
+                         solver=solver, horizon=horizon, dynamics=dyn)
     bounds = None
     if bound_dir is not None:
         from daa.bound import BoundError, load_bounds
@@ -279,6 +292,7 @@ def table(
     rows_out = tb.aggregate(specs, recs, bounds)
     settings = {"rows": rows, "logics": {lg: tb.LOGICS[lg] for lg in logics}, "workers": workers,
                 "solver": {lg: tb.mpc_solver(lg, solver) for lg in logics}, "horizon": horizon or 120,
+                "dynamics": dyn or "unicycle",
                 "scheduler": scheduler or "LocalCluster",
                 "grid": "paper §IV: AC2 relative track 45/90/135/180 deg x 120/140 kt, planned CPA at 300 s",
                 "encounters": encounters or "all 8", "t_cpa_s": t_cpa, "duration_s": duration,

@@ -35,8 +35,21 @@ def run_inprocess(scenario: Scenario, run_id: str = "local",
 
 
 def _run(scenario: Scenario, run_id: str, on_step) -> RunResult:
+    external = {}
+    if any(a.dynamics == "sitl" for a in scenario.aircraft):
+        from daa.sitl import external_dynamics  # JSBSim and MAVLink only when a scenario asks for them
+
+        external = external_dynamics(scenario)
+    try:
+        return _run_world(scenario, run_id, on_step, external)
+    finally:
+        for sim in external.values():
+            sim.close()
+
+
+def _run_world(scenario: Scenario, run_id: str, on_step, external) -> RunResult:
     bus = InMemoryBus()
-    world = World(scenario, run_id)
+    world = World(scenario, run_id, external)
     wnode = WorldNode(bus, world)
     agents = {i: AgentNode(bus, run_id, i) for i in sorted(world.ac)}
     wnode.send_configs()

@@ -44,6 +44,7 @@ class RunSpec:
     duration: float | None = None  # None: the paper grid's DURATION_S (600 s)
     solver: str | None = None  # MPC solver (sqp | ipopt); specs_for sets the variant's default
     horizon: int | None = None  # MPC horizon N in steps; None: the paper's 120
+    dynamics: str | None = None  # None: the unicycle; "sitl": equipped aircraft fly daa-sitl (JSBSim + MAVLink)
 
     @property
     def stochastic(self) -> bool:
@@ -56,7 +57,7 @@ class RunSpec:
         if self.stochastic:  # a run drawn under an earlier stream scheme is a different run
             k += f"|streams={STREAM_SCHEME}"
         # the optional fields join the key only when set, so keys of the paper grid never change
-        for name in ("policy", "t_cpa", "duration", "solver", "horizon"):
+        for name in ("policy", "t_cpa", "duration", "solver", "horizon", "dynamics"):
             v = getattr(self, name)
             if v is not None:
                 k += f"|{name}={v:g}" if isinstance(v, float) else f"|{name}={v}"
@@ -70,7 +71,7 @@ class RunSpec:
                                variant=variant, policy=self.policy or policy,
                                t_cpa=T_CPA_S if self.t_cpa is None else self.t_cpa,
                                duration=DURATION_S if self.duration is None else self.duration,
-                               logic_params=params)
+                               logic_params=params, dynamics=self.dynamics)
 
 
 def mpc_solver(logic: str, solver: str | None) -> str | None:
@@ -89,8 +90,8 @@ def mpc_solver(logic: str, solver: str | None) -> str | None:
 
 
 def specs_for(rows, logics, seeds_stochastic: int = 10, encounters=None, t_cpa: float | None = None,
-              duration: float | None = None, solver: str | None = None, horizon: int | None = None
-              ) -> list[RunSpec]:
+              duration: float | None = None, solver: str | None = None, horizon: int | None = None,
+              dynamics: str | None = None) -> list[RunSpec]:
     """The runs of the given rows and logics: each encounter once (seed 0) in a deterministic row,
     ``seeds_stochastic`` times (seeds 0..n-1) in a row with a stochastic delay or sensor errors.
     ``encounters``: (relative track, AC2 speed) pairs, default the paper's 8."""
@@ -104,7 +105,8 @@ def specs_for(rows, logics, seeds_stochastic: int = 10, encounters=None, t_cpa: 
                 for s in seeds:
                     mpc = LOGICS[lg][0] == "mpc"
                     out.append(RunSpec(lg, delay, sens, eq, float(h), float(v), s, t_cpa=t_cpa, duration=duration,
-                                       solver=mpc_solver(lg, solver), horizon=horizon if mpc else None))
+                                       solver=mpc_solver(lg, solver), horizon=horizon if mpc else None,
+                                       dynamics=dynamics))
     return out
 
 
@@ -159,6 +161,10 @@ def aggregate(specs: list[RunSpec], recs: dict[str, dict], bounds: dict[str, dic
                      "runs": len(rs), "degraded_runs": sum(1 for r in rs if r.get("status", "ok") != "ok"),
                      "solve_median_s": _median([r["solve_time_s"][k].get("median") for r in rs
                                                 for k in r["solve_time_s"] if r["solve_time_s"][k].get("n")])})
+        track = [v for r in rs for v in r.get("turn_rate_tracking", {}).values()]
+        if track:  # aircraft flown on daa-sitl: how their course rate followed the turn rate in effect
+            rows[-1]["tracking_rms_deg_s"] = sum(v["rms_deg_s"] for v in track) / len(track)
+            rows[-1]["tracking_max_deg_s"] = max(v["max_deg_s"] for v in track)
         if bounds is not None:
             ratios = [afd_ratio(r, bounds) for r in rs]
             ok = [x for x in ratios if x is not None]

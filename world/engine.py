@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -51,6 +52,15 @@ def planned_trajectory(x0: float, y0: float, speed: float, route: list[tuple[flo
     return out
 
 
+class ExternalDynamics(Protocol):
+    """An aircraft whose flight the world does not integrate (``dynamics = "sitl"``): each step it
+    is given the turn rate the delay line releases and returns where it then truly is."""
+
+    def advance(self, turn_rate: float, dt: float) -> tuple[float, float, float, float, float]:
+        """Fly ``turn_rate`` (rad/s, ENU) for ``dt`` s; return x, y, z (m), course sigma (rad), speed (m/s)."""
+        ...
+
+
 @dataclass
 class AircraftTruth:
     ac_id: int
@@ -87,6 +97,18 @@ class RunResult:
     streams: dict = field(default_factory=dict)  # what the random draws came from (world.streams.describe)
     commands_clipped: dict[int, int] = field(default_factory=dict)
     commands_refused: dict[int, int] = field(default_factory=dict)
+    external: tuple[int, ...] = ()  # aircraft flown by an external simulator
+
+    def turn_rate_tracking(self) -> dict[int, dict]:
+        """Per externally flown aircraft: how its true course rate followed the turn rate in effect
+        (deg/s): RMS and max of the difference, over the steps."""
+        out = {}
+        for i in self.external:
+            dt = float(self.times[1] - self.times[0]) if len(self.times) > 1 else 1.0
+            err = np.degrees(np.diff(self.states[i][:, 3]) / dt - self.applied[i])
+            out[i] = {"rms_deg_s": float(np.sqrt(np.mean(err ** 2))) if err.size else 0.0,
+                      "max_deg_s": float(np.max(np.abs(err))) if err.size else 0.0}
+        return out
 
     @property
     def degraded(self) -> list[str]:
@@ -113,6 +135,8 @@ class RunResult:
                 "commands_missed": sum(1 for e in self.events if e["kind"] == "command_missed"),
                 "commands_clipped": {str(k): v for k, v in self.commands_clipped.items()},
                 "commands_refused": {str(k): v for k, v in self.commands_refused.items()},
+                **({"turn_rate_tracking": {str(k): v for k, v in self.turn_rate_tracking().items()}}
+                   if self.external else {}),
                 "events": self.events}
 
 
@@ -127,8 +151,15 @@ def _stats(v: list[float]) -> dict:
 class World:
     """The simulator for one scenario. Step it with the commands issued at the current tick."""
 
-    def __init__(self, scenario: Scenario, run_id: str = "run"):
+    def __init__(self, scenario: Scenario, run_id: str = "run", external: dict[int, ExternalDynamics] | None = None):
+        """``external``: the simulators of the aircraft with ``dynamics = "sitl"`` (one each, given
+        by the composition root); a scenario that needs one and lacks it is refused."""
         self.scenario = scenario
+        self.external = dict(external or {})
+        wanted = sorted(a.id for a in scenario.aircraft if a.dynamics == "sitl")
+        if sorted(self.external) != wanted:
+            raise ValueError(f"aircraft {wanted} fly external dynamics but simulators were given for "
+                             f"{sorted(self.external)}")
         self.run_id = run_id
         self.dt = scenario.dt_s
         self.n_steps = scenario.n_steps
@@ -150,6 +181,7 @@ class World:
         self._states = {i: np.zeros((T + 1, 4)) for i in ids}
         self._issued = {i: np.zeros(T) for i in ids}
         self._applied = {i: np.zeros(T) for i in ids}
+        self._speeds = {i: np.full(T + 1, self.ac[i].speed) for i in ids}
         self.solve_times: dict[int, list[float]] = {i: [] for i in ids}
         self.events: list[dict] = []
         self._record()
@@ -223,16 +255,26 @@ class World:
             self._applied[i][self.k] = a.in_effect
             if solve_times and i in solve_times:
                 self.solve_times[i].append(solve_times[i])
-        for a in self.ac.values():  # paper §II-A: Euler step of the unicycle, t_e = dt
-            a.x += self.dt * a.speed * math.cos(a.sigma)
-            a.y += self.dt * a.speed * math.sin(a.sigma)
-            a.sigma += self.dt * a.in_effect
+        for i, a in self.ac.items():
+            ext = self.external.get(i)
+            if ext is None:  # paper §II-A: Euler step of the unicycle, t_e = dt
+                a.x += self.dt * a.speed * math.cos(a.sigma)
+                a.y += self.dt * a.speed * math.sin(a.sigma)
+                a.sigma += self.dt * a.in_effect
+                continue
+            x, y, z, sigma, speed = ext.advance(a.in_effect, self.dt)
+            if not all(math.isfinite(v) for v in (x, y, z, sigma, speed)):
+                raise RuntimeError(f"aircraft {i}: its simulator returned a non-finite state at t={self.t:g}")
+            # the course unwrapped next to the last one, as the unicycle's heading accumulates
+            a.x, a.y, a.z, a.speed = x, y, z, speed
+            a.sigma += math.remainder(sigma - a.sigma, 2.0 * math.pi)
         self.k += 1
         self._record()
 
     def _record(self) -> None:
         for i, a in self.ac.items():
             self._states[i][self.k] = (a.x, a.y, a.z, a.sigma)
+            self._speeds[i][self.k] = a.speed
 
     def event(self, kind: str, ac_id: int | None, detail: str) -> None:
         self.events.append({"t": self.t, "kind": kind, "ac_id": ac_id, "detail": detail})
@@ -246,7 +288,8 @@ class World:
             i = spec.id
             st = self._states[i][: T + 1]
             pos[i] = st[:, :3]
-            vel[i] = np.stack([spec.speed * np.cos(st[:, 3]), spec.speed * np.sin(st[:, 3]), np.zeros(T + 1)], 1)
+            v = self._speeds[i][: T + 1] if i in self.external else spec.speed  # kinematic: as it always was
+            vel[i] = np.stack([v * np.cos(st[:, 3]), v * np.sin(st[:, 3]), np.zeros(T + 1)], 1)
             route = [(w.x_m, w.y_m, w.sigma) for w in spec.route]
             pl = planned_trajectory(spec.x_m, spec.y_m, spec.speed, route, T, self.dt)
             plan[i] = np.column_stack([pl, np.full(T + 1, spec.z)])
@@ -260,4 +303,5 @@ class World:
             metrics=m, solve_times=self.solve_times, events=self.events, streams=self.streams,
             commands_clipped={i: a.clipped for i, a in self.ac.items()},
             commands_refused={i: a.refused for i, a in self.ac.items()},
+            external=tuple(sorted(self.external)),
         )

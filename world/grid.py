@@ -21,6 +21,9 @@ ALTITUDE_FT = 8000.0  # co-altitude (paper §IV)
 DURATION_S = 600.0  # simulated flight per encounter (paper §IV, computation-time figure)
 T_CPA_S = 300.0  # planned closest approach (ours: mid-run)
 EQUIPAGES = ("partial", "all")  # partial: only AC2 runs the logic (paper §IV)
+# Where the grid's conflict point is on the Earth when an aircraft flies daa-sitl (ours: any open
+# point works; the paper places its encounters nowhere in particular)
+SITL_ORIGIN = {"lat_deg": 47.0, "lon_deg": 8.0, "alt_m": 0.0}
 
 
 def _aircraft(ac_id: int, track_deg: float, speed_kt: float, equipped: bool, t_cpa: float, duration: float) -> dict:
@@ -37,9 +40,14 @@ def _aircraft(ac_id: int, track_deg: float, speed_kt: float, equipped: bool, t_c
 def paper_encounter(rel_track_deg: float, ac2_speed_kt: float, equipage: str = "partial", *,
                     delay="auto", sensor_errors: bool = False, seed: int = 0, logic: str = "mpc",
                     variant: str = "sided", policy: str = "predict", t_cpa: float = T_CPA_S,
-                    duration: float = DURATION_S, logic_params: dict | None = None) -> Scenario:
+                    duration: float = DURATION_S, logic_params: dict | None = None,
+                    dynamics: str | None = None) -> Scenario:
+    """One encounter of the grid. ``dynamics="sitl"``: every equipped aircraft flies daa-sitl
+    (JSBSim behind the MAVLink adapter) instead of the unicycle, around ``SITL_ORIGIN``."""
     if equipage not in EQUIPAGES:
         raise ValueError(f"equipage must be one of {EQUIPAGES}, got {equipage!r}")
+    if dynamics not in (None, "sitl"):
+        raise ValueError(f"dynamics must be None or 'sitl', got {dynamics!r}")
     for what, v, positive in (("track", rel_track_deg, False), ("speed", ac2_speed_kt, True),
                               ("t_cpa", t_cpa, True), ("duration", duration, True)):
         if not isinstance(v, (int, float)) or not math.isfinite(v) or (positive and v <= 0):
@@ -54,6 +62,11 @@ def paper_encounter(rel_track_deg: float, ac2_speed_kt: float, equipage: str = "
             _aircraft(2, rel_track_deg, ac2_speed_kt, True, t_cpa, duration),
         ],
     }
+    if dynamics is not None:
+        data["origin"] = dict(SITL_ORIGIN)
+        for ac in data["aircraft"]:
+            if ac["equipped"]:
+                ac["dynamics"] = dynamics
     return scenario_from_dict(data, name)
 
 

@@ -20,6 +20,10 @@ here, once. Example (``scenarios/paper_90deg.toml``)::
     equipped = false
     route = [ { x_m = 0.0, y_m = 18520.0, track_deg = 0 } ]
 
+Optional: ``dynamics = "sitl"`` on an aircraft flies it on ``daa-sitl`` (JSBSim behind the MAVLink
+adapter) instead of the unicycle; such a scenario needs an ``[origin]`` table (``lat_deg``,
+``lon_deg``, ``alt_m``: the geodetic point of the ENU frame's origin).
+
 Validation refuses unknown keys, NaN and infinities, non-positive speeds, missing routes, and
 duplicate ids, with a message that names the field.
 """
@@ -59,6 +63,14 @@ class WaypointSpec(_Strict):
         return aviation_heading_deg_to_sigma(self.track_deg)
 
 
+class OriginSpec(_Strict):
+    """The geodetic origin of the run's local ENU frame (WGS-84)."""
+
+    lat_deg: float = Field(ge=-89.0, le=89.0)  # not at a pole: east and north must be defined
+    lon_deg: float = Field(ge=-180.0, le=180.0)
+    alt_m: float = Field(default=0.0, ge=-1000.0, le=20000.0)
+
+
 class AircraftSpec(_Strict):
     id: int = Field(ge=0, le=65535)
     x_m: float
@@ -70,6 +82,7 @@ class AircraftSpec(_Strict):
     logic: Literal["mpc", "acasxu", "none"] | None = None  # None: the scenario's logic if equipped
     route: list[WaypointSpec] = Field(min_length=1)
     delay: float | Literal["auto", "quick", "slow", "stoch"] | None = None  # None: scenario's delay
+    dynamics: Literal["sitl"] | None = None  # None: the paper's unicycle; "sitl": daa-sitl (JSBSim)
 
     @field_validator("delay")
     @classmethod
@@ -103,6 +116,7 @@ class Scenario(_Strict):
     policy: Literal["common", "delay", "predict"] = "predict"
     aircraft: list[AircraftSpec] = Field(min_length=1, max_length=1000)
     logic_params: dict[str, float | bool | str] = Field(default_factory=dict, max_length=32)  # tuning, passed to agents
+    origin: OriginSpec | None = None  # geodetic origin of the ENU frame; needed by "sitl" aircraft
 
     @field_validator("delay")
     @classmethod
@@ -116,6 +130,14 @@ class Scenario(_Strict):
         ids = [a.id for a in self.aircraft]
         if len(set(ids)) != len(ids):
             raise ValueError(f"aircraft ids must be unique, got {ids}")
+        return self
+
+    @model_validator(mode="after")
+    def _sitl_needs_origin(self):
+        sitl = [a.id for a in self.aircraft if a.dynamics == "sitl"]
+        if sitl and self.origin is None:
+            raise ValueError(f"aircraft {sitl} fly dynamics 'sitl': the scenario needs an [origin] "
+                             "(lat_deg, lon_deg, alt_m) to place them on the Earth")
         return self
 
     @model_validator(mode="after")
@@ -225,8 +247,9 @@ def dump_toml(s: Scenario) -> str:
     """The scenario as a TOML scenario file; ``load_scenario`` reads it back equal."""
     d = to_toml_dict(s)
     lines = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in d.items() if not isinstance(v, (list, dict))]
-    if d.get("logic_params"):
-        lines += ["", "[logic_params]"] + [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in d["logic_params"].items()]
+    for table in ("logic_params", "origin"):
+        if d.get(table):
+            lines += ["", f"[{table}]"] + [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in d[table].items()]
     for ac in d["aircraft"]:
         lines += ["", "[[aircraft]]"]
         lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in ac.items() if k != "route"]

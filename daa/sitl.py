@@ -1,0 +1,107 @@
+"""In-process SITL aircraft: the world's ``ExternalDynamics`` for ``dynamics = "sitl"``.
+
+Composition (this module imports both sides, like ``daa.runner``): per aircraft, a
+``world.sitl.FixedWingSim`` (JSBSim) behind its ``GuidedEndpoint``, and the agent-side
+``agent.autopilot.AutopilotLink`` talking to it over MAVLink 2 on a loopback UDP port, in GUIDED
+mode. Each world step, the turn rate the aircraft's delay line releases goes to the autopilot as
+the adapter sends it (``command_turn_rate``: heading target + acceleration limit); the vehicle then
+flies the step, its endpoint and the adapter exchanging telemetry every ``SERVICE_S``; the world
+takes the vehicle's true position (geodetic -> ENU with pymap3d), course and ground speed.
+
+Single-threaded and on the simulated clock (the adapter's link timeout counts simulated seconds),
+so a run is repeatable. A handshake that fails, or an autopilot lost mid-run, raises: a run never
+goes on with an aircraft nobody flies.
+"""
+from __future__ import annotations
+
+import math
+import socket
+
+import pymap3d
+
+from agent.autopilot import AutopilotLink, Origin
+from world.scenario import AircraftSpec, Scenario
+from world.sitl.mavlink_server import GuidedEndpoint
+from world.sitl.vehicle import DEFAULT_MODEL, FixedWingSim
+
+SERVICE_S = 0.05  # s between endpoint/adapter exchanges inside a step (telemetry runs at 10 Hz)
+HANDSHAKE_S = 10.0  # simulated seconds allowed for the heartbeat and the switch to GUIDED
+
+
+class SitlFailed(RuntimeError):
+    """A SITL aircraft could not be flown (handshake refused, autopilot lost)."""
+
+
+class SitlAircraft:
+    def __init__(self, spec: AircraftSpec, origin: Origin, model: str = DEFAULT_MODEL):
+        self.id = spec.id
+        self.origin = origin
+        lat, lon, alt = pymap3d.enu2geodetic(spec.x_m, spec.y_m, spec.z - origin.alt_m,
+                                             origin.lat_deg, origin.lon_deg, origin.alt_m)
+        # the ENU track at the start as a true course there (north at the aircraft is not quite the frame's)
+        ue, un, _ = pymap3d.uvw2enu(*pymap3d.enu2uvw(math.cos(spec.sigma), math.sin(spec.sigma), 0.0,
+                                                     origin.lat_deg, origin.lon_deg), float(lat), float(lon))
+        self.vehicle = FixedWingSim(float(lat), float(lon), spec.z, math.atan2(ue, un), spec.speed, model=model)
+        port = _free_udp_port()
+        self.link = AutopilotLink(f"udpin:127.0.0.1:{port}", origin, clock=lambda: self.vehicle.t)
+        self.endpoint = GuidedEndpoint(f"udpout:127.0.0.1:{port}", self.vehicle, system_id=min(255, max(1, spec.id)))
+        try:
+            if not self.link.connect(HANDSHAKE_S, self._service):
+                raise SitlFailed(f"aircraft {spec.id}: no heartbeat from its SITL autopilot")
+            if not self.link.set_guided(HANDSHAKE_S, self._service):
+                raise SitlFailed(f"aircraft {spec.id}: the autopilot refused GUIDED (acks {self.link.acks})")
+            self.link._wait(lambda: self.link.fix is not None, HANDSHAKE_S, self._service)
+        except Exception:
+            self.close()
+            raise
+        self.sent = 0
+
+    def _service(self) -> None:
+        self.vehicle.step(SERVICE_S)
+        self.endpoint.service(self.vehicle.t)
+
+    def advance(self, turn_rate: float, dt: float) -> tuple[float, float, float, float, float]:
+        if not self.link.command_turn_rate(turn_rate):
+            raise SitlFailed(f"aircraft {self.id}: guidance not accepted at t={self.vehicle.t:.1f} s "
+                             f"(link {'up' if self.link.link_ok() else 'lost'}, mode {self.link.mode})")
+        t_end = self.vehicle.t + dt
+        while self.vehicle.t < t_end - 1e-9:
+            self._service()
+            self.link.poll()
+        v, o = self.vehicle, self.origin
+        lat, lon = v.lat_deg, v.lon_deg
+        e, n, _ = pymap3d.geodetic2enu(lat, lon, v.alt_m, o.lat_deg, o.lon_deg, o.alt_m)
+        vn, ve, _ = v.v_ned  # north/east at the aircraft, rotated into the origin's frame
+        ve0, vn0, _ = pymap3d.uvw2enu(*pymap3d.enu2uvw(ve, vn, 0.0, lat, lon), o.lat_deg, o.lon_deg)
+        return float(e), float(n), v.alt_m, math.atan2(vn0, ve0), math.hypot(vn0, ve0)
+
+    def close(self) -> None:
+        for c in (self.link, self.endpoint):
+            try:
+                c.close()
+            except Exception:
+                pass
+
+
+def external_dynamics(scenario: Scenario) -> dict[int, SitlAircraft]:
+    """A SITL aircraft for each ``dynamics = "sitl"`` aircraft of the scenario (none otherwise)."""
+    sitl = [a for a in scenario.aircraft if a.dynamics == "sitl"]
+    if not sitl:
+        return {}
+    o = scenario.origin
+    origin = Origin(o.lat_deg, o.lon_deg, o.alt_m)
+    out: dict[int, SitlAircraft] = {}
+    try:
+        for a in sitl:
+            out[a.id] = SitlAircraft(a, origin)
+    except Exception:
+        for s in out.values():
+            s.close()
+        raise
+    return out
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
