@@ -1,0 +1,89 @@
+"""Aircraft on external dynamics inside a run: the scenario fields, the world's plumbing, and the
+90 deg / 120 kt partial encounter with AC2 flown on daa-sitl through the MAVLink adapter."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from daa.runner import run_inprocess
+from world.engine import World
+from world.grid import paper_encounter
+from world.scenario import ScenarioError, dump_toml, load_scenario, scenario_from_dict, to_toml_dict
+
+RHO_M = 3334.0  # DO-365 horizontal threshold (domain-notes)
+
+
+def test_sitl_aircraft_need_an_origin_and_the_fields_round_trip(tmp_path):
+    sc = paper_encounter(90, 120, "partial", dynamics="sitl")
+    d = to_toml_dict(sc)
+    assert d["origin"]["lat_deg"] == 47.0 and [a.get("dynamics") for a in d["aircraft"]] == [None, "sitl"]
+    f = tmp_path / "s.toml"
+    f.write_text(dump_toml(sc))
+    assert load_scenario(f) == sc
+    d.pop("origin")
+    with pytest.raises(ScenarioError, match=r"\[origin\]"):
+        scenario_from_dict(d)
+    assert "origin" not in to_toml_dict(paper_encounter(90, 120))  # kinematic scenarios unchanged
+    with pytest.raises(ValueError, match="dynamics"):
+        paper_encounter(90, 120, dynamics="x-plane")
+
+
+class Unicycle:
+    """An external simulator that flies the world's own unicycle: the plumbing must not change a run."""
+
+    def __init__(self, spec):
+        self.x, self.y, self.z, self.sigma, self.v = spec.x_m, spec.y_m, spec.z, spec.sigma, spec.speed
+
+    def advance(self, u, dt):
+        self.x += dt * self.v * math.cos(self.sigma)
+        self.y += dt * self.v * math.sin(self.sigma)
+        self.sigma += dt * u
+        return self.x, self.y, self.z, self.sigma, self.v
+
+
+def test_external_dynamics_plumbing_reproduces_the_unicycle():
+    from bus_schemas.bus import InMemoryBus
+    from agent.node import AgentNode
+    from world.node import WorldNode
+
+    ref = run_inprocess(paper_encounter(90, 120, "partial", duration=200.0, t_cpa=150.0)).summary()
+    sc = paper_encounter(90, 120, "partial", duration=200.0, t_cpa=150.0, dynamics="sitl")
+    world = World(sc, "x", {2: Unicycle(sc.aircraft[1])})
+    bus = InMemoryBus()
+    wn = WorldNode(bus, world)
+    agents = [AgentNode(bus, "x", i) for i in (1, 2)]
+    wn.send_configs()
+    while not world.done:
+        wn.tick()
+        wn.advance()
+    got = world.result().summary()
+    for k in ("hmd_m", "afd_m", "ldwc", "nmac"):
+        assert got[k] == pytest.approx(ref[k], rel=1e-9, abs=1e-6), k
+    assert got["turn_rate_tracking"]["2"]["max_deg_s"] < 1e-6
+    for a in agents:
+        a.close()
+
+
+def test_missing_or_broken_simulators_are_refused():
+    sc = paper_encounter(90, 120, "partial", dynamics="sitl")
+    with pytest.raises(ValueError, match="external dynamics"):
+        World(sc, "x")
+
+    class Broken(Unicycle):
+        def advance(self, u, dt):
+            return math.nan, 0.0, 0.0, 0.0, 1.0
+
+    w = World(sc, "x", {2: Broken(sc.aircraft[1])})
+    with pytest.raises(RuntimeError, match="non-finite"):
+        w.step({})
+
+
+def test_paper_encounter_flown_on_daa_sitl_keeps_well_clear():
+    res = run_inprocess(paper_encounter(90, 120, "partial", dynamics="sitl"))
+    s = res.summary()
+    assert s["status"] == "ok" and not s["ldwc"] and not s["nmac"]
+    assert s["hmd_m"] >= RHO_M
+    track = s["turn_rate_tracking"]["2"]
+    assert track["rms_deg_s"] < 1.0  # the DHC-6's roll dynamics lag the commands, within a deg/s RMS
+    assert 0.0 < s["afd_by_aircraft"]["2"] < 5000.0 and abs(s["afd_by_aircraft"]["1"]) < 1.0
