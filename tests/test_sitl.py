@@ -121,6 +121,8 @@ def test_turn_rate_commands_are_flown_at_the_commanded_rate(rig):
             f = rig.ap.fix  # telemetry comes at 10 Hz: rates over the fixes' own times
             rates.append(math.degrees(math.remainder(f.sigma - prev.sigma, 2 * math.pi)) / (f.t - prev.t))
             prev = f
+        if u_deg == 2.0:  # the roll-in lag from straight flight (README: tau of about 2 s)
+            assert rates[0] < 0.3 * u_deg and rates[2] > 0.5 * u_deg, rates[:4]
         steady = rates[12:]
         assert all(abs(r - u_deg) < 0.05 * abs(u_deg) for r in steady), steady
         same_way = [r for r in rates if r * u_deg > 0]

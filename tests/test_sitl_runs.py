@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 import pytest
 
 from daa.runner import run_inprocess
@@ -87,3 +89,45 @@ def test_paper_encounter_flown_on_daa_sitl_keeps_well_clear():
     track = s["turn_rate_tracking"]["2"]
     assert track["rms_deg_s"] < 1.0  # the DHC-6's roll dynamics lag the commands, within a deg/s RMS
     assert 0.0 < s["afd_by_aircraft"]["2"] < 5000.0 and abs(s["afd_by_aircraft"]["1"]) < 1.0
+
+
+def test_an_aircraft_whose_commands_stop_flies_its_last_plan_then_wings_level():
+    """The world's policy for a missing command (World.fallback_command): not the last turn rate."""
+    from bus_schemas.bus import InMemoryBus
+    from agent.node import AgentNode
+    from world.node import WorldNode
+
+    sc = paper_encounter(90, 120, "partial", delay="quick", duration=400.0)
+    world = World(sc, "x")
+    bus = InMemoryBus()
+    wn = WorldNode(bus, world)
+    agents = [AgentNode(bus, "x", i) for i in (1, 2)]
+    wn.send_configs()
+    t_stop = 95.0  # AC2 is turning then (it starts near t = 88 s)
+    plan = None
+    while not world.done:
+        if world.t == t_stop:
+            agents[1].close()  # AC2's agent is gone: no more commands, no more intents
+            plan, u_last = world.ac[2].plan, world.ac[2].last_issued
+        wn.tick()
+        wn.advance()
+    assert u_last != 0.0 and plan is not None
+    res = world.result()
+    t0, xy = plan  # published at t_stop - 1
+    k0 = int(t_stop - t0)
+    n_plan = len(xy) - 2 - k0 - world.ac[2].delay_steps  # ticks the plan could cover
+    flown = res.states[2][int(t_stop) + world.ac[2].delay_steps:, :2]
+    planned = xy[k0 + world.ac[2].delay_steps:]
+    m = min(len(planned), n_plan)
+    # it flew the plan: within the plan's own 1 s discretisation, where the plan still reaches
+    assert float(np.max(np.hypot(*(flown[:m] - planned[:m]).T))) < 5.0
+    u = res.applied[2]
+    after = int(t_stop) + n_plan + world.ac[2].delay_steps  # the first level command, in effect
+    assert np.all(u[after:] == 0.0)  # then wings level, not circling on the last turn rate
+    w = res.summary()["without_command"]["2"]
+    assert w["last_plan"] == n_plan and w["wings_level"] == len(u) - int(t_stop) - n_plan
+    assert np.any(u[after - 20:after] != 0.0)  # the plan still turned just before
+    missed = [e for e in res.events if e["kind"] == "command_missed"]
+    assert missed and "its last plan" in missed[0]["detail"] and "wings level" in missed[-1]["detail"]
+    for a in agents:
+        a.close()

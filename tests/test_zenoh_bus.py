@@ -175,8 +175,13 @@ def test_a_flood_on_one_key_is_bounded_drops_its_oldest_and_spares_the_others():
             router.publish("daa/t/other", b"o%d" % i)
         assert _until(lambda: client.dropped.get("daa/t/flood", 0) == n - 50)
         assert _until(lambda: client.dropped.get("oversized", 0) == 1)
-        with client._qcv:
-            assert client._pending == 50 + 10  # the flood's newest 50 and all of the other key
+        def pending():
+            with client._qcv:
+                return client._pending
+
+        assert _until(lambda: pending() == 50 + 10)  # the flood's newest 50 and all of the other key
+        time.sleep(0.2)
+        assert pending() == 50 + 10  # and no more
         gate.set()
         assert _until(lambda: len(got) == 1 + 50 + 10)
         with lock:

@@ -76,7 +76,10 @@ class AircraftTruth:
     in_effect: float = 0.0
     max_turn_rate: float = MAX_TURN_RATE_RAD_S
     clipped: int = 0  # commands beyond the turn-rate limit, applied clipped
-    refused: int = 0  # commands missing, non-finite or beyond the wire limit: the last one kept
+    refused: int = 0  # commands non-finite or beyond the wire limit: replaced as a missing one
+    plan: tuple[float, np.ndarray] | None = None  # its agent's last published plan: (t0, positions (n, 2))
+    held: int = 0  # ticks without a command flown on its last plan
+    levelled: int = 0  # ticks without a command flown wings level (no plan, or past its end)
 
 
 @dataclass
@@ -98,6 +101,7 @@ class RunResult:
     commands_clipped: dict[int, int] = field(default_factory=dict)
     commands_refused: dict[int, int] = field(default_factory=dict)
     external: tuple[int, ...] = ()  # aircraft flown by an external simulator
+    without_command: dict[int, dict] = field(default_factory=dict)  # per aircraft: ticks flown on its last plan / level
 
     def turn_rate_tracking(self) -> dict[int, dict]:
         """Per externally flown aircraft: how its true course rate followed the turn rate in effect
@@ -122,7 +126,7 @@ class RunResult:
         if any(e["kind"] == "solver_fallback" for e in self.events):
             out.append("solver_fallback")
         if any(e["kind"] == "command_missed" for e in self.events):
-            out.append("commands_missed")  # an agent did not decide in time: its last command was kept
+            out.append("commands_missed")  # an agent did not decide in time: its last plan was flown
         return out
 
     def summary(self) -> dict:
@@ -135,6 +139,7 @@ class RunResult:
                 "commands_missed": sum(1 for e in self.events if e["kind"] == "command_missed"),
                 "commands_clipped": {str(k): v for k, v in self.commands_clipped.items()},
                 "commands_refused": {str(k): v for k, v in self.commands_refused.items()},
+                "without_command": {str(k): v for k, v in self.without_command.items() if any(v.values())},
                 **({"turn_rate_tracking": {str(k): v for k, v in self.turn_rate_tracking().items()}}
                    if self.external else {}),
                 "events": self.events}
@@ -222,6 +227,33 @@ class World:
                                        vx + dv[0], vy + dv[1]))
         return out
 
+    def note_plan(self, ac_id: int, plan: msg.Plan | None) -> None:
+        """The agent's newest published plan (from its intent): what the aircraft flies if its
+        commands stop (``fallback_command``)."""
+        a = self.ac.get(ac_id)
+        if a is None or plan is None or plan.dt != self.dt or len(plan.xy) < 3:
+            return
+        a.plan = (float(plan.t0), np.asarray(plan.xy, dtype=float))
+
+    def fallback_command(self, ac_id: int) -> tuple[float, str]:
+        """The command issued for an aircraft whose agent sent none this tick, and how it was chosen.
+
+        Policy: fly the last published plan, then wings level. The command issued at t acts at
+        t + delay, so it is the turn rate the plan implies over [t + delay, t + delay + dt): the
+        change of its segment heading there (the world's Euler unicycle: segment k points along
+        sigma_k, and sigma_{k+1} = sigma_k + dt u_k). Without a plan, or past its end: 0 (wings
+        level), not the last turn rate, which would circle the aircraft for as long as its agent
+        is gone."""
+        a = self.ac[ac_id]
+        if a.plan is not None:
+            t0, xy = a.plan
+            k = int(round((self.t + a.delay_steps * self.dt - t0) / self.dt))
+            if 0 <= k and k + 2 < len(xy):
+                d0, d1 = xy[k + 1] - xy[k], xy[k + 2] - xy[k + 1]
+                u = math.remainder(math.atan2(d1[1], d1[0]) - math.atan2(d0[1], d0[0]), 2 * math.pi) / self.dt
+                return max(-a.max_turn_rate, min(a.max_turn_rate, u)), f"its last plan (of t={t0:g})"
+        return 0.0, "wings level (no plan left)"
+
     def percept(self, ac_id: int) -> msg.Percept:
         """Everything ``ac_id`` is told at this tick: its own state and its observations."""
         return msg.Percept(self.run_id, ac_id, self.t, self.own_state(ac_id), self.observations(ac_id))
@@ -230,18 +262,21 @@ class World:
     def step(self, commands: dict[int, float], solve_times: dict[int, float] | None = None) -> None:
         """Issue the commands of tick t, apply what the delay lines release, advance to t+dt.
 
-        An aircraft with no command this tick keeps its last issued command. A non-finite command,
-        or one beyond the wire limit, is refused the same way (counted, and recorded as an event),
-        never applied. A command beyond the aircraft's turn-rate limit is applied clipped to it,
+        An aircraft with no command this tick flies its agent's last plan, then wings level
+        (``fallback_command``). A non-finite command, or one beyond the wire limit, is refused and
+        replaced the same way (counted, and recorded as an event), never applied. A command beyond the aircraft's turn-rate limit is applied clipped to it,
         counted, and recorded as an event when clipping starts: the aircraft cannot turn faster.
         """
         for i, a in self.ac.items():
             c = commands.get(i)
             if c is None or not math.isfinite(c) or abs(c) > msg.MAX_TURN_RATE:
+                u, how = self.fallback_command(i)
                 if c is not None:
                     a.refused += 1
-                    self.event("command_refused", i, f"refused command {c!r}; keeping {a.last_issued}")
-                c = a.last_issued
+                    self.event("command_refused", i, f"refused command {c!r}; flying {how}")
+                a.held += how.startswith("its last plan")
+                a.levelled += how.startswith("wings level")
+                c = u
             elif abs(c) > a.max_turn_rate * (1.0 + LIMIT_TOL):
                 if a.clipped == 0 or abs(a.last_issued) < a.max_turn_rate * (1.0 - LIMIT_TOL):
                     self.event("command_clipped", i, f"command {math.degrees(c):.3f} deg/s beyond the "
@@ -304,4 +339,5 @@ class World:
             commands_clipped={i: a.clipped for i, a in self.ac.items()},
             commands_refused={i: a.refused for i, a in self.ac.items()},
             external=tuple(sorted(self.external)),
+            without_command={i: {"last_plan": a.held, "wings_level": a.levelled} for i, a in self.ac.items()},
         )

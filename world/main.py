@@ -14,8 +14,8 @@ publishes that aircraft's ``AgentConfig`` -- every time, so a restarted agent ge
 and rejoins. The agent builds its logic and answers with an ``Event(kind="agent_joined",
 detail="configured")`` on ``daa/{run}/events``: from then on the aircraft is *ready* and the world
 awaits its commands. When a token goes (the agent exited, was killed, or its link's 1 s lease
-expired) the world records ``agent_left`` at once and stops waiting for it; its aircraft keeps the
-last command, as for any missing command. The world declares ``daa/{run}/world/alive``; agents
+expired) the world records ``agent_left`` at once and stops waiting for it; its aircraft flies its
+agent's last published plan, then wings level, as for any missing command (``World.fallback_command``). The world declares ``daa/{run}/world/alive``; agents
 exit when it goes.
 
 Start. The world waits (``--join-timeout``) until every aircraft's agent is ready, publishes
@@ -28,14 +28,14 @@ Clocks.
   aircraft's ``Percept`` (its state and its observations, one message; ``WorldNode.tick``); then it waits until every agent that was
   ready when tick t was published and is still alive has sent its command for t, at most
   ``--deadline`` seconds; then it advances. A command that has not arrived is missing: the
-  aircraft keeps its last command and ``command_missed`` is recorded. Late commands (for an earlier
+  aircraft flies its last plan (then wings level) and ``command_missed`` is recorded. Late commands (for an earlier
   tick) are dropped and counted. The agents' side of determinism (using exactly the neighbours'
   intents of t-1 at tick t) is in ``agent.main``; the agent publishes its intent before its command,
   so the world, by awaiting the commands, has waited for the intents too.
 * ``realtime`` (``--speed-factor X``). Tick k is published at wall time k·dt/X from the start; the
   world advances at (k+1)·dt/X with the newest command each aircraft has sent since the last step
   (for any tick up to now); agents decide asynchronously and do not wait for intents. An aircraft
-  with no new command keeps its last one (``command_missed``).
+  with no new command flies its last plan, then wings level (``command_missed``).
 
 The result file (``--out``) is what ``daa run --out`` writes (``RunResult.summary()`` with the
 events, plus ``settings``), plus a ``distributed`` section: clock, agents, timings, late and missed
@@ -130,6 +130,10 @@ class _DistWorldNode(WorldNode):
                     self.on_command(c)
             self.cond.notify_all()
 
+    def _on_intent(self, key: str, payload: bytes) -> None:
+        with self.cond:  # the plan is read by advance() on the main thread
+            super()._on_intent(key, payload)
+
     def tick(self) -> None:
         with self.cond:
             self.commands = {}
@@ -148,7 +152,7 @@ class _DistWorldNode(WorldNode):
                 if i not in cmds:
                     if i in live:
                         missed += 1
-                    w.event("command_missed", i, f"no command for t={w.t:.1f}; last command kept"
+                    w.event("command_missed", i, f"no command for t={w.t:.1f}; flying {w.fallback_command(i)[1]}"
                             + ("" if i in live else " (no agent)"))
                 elif cmds[i].status.startswith(FALLBACK_PREFIX):
                     w.event("solver_fallback", i, cmds[i].status)

@@ -22,6 +22,8 @@ class WorldNode:
         self.commands: dict[int, msg.Command] = {}
         self.on_command = None  # optional hook(Command), e.g. for recording
         self._sub = bus.subscribe(keys.cmd_all(self.run), self._on_cmd)
+        # the agents' plans: what an aircraft flies if its commands stop (World.fallback_command)
+        self._intent_sub = bus.subscribe(keys.intent_all(self.run), self._on_intent)
 
     def send_configs(self) -> None:
         for i in sorted(self.world.ac):
@@ -41,6 +43,12 @@ class WorldNode:
         if self.on_command is not None:
             self.on_command(c)
 
+    def _on_intent(self, key: str, payload: bytes) -> None:
+        it = codec.safe_decode(payload, msg.Intent, self.stats, log)
+        if it is None or keys.parse_ac(key) != it.ac_id or it.ac_id not in self.world.ac:
+            return  # bound to its key, as commands are
+        self.world.note_plan(it.ac_id, it.plan)
+
     def tick(self) -> None:
         self.commands = {}
         w = self.world
@@ -51,7 +59,7 @@ class WorldNode:
         w = self.world
         for i in sorted(w.ac):
             if i not in self.commands:
-                w.event("command_missed", i, f"no command for t={w.t:.1f}; last command kept")
+                w.event("command_missed", i, f"no command for t={w.t:.1f}; flying {w.fallback_command(i)[1]}")
             elif self.commands[i].status.startswith(FALLBACK_PREFIX):
                 w.event("solver_fallback", i, self.commands[i].status)
         w.step({i: c.turn_rate for i, c in self.commands.items()},
@@ -59,3 +67,4 @@ class WorldNode:
 
     def close(self) -> None:
         self._sub.undeclare()
+        self._intent_sub.undeclare()
