@@ -122,9 +122,13 @@ def run(
     dynamics: str = typer.Option("unicycle", help=DYNAMICS_HELP),
     plot: Optional[Path] = typer.Option(None, help="write the run's figure (PNG) to this file"),
     out: Optional[Path] = typer.Option(None, help="write the run's results (JSON) to this file"),
+    trajectories: bool = typer.Option(False, "--trajectories", help="with --out: also every step's true state, "
+                                      "planned position and the commands issued and in effect (SI units)"),
     record: Optional[Path] = typer.Option(None, help="record the run in Rerun to this .rrd file (see `daa review`)"),
 ) -> None:
     """Run one encounter and print its metrics."""
+    if trajectories and out is None:
+        _fail("--trajectories goes into the --out file: give --out too")
     _use_acasxu_dir(acasxu_dir)
     from daa.runner import run_inprocess
     from daa.table import LOGICS
@@ -182,6 +186,8 @@ def run(
 
     summary["provenance"] = provenance()
     if out is not None:
+        if trajectories:
+            summary["trajectory"] = res.trajectory()
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(summary, indent=1))
         typer.echo(f"results: {out}")

@@ -110,6 +110,28 @@ def test_run_results_say_what_made_them(tmp_path):
     assert p["git"]["commit"] is None or len(p["git"]["commit"]) == 40
 
 
+def test_run_out_with_trajectories_recomputes_the_metrics(tmp_path):
+    import json
+
+    import numpy as np
+
+    from world import metrics
+
+    out = tmp_path / "r.json"
+    res = CliRunner().invoke(app, ["run", "--logic", "acasxu", "--track", "180", "--out", str(out), "--trajectories"])
+    assert res.exit_code == 0, res.output
+    d = json.loads(out.read_text())
+    tr = d["trajectory"]["aircraft"]
+    assert len(d["trajectory"]["t_s"]) == 601 and len(tr["2"]["issued_rad_s"]) == 600
+    for i, ac in tr.items():  # a user can recompute a metric from the file alone
+        flown = np.column_stack([ac["x_m"], ac["y_m"]])
+        planned = np.column_stack([ac["planned_x_m"], ac["planned_y_m"]])
+        assert metrics.additional_flight_distance(flown, planned) == pytest.approx(d["afd_by_aircraft"][i], abs=1e-6)
+    h = np.diff(tr["2"]["sigma_rad"])  # the unicycle: heading change = command in effect x 1 s
+    assert np.allclose(h, tr["2"]["applied_rad_s"], atol=1e-12)
+    assert CliRunner().invoke(app, ["run", "--trajectories"]).exit_code == 2  # no --out: refused
+
+
 def test_every_command_has_version(capsys):
     from agent.main import main as agent_main
     from world.main import main as world_main
@@ -120,3 +142,19 @@ def test_every_command_has_version(capsys):
         with pytest.raises(SystemExit) as e:
             fn(["--version"])
         assert e.value.code == 0 and capsys.readouterr().out.startswith(prog + " ")
+
+
+def test_the_readme_scenario_example_is_a_valid_scenario(tmp_path):
+    import re
+    from pathlib import Path
+
+    from world.scenario import load_scenario
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme.split("## Scenario files", 1)[1]
+    block = re.search(r"```toml\n(.*?)```", section, re.S).group(1)
+    f = tmp_path / "example.toml"
+    f.write_text(block)
+    sc = load_scenario(f)
+    assert sc.name == "paper-90deg-120kt-partial" and [a.id for a in sc.aircraft] == [1]
+    assert "aircraft.1 (id 2)" in readme  # the error naming the README describes

@@ -77,8 +77,11 @@ def test_world_refuses_a_non_finite_command_and_says_so():
     w.step({1: math.radians(1.0), 2: 0.0})
     w.step({1: float("nan"), 2: 0.0})
     res = w.result()
-    assert res.applied[1][1] == pytest.approx(math.radians(1.0))
+    assert res.applied[1][0] == pytest.approx(math.radians(1.0))
+    assert res.applied[1][1] == 0.0  # replaced as a missing command: no plan, so wings level
     assert res.summary()["commands_refused"] == {"1": 1, "2": 0}
+    assert [e["detail"] for e in res.events if e["kind"] == "command_refused"] == [
+        "refused command nan; flying wings level (no plan left)"]
     assert res.summary()["status"] == "degraded"
 
 

@@ -129,6 +129,16 @@ class RunResult:
             out.append("commands_missed")  # an agent did not decide in time: its last plan was flown
         return out
 
+    def trajectory(self) -> dict:
+        """Every step, per aircraft, in SI units: the true state, the planned position, and the
+        command issued at t and the one in effect over [t, t + dt) (one fewer than the states)."""
+        return {"t_s": self.times.tolist(), "aircraft": {str(i): {
+            "x_m": st[:, 0].tolist(), "y_m": st[:, 1].tolist(), "z_m": st[:, 2].tolist(),
+            "sigma_rad": st[:, 3].tolist(),
+            "planned_x_m": self.planned[i][:, 0].tolist(), "planned_y_m": self.planned[i][:, 1].tolist(),
+            "issued_rad_s": self.issued[i].tolist(), "applied_rad_s": self.applied[i].tolist()}
+            for i, st in self.states.items()}}
+
     def summary(self) -> dict:
         return {"scenario": self.scenario["name"], "seed": self.seed, "streams": self.streams,
                 "status": "degraded" if self.degraded else "ok", "degraded": self.degraded,
