@@ -14,13 +14,11 @@ goes on with an aircraft nobody flies.
 """
 from __future__ import annotations
 
-import math
 import socket
-
-import pymap3d
 
 from agent.autopilot import AutopilotLink, Origin
 from world.scenario import AircraftSpec, Scenario
+from world.sitl.frame import enu_truth, start_geodetic
 from world.sitl.mavlink_server import GuidedEndpoint
 from world.sitl.vehicle import DEFAULT_MODEL, FixedWingSim
 
@@ -36,12 +34,8 @@ class SitlAircraft:
     def __init__(self, spec: AircraftSpec, origin: Origin, model: str = DEFAULT_MODEL):
         self.id = spec.id
         self.origin = origin
-        lat, lon, alt = pymap3d.enu2geodetic(spec.x_m, spec.y_m, spec.z - origin.alt_m,
-                                             origin.lat_deg, origin.lon_deg, origin.alt_m)
-        # the ENU track at the start as a true course there (north at the aircraft is not quite the frame's)
-        ue, un, _ = pymap3d.uvw2enu(*pymap3d.enu2uvw(math.cos(spec.sigma), math.sin(spec.sigma), 0.0,
-                                                     origin.lat_deg, origin.lon_deg), float(lat), float(lon))
-        self.vehicle = FixedWingSim(float(lat), float(lon), spec.z, math.atan2(ue, un), spec.speed, model=model)
+        lat, lon, course = start_geodetic(spec.x_m, spec.y_m, spec.z, spec.sigma, origin)
+        self.vehicle = FixedWingSim(lat, lon, spec.z, course, spec.speed, model=model)
         port = _free_udp_port()
         self.link = AutopilotLink(f"udpin:127.0.0.1:{port}", origin, clock=lambda: self.vehicle.t)
         self.endpoint = GuidedEndpoint(f"udpout:127.0.0.1:{port}", self.vehicle, system_id=min(255, max(1, spec.id)))
@@ -68,12 +62,7 @@ class SitlAircraft:
         while self.vehicle.t < t_end - 1e-9:
             self._service()
             self.link.poll()
-        v, o = self.vehicle, self.origin
-        lat, lon = v.lat_deg, v.lon_deg
-        e, n, _ = pymap3d.geodetic2enu(lat, lon, v.alt_m, o.lat_deg, o.lon_deg, o.alt_m)
-        vn, ve, _ = v.v_ned  # north/east at the aircraft, rotated into the origin's frame
-        ve0, vn0, _ = pymap3d.uvw2enu(*pymap3d.enu2uvw(ve, vn, 0.0, lat, lon), o.lat_deg, o.lon_deg)
-        return float(e), float(n), v.alt_m, math.atan2(vn0, ve0), math.hypot(vn0, ve0)
+        return enu_truth(self.vehicle, self.origin)
 
     def close(self) -> None:
         for c in (self.link, self.endpoint):
