@@ -78,9 +78,14 @@ class AutopilotLink:
         self.fix: OwnFix | None = None
         self.acks: dict[int, int] = {}  # last result per command
         self.sent = 0
+        self._next_hb = 0.0
 
     # -- receiving -----------------------------------------------------------------------------
     def poll(self) -> None:
+        now = self.clock()
+        if now >= self._next_hb:  # a GCS heartbeat: an autopilot that listens learns our address from it
+            self._next_hb = now + 1.0
+            self.link.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
         while True:
             m = self.link.recv_match(blocking=False)
             if m is None:

@@ -30,6 +30,7 @@ up behind a slow solve it skips to the newest one.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import re
 import signal
@@ -54,6 +55,8 @@ MAX_PENDING_INTENTS = 1000
 # newest anyway.
 MAX_QUEUED = 16
 DEFAULT_INTENT_WAIT_S = 5.0
+AUTOPILOT_CONNECT_S = 20.0  # s to wait for the autopilot's heartbeat and first fix
+AUTOPILOT_LOST = "autopilot_lost"  # command status prefix: the autopilot did not get it (world.main knows it)
 
 
 class _Dispatch:
@@ -82,8 +85,11 @@ class _Dispatch:
 class DistributedAgentNode(AgentNode):
     """An ``AgentNode`` that decides on a worker thread and keeps lock-step ordering (module doc)."""
 
-    def __init__(self, bus: ZenohBus, run: str, ac_id: int):
+    def __init__(self, bus: ZenohBus, run: str, ac_id: int, autopilot_url: str | None = None):
         self.raw_bus = bus
+        self.autopilot_url = autopilot_url
+        self.autopilot = None  # agent.autopilot.AutopilotLink, once configured
+        self._autopilot_up = True
         self._own_intent_key = keys.intent(run, ac_id)
         self._cv = threading.Condition()
         self._queue: deque = deque()
@@ -206,6 +212,13 @@ class DistributedAgentNode(AgentNode):
         if self.core is None or self.core is old:
             return
         p = self.core.cfg.params
+        if self.autopilot_url is not None:
+            err = self._connect_autopilot(p)
+            if err:
+                self.core, self.failure = None, f"aircraft {self.ac_id}: {err}"
+                print(f"error: {self.failure}", file=sys.stderr)
+                self._finish("logic failed")  # exit 1; the world does not see it join
+                return
         self.clock = str(p.get("dist.clock", "lockstep"))
         self.intent_wait_s = float(p.get("dist.intent_wait_s", DEFAULT_INTENT_WAIT_S))
         self._prev = []
@@ -213,6 +226,58 @@ class DistributedAgentNode(AgentNode):
             msg.Event(self.run, 0.0, "agent_joined", self.ac_id, "configured")))
         self.configured.set()
         log.info("aircraft %d: configured (logic %s, clock %s)", self.ac_id, self.core.cfg.logic, self.clock)
+
+    # -- the autopilot (--autopilot URL) --------------------------------------------------------------
+    def _connect_autopilot(self, params) -> str | None:
+        """Connect to the autopilot and put it in GUIDED; the reason on failure."""
+        from agent.autopilot import AutopilotLink, Origin
+
+        try:
+            origin = Origin(float(params["sitl.origin_lat_deg"]), float(params["sitl.origin_lon_deg"]),
+                            float(params["sitl.origin_alt_m"]))
+        except KeyError:
+            return "--autopilot given, but the world sent no frame origin: is this aircraft on dynamics 'sitl'?"
+        try:
+            link = AutopilotLink(self.autopilot_url, origin)
+        except Exception as err:  # a bad URL, a port in use
+            return f"cannot open the autopilot link {self.autopilot_url}: {err}"
+        if not link.connect(AUTOPILOT_CONNECT_S):
+            link.close()
+            return f"no heartbeat from the autopilot at {self.autopilot_url} within {AUTOPILOT_CONNECT_S:g} s"
+        if not link.set_guided():
+            link.close()
+            return f"the autopilot at {self.autopilot_url} refused GUIDED (acks {link.acks})"
+        link._wait(lambda: link.fix is not None, AUTOPILOT_CONNECT_S)
+        self.autopilot = link
+        log.info("aircraft %d: autopilot at %s in GUIDED", self.ac_id, self.autopilot_url)
+        return None
+
+    def own_state(self, p: msg.Percept) -> msg.AircraftState:
+        ap = self.autopilot
+        if ap is None:
+            return p.state
+        ap.poll()
+        up = ap.link_ok()
+        if up != self._autopilot_up:
+            self._autopilot_up = up
+            kind = "autopilot_back" if up else "autopilot_lost"
+            log.warning("aircraft %d: %s at t=%.1f", self.ac_id, kind, p.t)
+            self.bus.publish(keys.events(self.run), codec.encode(
+                msg.Event(self.run, p.t, kind, self.ac_id, f"autopilot {self.autopilot_url}")))
+        f = ap.fix
+        if not up or f is None:
+            return p.state  # no navigation from the autopilot: the world's state (its command is withheld)
+        # the estimator: position, course and speed from the autopilot's telemetry, in the run's frame
+        return msg.AircraftState(p.run, p.ac_id, p.t, f.x, f.y, p.state.z, f.sigma, max(f.speed, 1.0),
+                                 p.state.turn_rate)
+
+    def actuate(self, cmd: msg.Command) -> msg.Command:
+        ap = self.autopilot
+        if ap is None:
+            return cmd
+        if ap.command_turn_rate(cmd.turn_rate):
+            return cmd
+        return dataclasses.replace(cmd, status=f"{AUTOPILOT_LOST}: {cmd.status}"[:64])
 
     def decide(self, p: msg.Percept) -> None:
         if self._stopping:
@@ -293,6 +358,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--connect-timeout", type=float, default=60.0, help="seconds to keep trying to connect (default 60)")
     p.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS,
                    help=f"zenoh link lease, ms (default {DEFAULT_LEASE_MS})")
+    p.add_argument("--autopilot", default=None, metavar="URL",
+                   help="fly a MAVLink autopilot in GUIDED (pymavlink URL: udpout:HOST:PORT for daa-world's hosted "
+                        "SITL, udpin:0.0.0.0:14550 for ArduPlane SITL's --out): own state from its telemetry, "
+                        "turn rates as heading targets (agent/autopilot.py)")
     p.add_argument("--verbose", "-v", action="store_true")
     return p
 
@@ -336,7 +405,7 @@ def _main(argv: list[str] | None) -> int:
     except ConnectionError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
-    node = DistributedAgentNode(bus, a.run, a.id)
+    node = DistributedAgentNode(bus, a.run, a.id, autopilot_url=a.autopilot)
     signal.signal(signal.SIGTERM, lambda *_: node._finish("SIGTERM"))
     signal.signal(signal.SIGINT, lambda *_: node._finish("SIGINT"))
     token = bus.declare_token(keys.alive(a.run, a.id))
@@ -352,6 +421,8 @@ def _main(argv: list[str] | None) -> int:
     finally:
         token.undeclare()
         node.close()
+        if node.autopilot is not None:
+            node.autopilot.close()
         bus.close()
     w = node.intent_waits
     log.info("aircraft %d: exit (%s): %d decisions, intent waits %d (%.2f s, %d timeouts), %d percepts skipped, "

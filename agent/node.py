@@ -63,12 +63,21 @@ class AgentNode:
 
     def decide(self, p: msg.Percept) -> None:
         try:
-            cmd, intent = self.core.step(p.state, p.observations)
-        except Exception:  # a failed decision must not kill the agent: the world holds the last command
+            cmd, intent = self.core.step(self.own_state(p), p.observations)
+            cmd = self.actuate(cmd)
+        except Exception:  # a failed decision must not kill the agent: the world flies its last plan
             log.exception("aircraft %d: decision failed at t=%.1f", self.ac_id, p.t)
             return
         self.bus.publish(keys.intent(self.run, self.ac_id), codec.encode(intent))
         self.bus.publish(keys.cmd(self.run, self.ac_id), codec.encode(cmd))
+
+    def own_state(self, p: msg.Percept) -> msg.AircraftState:
+        """The aircraft's own state for the decision: the world's, unless it has an autopilot."""
+        return p.state
+
+    def actuate(self, cmd: msg.Command) -> msg.Command:
+        """Pass the command to the aircraft's autopilot, if it has one; the command to publish."""
+        return cmd
 
     def close(self) -> None:
         for s in self._subs:

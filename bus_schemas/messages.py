@@ -50,6 +50,8 @@ EVENT_KINDS = frozenset(
         "run_aborted",
         "loss_of_separation",
         "nmac",
+        "autopilot_lost",  # an agent's MAVLink autopilot stopped answering (agent.autopilot)
+        "autopilot_back",
         "info",
         "warning",
         "error",

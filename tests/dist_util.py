@@ -58,9 +58,9 @@ class Procs:
                                  "--out", str(out), *scenario_args, *extra], prefix)
 
     def agent(self, ac: int, port: int, *, run: str, host: str = "127.0.0.1", prefix: list[str] = (),
-              name: str | None = None) -> subprocess.Popen:
+              name: str | None = None, extra: list[str] = ()) -> subprocess.Popen:
         return self.start(name or f"agent{ac}", [PY, "-m", "agent.main", "--id", str(ac), "--connect",
-                                                 f"tcp/{host}:{port}", "--run", run], prefix)
+                                                 f"tcp/{host}:{port}", "--run", run, *extra], prefix)
 
     def reference(self, out: Path, scenario_args: list[str]) -> subprocess.Popen:
         return self.start("reference", [PY, "-m", "tests.dist_util", str(out), "--", *scenario_args])

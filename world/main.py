@@ -98,6 +98,34 @@ def trajectory_digest(res: RunResult) -> str:
     return h.hexdigest()
 
 
+SITL_BASE_PORT = 14550  # aircraft N's hosted autopilot listens on udp 14550 + N by default (MAVLink's GCS port)
+AUTOPILOT_LOST = "autopilot_lost"  # a command status: the agent could not pass it to its autopilot
+
+
+def _hosted_sitl(sc: Scenario, urls: dict[int, str]) -> dict:
+    ids = [a.id for a in sc.aircraft if a.dynamics == "sitl"]
+    if not ids:
+        return {}
+    from world.delays import DELAY_PRESETS
+    from world.sitl.hosted import HostedSitl
+
+    out = {}
+    try:
+        for a in sc.aircraft:
+            if a.dynamics != "sitl":
+                continue
+            d = sc.aircraft_delay(a)
+            d = DELAY_PRESETS.get(d, d) if isinstance(d, str) else d
+            if isinstance(d, str):
+                raise ValueError(f"aircraft {a.id}: a stochastic delay on a SITL aircraft is not supported yet")
+            out[a.id] = HostedSitl(a, sc.origin, urls.get(a.id, f"udpin:127.0.0.1:{SITL_BASE_PORT + a.id}"), float(d))
+    except Exception:
+        for sim in out.values():
+            sim.close()
+        raise
+    return out
+
+
 class _DistWorldNode(WorldNode):
     """WorldNode whose command handler runs on Zenoh's threads: guarded by a lock, wakes waiters."""
 
@@ -105,6 +133,7 @@ class _DistWorldNode(WorldNode):
         self.cond, self.realtime = cond, realtime
         self.late = 0
         self.awaited: set[int] = set()
+        self.sims: dict = {}  # the world's hosted SITL aircraft (DistributedWorld sets them)
         super().__init__(bus, world)
 
     def _on_cmd(self, key: str, payload: bytes) -> None:
@@ -156,6 +185,9 @@ class _DistWorldNode(WorldNode):
                             + ("" if i in live else " (no agent)"))
                 elif cmds[i].status.startswith(FALLBACK_PREFIX):
                     w.event("solver_fallback", i, cmds[i].status)
+            for i, sim in self.sims.items():  # a tick its agent commanded: its guidance must be in
+                if i in cmds and not cmds[i].status.startswith(AUTOPILOT_LOST):
+                    sim.expected += 1
             w.step({i: c.turn_rate for i, c in cmds.items()}, {i: c.solve_time_s for i, c in cmds.items()})
             return missed
 
@@ -164,7 +196,10 @@ class DistributedWorld:
     """One run hosted on a bus with liveliness (``ZenohBus``); see the module docstring."""
 
     def __init__(self, bus: ZenohBus, scenario: Scenario, run_id: str = "dist", *, clock: str = "lockstep",
-                 deadline_s: float = 10.0, speed_factor: float = 1.0, progress_every_s: float = 0.0):
+                 deadline_s: float = 10.0, speed_factor: float = 1.0, progress_every_s: float = 0.0,
+                 sitl_mavlink: dict[int, str] | None = None):
+        """``sitl_mavlink``: the MAVLink address each ``dynamics = "sitl"`` aircraft's autopilot listens
+        on (default ``udpin:127.0.0.1:{SITL_BASE_PORT + id}``); its agent flies it with ``--autopilot``."""
         if clock not in CLOCKS:
             raise ValueError(f"clock must be one of {CLOCKS}, got {clock!r}")
         if not (deadline_s > 0 and math.isfinite(deadline_s)):
@@ -173,13 +208,19 @@ class DistributedWorld:
             raise ValueError("speed factor must be positive")
         self.bus, self.run_id, self.clock = bus, run_id, clock
         self.deadline_s, self.speed_factor = float(deadline_s), float(speed_factor)
-        self.world = World(scenario, run_id)
+        self.sims = _hosted_sitl(scenario, sitl_mavlink or {})
+        if self.sims and clock != "lockstep":
+            for sim in self.sims.values():
+                sim.close()
+            raise ValueError("aircraft on dynamics 'sitl' fly in lock-step only (the world steps their JSBSim)")
+        self.world = World(scenario, run_id, self.sims)
         self.cond = threading.Condition()
         self.alive: set[int] = set()
         self.ready: set[int] = set()
         self.joins: dict[int, int] = {i: 0 for i in self.world.ac}
         self.stats = codec.DecodeStats()
         self.node = _DistWorldNode(bus, self.world, self.cond, realtime=(clock == "realtime"))
+        self.node.sims = self.sims
         self.tick_wall_s: list[float] = []
         self.missed_live = 0
         self.overruns = 0
@@ -212,8 +253,12 @@ class DistributedWorld:
     def agent_config(self, ac: int) -> msg.AgentConfig:
         """The world's config for ``ac`` plus the clock the agent must follow (ignored by the logics)."""
         cfg = self.world.agent_config(ac)
+        extra = {}
+        if ac in self.sims:  # what its adapter needs: the frame's origin (the agent is told its address)
+            o = self.world.scenario.origin
+            extra = {"sitl.origin_lat_deg": o.lat_deg, "sitl.origin_lon_deg": o.lon_deg, "sitl.origin_alt_m": o.alt_m}
         return dataclasses.replace(cfg, params={**cfg.params, "dist.clock": self.clock,
-                                                "dist.intent_wait_s": 0.5 * self.deadline_s})
+                                                "dist.intent_wait_s": 0.5 * self.deadline_s, **extra})
 
     def _on_event(self, key: str, payload: bytes) -> None:
         ev = codec.safe_decode(payload, msg.Event, self.stats, log, key=key)
@@ -235,8 +280,14 @@ class DistributedWorld:
                 left = t_end - time.monotonic()
                 if left <= 0 or (stop is not None and stop.is_set()):
                     return False
-                self.cond.wait(min(left, 0.2))
+                self._idle_sims()
+                self.cond.wait(min(left, 0.02 if self.sims else 0.2))
         return True
+
+    def _idle_sims(self) -> None:
+        """Keep the hosted autopilots answering (handshakes, heartbeats) while the world waits."""
+        for sim in self.sims.values():
+            sim.idle()
 
     def missing_agents(self) -> list[int]:
         with self.cond:
@@ -280,7 +331,8 @@ class DistributedWorld:
                         left = t_dead - time.monotonic()
                         if not waiting or left <= 0 or stop.is_set():
                             break
-                        self.cond.wait(min(left, 0.2))
+                        self._idle_sims()
+                        self.cond.wait(min(left, 0.005 if self.sims else 0.2))
                 self.tick_wall_s.append(time.monotonic() - t0)
             else:
                 while not stop.is_set():
@@ -318,6 +370,13 @@ class DistributedWorld:
             "decode_rejected": {**self.node.stats.snapshot(), **self.stats.snapshot()},
             "trajectory_sha256": trajectory_digest(res),
         }
+        if self.sims:  # aircraft flown on hosted daa-sitl by their agents' MAVLink adapters
+            out["sitl"] = {str(i): {"mavlink": sim.url, "guidance_received": sim.endpoint.guidance,
+                                    "guidance_missed": sim.guidance_missed, "acks": len(sim.endpoint.acks)}
+                           for i, sim in self.sims.items()}
+            if any(sim.guidance_missed for sim in self.sims.values()):
+                out["status"] = "degraded"
+                out["degraded"] = out["degraded"] + ["guidance_missed"]
         return out
 
     def close(self, kind: str = "stop") -> None:
@@ -326,6 +385,8 @@ class DistributedWorld:
             h.undeclare()
         self._control(kind)
         self.node.close()
+        for sim in self.sims.values():
+            sim.close()
         time.sleep(0.2)  # let the control message leave before the session closes
         self._token.undeclare()
 
@@ -364,7 +425,8 @@ def build_scenario(a: argparse.Namespace) -> Scenario:
     return paper_encounter(a.track, a.speed, a.equipage, delay=_delay_value(a.delay),
                            sensor_errors=a.sensor_errors, seed=a.seed or 0, logic=lg, variant=variant,
                            policy=a.policy or pol, t_cpa=T_CPA_S if a.t_cpa is None else a.t_cpa,
-                           duration=DURATION_S if a.duration is None else a.duration)
+                           duration=DURATION_S if a.duration is None else a.duration,
+                           dynamics=None if a.dynamics == "unicycle" else a.dynamics)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -382,6 +444,11 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--seed", type=int, default=None, help="seed of every random draw (default 0 / the file's)")
     g.add_argument("--t-cpa", type=float, default=None, help="grid: planned closest approach, s (default 300)")
     g.add_argument("--duration", type=float, default=None, help="simulated seconds (default 600 / the file's)")
+    g.add_argument("--dynamics", default="unicycle", choices=("unicycle", "sitl"),
+                   help="grid: sitl flies every equipped aircraft on a JSBSim autopilot hosted here, which its "
+                        "agent must fly with `daa-agent --autopilot` (default unicycle)")
+    g.add_argument("--sitl-mavlink", action="append", default=[], metavar="ID=URL",
+                   help=f"where aircraft ID's hosted autopilot listens (default udpin:127.0.0.1:{SITL_BASE_PORT}+ID)")
     n = p.add_argument_group("network")
     n.add_argument("--run", default="dist", help="run id: the agents must use the same (default dist)")
     n.add_argument("--listen", action="append", default=None,
@@ -471,8 +538,19 @@ def main(argv: list[str] | None = None) -> int:
     except ConnectionError as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_FAILED
-    dw = DistributedWorld(bus, sc, a.run, clock=a.clock, deadline_s=a.deadline, speed_factor=a.speed_factor,
-                          progress_every_s=a.progress)
+    try:
+        urls = {}
+        for item in a.sitl_mavlink:
+            ac, sep, url = item.partition("=")
+            if not sep or not ac.strip().isdigit() or not url:
+                raise ValueError(f"--sitl-mavlink must be ID=URL, got {item!r}")
+            urls[int(ac)] = url
+        dw = DistributedWorld(bus, sc, a.run, clock=a.clock, deadline_s=a.deadline, speed_factor=a.speed_factor,
+                              progress_every_s=a.progress, sitl_mavlink=urls)
+    except (ValueError, RuntimeError, OSError) as err:  # a SITL aircraft that cannot be built or bound
+        print(f"error: {err}", file=sys.stderr)
+        bus.close()
+        return EXIT_BAD_INPUT
     print(f"daa-world: run {a.run!r}, scenario {sc.name}, {len(dw.world.ac)} aircraft, clock {a.clock}; "
           f"listening on {', '.join(listen)}", flush=True)
     code, kind = EXIT_FAILED, "abort"

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections import deque
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported: MAVLink 2 framing
 
@@ -43,8 +44,16 @@ SPEED_TYPE_AIRSPEED = 0  # MAVLink SPEED_TYPE
 class GuidedEndpoint:
     """Answers one MAVLink link for one ``FixedWingSim``; call ``service(now)`` often."""
 
-    def __init__(self, url: str, vehicle, *, system_id: int = 1, component_id: int = 1, mode: int = MODE_AUTO):
+    def __init__(self, url: str, vehicle, *, system_id: int = 1, component_id: int = 1, mode: int = MODE_AUTO,
+                 delay_s: float = 0.0):
+        """``delay_s``: the aircraft's response delay, applied between an accepted GUIDED command
+        and its effect (simulated time; 0 applies it at once). The ACK is sent at once."""
+        if not (math.isfinite(delay_s) and delay_s >= 0.0):
+            raise ValueError(f"delay must be a finite number of seconds >= 0, got {delay_s!r}")
         self.v = vehicle
+        self.delay_s = float(delay_s)
+        self.pending: deque = deque()  # (simulated time to act, setter, value)
+        self.guidance = 0  # GUIDED_CHANGE_HEADING commands accepted (the world counts them per tick)
         self.link = mavutil.mavlink_connection(url, source_system=system_id, source_component=component_id,
                                                dialect="ardupilotmega", autoreconnect=True)
         self.mode = mode
@@ -55,13 +64,19 @@ class GuidedEndpoint:
         self._next_tel = 0.0
 
     # -- sending -------------------------------------------------------------------------------
-    def service(self, now: float) -> None:
-        """Handle what has arrived and send what is due at time ``now`` (s, any clock)."""
+    def service(self, now: float, wall: float | None = None) -> None:
+        """Handle what has arrived, apply the guidance now due, and send what is due at simulated
+        time ``now``. ``wall``: heartbeats on this clock instead (a world that waits between steps
+        must still look alive to the agent)."""
         self._receive()
+        while self.pending and self.pending[0][0] <= self.v.t + 1e-9:
+            _, setter, args = self.pending.popleft()
+            setter(*args)
         if self.silenced:
             return
-        if now >= self._next_hb:
-            self._next_hb = now + 1.0 / HEARTBEAT_HZ
+        hb_now = now if wall is None else wall
+        if hb_now >= self._next_hb:
+            self._next_hb = hb_now + 1.0 / HEARTBEAT_HZ
             base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_SAFETY_ARMED
             if self.mode == MODE_GUIDED:
                 base |= mav.MAV_MODE_FLAG_GUIDED_ENABLED
@@ -69,6 +84,11 @@ class GuidedEndpoint:
                                          self.mode, mav.MAV_STATE_ACTIVE)
         if now >= self._next_tel:
             self._next_tel = now + 1.0 / TELEMETRY_HZ
+            self._telemetry()
+
+    def send_telemetry(self) -> None:
+        """Telemetry of this instant, now (besides the periodic one)."""
+        if not self.silenced:
             self._telemetry()
 
     def _telemetry(self) -> None:
@@ -126,18 +146,25 @@ class GuidedEndpoint:
         if c == mav.MAV_CMD_GUIDED_CHANGE_HEADING:
             if not 0.0 <= p2 < 360.0 or int(p1) not in (HEADING_TYPE_COG, HEADING_TYPE_HEADING):
                 return mav.MAV_RESULT_DENIED
-            self.v.set_course(math.radians(p2), max(p3, MIN_ACCEL_LIMIT))
+            self._later(self.v.set_course, math.radians(p2), max(p3, MIN_ACCEL_LIMIT))
+            self.guidance += 1
             return mav.MAV_RESULT_ACCEPTED
         if c == mav.MAV_CMD_GUIDED_CHANGE_SPEED:
             if int(p1) != SPEED_TYPE_AIRSPEED or p2 <= 0.0:
                 return mav.MAV_RESULT_DENIED
-            self.v.set_airspeed(p2)
+            self._later(self.v.set_airspeed, p2)
             return mav.MAV_RESULT_ACCEPTED
         z = float(m.z) if kind == "COMMAND_INT" else float(m.param7)
         if not math.isfinite(z):
             return mav.MAV_RESULT_DENIED
-        self.v.set_altitude(z)
+        self._later(self.v.set_altitude, z)
         return mav.MAV_RESULT_ACCEPTED
+
+    def _later(self, setter, *args) -> None:
+        if self.delay_s == 0.0:
+            setter(*args)
+        else:
+            self.pending.append((self.v.t + self.delay_s, setter, args))
 
     def close(self) -> None:
         self.link.close()
