@@ -80,6 +80,8 @@ def test_killed_agent_is_seen_leaving_and_the_run_is_scored(procs, tmp_path):
     assert res["status"] == "degraded" and "commands_missed" in res["degraded"]
     left = [e for e in res["events"] if e["kind"] == "agent_left"]
     assert [e["ac_id"] for e in left] == [2] and left[0]["t"] >= 20.0
+    assert res["absent"] == {"2": [[left[0]["t"], 200.0]]}  # in the headline, not only in the events
+    assert res["without_command"]["2"]["last_plan"] + res["without_command"]["2"]["wings_level"] == 200 - left[0]["t"]
     d = res["distributed"]
     assert d["status"] == "completed" and d["steps"] == 200  # the whole run, scored
     assert res["hmd_m"] > 0 and set(res["hmd_by_pair"]) == {"1-2"}
@@ -109,6 +111,8 @@ def test_restarted_agent_rejoins(procs, tmp_path):
     assert ("agent_joined", 2) in kinds[kinds.index(("agent_left", 2)):]  # joined again after it left
     orphan = [e["t"] for e in res["events"] if e["kind"] == "command_missed" and "(no agent)" in e["detail"]]
     assert orphan and min(orphan) >= 20.0 and max(orphan) < 150.0  # commands again after the rejoin
+    (gap,) = res["absent"]["2"]
+    assert gap[0] >= 20.0 and gap[0] < gap[1] < 150.0  # the absent interval, closed by the rejoin
     assert procs.wait(again, 30) == 0 and procs.wait(agents[1], 30) == 0
 
 

@@ -370,6 +370,7 @@ class DistributedWorld:
             "decode_rejected": {**self.node.stats.snapshot(), **self.stats.snapshot()},
             "trajectory_sha256": trajectory_digest(res),
         }
+        out["absent"] = self.absent_intervals()
         if self.sims:  # aircraft flown on hosted daa-sitl by their agents' MAVLink adapters
             out["sitl"] = {str(i): {"mavlink": sim.url, "guidance_received": sim.endpoint.guidance,
                                     "guidance_missed": sim.guidance_missed, "acks": len(sim.endpoint.acks)}
@@ -377,6 +378,23 @@ class DistributedWorld:
             if any(sim.guidance_missed for sim in self.sims.values()):
                 out["status"] = "degraded"
                 out["degraded"] = out["degraded"] + ["guidance_missed"]
+        return out
+
+    def absent_intervals(self) -> dict[str, list[list[float]]]:
+        """Per aircraft, the simulated intervals [left, back) during the run when it had no agent
+        (``back`` is the end of the run if it never came back)."""
+        out: dict[str, list[list[float]]] = {}
+        gone: dict[int, float] = {}
+        started = False
+        for e in self.world.events:
+            if e["kind"] == "run_started":
+                started = True
+            elif started and e["kind"] == "agent_left" and e["ac_id"] not in gone:
+                gone[e["ac_id"]] = e["t"]
+            elif started and e["kind"] == "agent_joined" and e["ac_id"] in gone:
+                out.setdefault(str(e["ac_id"]), []).append([gone.pop(e["ac_id"]), e["t"]])
+        for ac, t in gone.items():
+            out.setdefault(str(ac), []).append([t, self.world.t])
         return out
 
     def close(self, kind: str = "stop") -> None:
