@@ -42,7 +42,8 @@ events, plus ``settings``), plus a ``distributed`` section: clock, agents, timin
 commands, decode statistics and a SHA-256 of the true trajectories (for bit-for-bit comparisons).
 
 Exit codes: 0 the run completed, 1 a failure, 2 bad input, 3 the agents did not join in time,
-4 completed but degraded (commands clipped or refused, or solver fallbacks; results written),
+4 completed but degraded (commands clipped, refused or missed, solver fallbacks, SITL guidance
+missed; results written),
 130 interrupted (partial results written).
 """
 from __future__ import annotations
@@ -606,13 +607,14 @@ def main(argv: list[str] | None = None) -> int:
         m = res.metrics
         print(f"{sc.name}  LDWC {'yes' if m.ldwc else 'no'}  NMAC {'yes' if m.nmac else 'no'}  "
               f"HMD {m.hmd_m:.0f} m  AFD {m.afd_m:.0f} m  ({time.monotonic() - t0:.1f} s wall; "
-              f"{summary['distributed']['commands_missed_live']} commands missed)", flush=True)
+              f"{summary['commands_missed']} commands missed, "
+              f"{summary['distributed']['commands_missed_live']} of them by a live agent)", flush=True)
         if a.out is not None:
             print(f"results: {a.out}", flush=True)
-        if res.degraded:
-            print(f"warning: degraded run ({', '.join(res.degraded)}): clipped {summary['commands_clipped']}, "
-                  f"refused {summary['commands_refused']}, solver fallbacks {summary['solver_fallbacks']}",
-                  file=sys.stderr)
+        if summary["degraded"]:  # the run's own reasons and the distributed ones (e.g. guidance_missed)
+            print(f"warning: degraded run ({', '.join(summary['degraded'])}): clipped {summary['commands_clipped']}, "
+                  f"refused {summary['commands_refused']}, solver fallbacks {summary['solver_fallbacks']}, "
+                  f"absent {summary['absent'] or 'none'}", file=sys.stderr)
             code = EXIT_DEGRADED
         return code
     except Exception:
