@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import secrets
 import re
 import signal
 import sys
@@ -55,6 +56,7 @@ MAX_PENDING_INTENTS = 1000
 # newest anyway.
 MAX_QUEUED = 16
 DEFAULT_INTENT_WAIT_S = 5.0
+DUPLICATE_AFTER_S = 3.0  # s of percepts without a config before an agent concludes another has its aircraft
 AUTOPILOT_CONNECT_S = 20.0  # s to wait for the autopilot's heartbeat and first fix
 AUTOPILOT_LOST = "autopilot_lost"  # command status prefix: the autopilot did not get it (world.main knows it)
 
@@ -87,6 +89,8 @@ class DistributedAgentNode(AgentNode):
 
     def __init__(self, bus: ZenohBus, run: str, ac_id: int, autopilot_url: str | None = None):
         self.raw_bus = bus
+        self.session = secrets.token_hex(8)  # this process, in its commands: the world keeps one agent per aircraft
+        self._unconfigured_since: float | None = None
         self.autopilot_url = autopilot_url
         self.autopilot = None  # agent.autopilot.AutopilotLink, once configured
         self._autopilot_up = True
@@ -116,6 +120,7 @@ class DistributedAgentNode(AgentNode):
             bus.subscribe_liveliness(keys.alive_all(run), self._on_alive, history=True),
             bus.subscribe_liveliness(keys.world_alive(run), self._on_world_alive, history=True),
             bus.subscribe(keys.control(run), self._on_control),
+            bus.subscribe(keys.events(run), self._on_world_event),
         ]
 
     # -- Zenoh threads -------------------------------------------------------------------------------
@@ -137,8 +142,17 @@ class DistributedAgentNode(AgentNode):
 
     def _enqueue_percept(self, payload: bytes) -> None:
         p = self._take_percept(payload)
-        if p is not None:
-            self._enqueue(self._decide_queued, "", p, True)
+        if p is None:
+            return
+        if self.core is None and self._unconfigured_since is None:
+            self._unconfigured_since = time.monotonic()  # the run goes on without us: see duplicate_suspected
+        self._enqueue(self._decide_queued, "", p, True)
+
+    def duplicate_suspected(self) -> bool:
+        """Percepts for this aircraft for DUPLICATE_AFTER_S and still no config: the world configured
+        another agent for it (Zenoh merges the two liveliness tokens, so the world sees one)."""
+        t = self._unconfigured_since
+        return self.core is None and t is not None and time.monotonic() - t > DUPLICATE_AFTER_S
 
     def _decide_queued(self, key: str, p: msg.Percept) -> None:
         if self.core is not None:
@@ -173,6 +187,13 @@ class DistributedAgentNode(AgentNode):
             self._world_seen = True
         elif self._world_seen:
             self._finish("world lost")
+
+    def _on_world_event(self, key: str, payload: bytes) -> None:
+        ev = codec.safe_decode(payload, msg.Event, None, log, key=key)
+        if ev is not None and ev.kind == "agent_refused" and ev.ac_id == self.ac_id \
+                and ev.detail == f"session={self.session}":
+            print(f"error: aircraft {self.ac_id} already has an agent: the world refused this one", file=sys.stderr)
+            self._finish("refused")
 
     def _on_control(self, key: str, payload: bytes) -> None:
         rc = codec.safe_decode(payload, msg.RunControl, self.stats, log, key=key)
@@ -272,6 +293,7 @@ class DistributedAgentNode(AgentNode):
                                  p.state.turn_rate)
 
     def actuate(self, cmd: msg.Command) -> msg.Command:
+        cmd = dataclasses.replace(cmd, session=self.session)
         ap = self.autopilot
         if ap is None:
             return cmd
@@ -413,6 +435,14 @@ def _main(argv: list[str] | None) -> int:
     log.info("aircraft %d: connected to %s, token declared", a.id, ", ".join(connect))
     try:
         while not node.stop.wait(0.5):
+            if node.duplicate_suspected():
+                print(f"error: aircraft {a.id} already has an agent: the run goes on without this one",
+                      file=sys.stderr)
+                bus.publish(keys.events(a.run), codec.encode(msg.Event(
+                    a.run, 0.0, "agent_refused", a.id,
+                    f"self: session={node.session}: percepts for this aircraft but no config")))
+                node._finish("refused")
+                break
             if not node.configured.is_set() and time.monotonic() - t_token > CONFIG_RETRY_S:
                 log.info("aircraft %d: no config yet; declaring the token again", a.id)
                 token.undeclare()
@@ -428,7 +458,7 @@ def _main(argv: list[str] | None) -> int:
     log.info("aircraft %d: exit (%s): %d decisions, intent waits %d (%.2f s, %d timeouts), %d percepts skipped, "
              "%d queued messages dropped, bus drops %s", a.id, node.stop_reason, node.decisions, w["n"], w["total_s"],
              w["timeouts"], node.skipped_states, node.dropped_queued, bus.dropped or "none")
-    return 1 if node.stop_reason in ("world lost", "logic failed") else 0
+    return 1 if node.stop_reason in ("world lost", "logic failed", "refused") else 0
 
 
 def cli() -> None:

@@ -51,6 +51,7 @@ EVENT_KINDS = frozenset(
         "loss_of_separation",
         "nmac",
         "autopilot_lost",  # an agent's MAVLink autopilot stopped answering (agent.autopilot)
+        "agent_refused",  # the world refuses a second agent for an aircraft (detail: its session)
         "autopilot_back",
         "info",
         "warning",
@@ -152,6 +153,7 @@ class Command:
     turn_rate: float
     solve_time_s: float
     status: str
+    session: str = ""  # the issuing agent process (random per process; "" in-process): one agent per aircraft
 
 
 @dataclass(frozen=True, slots=True)
@@ -273,6 +275,7 @@ RULES: Mapping[str, Rule] = {
     "Intent.queued_turn_rates[]": _TURN_RATE,
     "Command.solve_time_s": Rule(lo=0.0),
     "Command.status": Rule(max_len=MAX_STR_LEN),
+    "Command.session": Rule(pattern=r"[A-Za-z0-9_-]{0,32}"),
     "Tick.seq": Rule(lo=0, hi=SEQ_MAX),
     "AgentConfig.logic": Rule(min_len=1, max_len=MAX_STR_LEN),
     "AgentConfig.policy": Rule(min_len=1, max_len=MAX_STR_LEN),

@@ -6,8 +6,8 @@ Zenoh's own mechanisms (zenoh 1.x), nothing home-made:
 - **Identity**: the certificate's common name, ``world`` or ``aircraft-N``.
 - **Access control** on the router (``access_control``, default deny): aircraft N may publish only
   its own intent and command and its own liveliness token, and may receive only its own percept
-  (state and observations) and config, the others' intents, and the run's tick and control
-  messages. Only the world publishes configs, percepts, ticks and control messages (it is the router: its own messages
+  (state and observations) and config, the others' intents, and the run's tick, control and event
+  messages (an agent the world refuses, as a second one for its aircraft, learns it there). Only the world publishes configs, percepts, ticks and control messages (it is the router: its own messages
   are not subject to the rules; every other session's are).
 
 ``make_credentials(DIR, ids)`` writes ``ca.pem`` (and ``ca.key``, keep it safe), ``world.pem`` /
@@ -134,7 +134,7 @@ def acl_rules(aircraft_ids) -> dict:
             {"id": f"{rid} subscribes", "permission": "allow", "flows": ["ingress"],
              "messages": ["declare_subscriber"],
              "key_exprs": [f"{me}/percept", f"{me}/config", f"{any_run}/ac/*/intent",
-                           f"{any_run}/tick", f"{any_run}/control"]},
+                           f"{any_run}/tick", f"{any_run}/control", f"{any_run}/events"]},
             {"id": f"{rid} watches", "permission": "allow", "flows": ["ingress"],
              "messages": ["declare_liveliness_subscriber", "liveliness_query"],
              "key_exprs": [f"{any_run}/world/alive", f"{any_run}/ac/*/alive"]},
@@ -146,7 +146,7 @@ def acl_rules(aircraft_ids) -> dict:
             {"id": f"{rid} receives", "permission": "allow", "flows": ["egress"],
              "messages": ["put"],
              "key_exprs": [f"{me}/percept", f"{me}/config", f"{any_run}/ac/*/intent",
-                           f"{any_run}/tick", f"{any_run}/control"]},
+                           f"{any_run}/tick", f"{any_run}/control", f"{any_run}/events"]},
             {"id": f"{rid} sees who is there", "permission": "allow", "flows": ["egress"],
              "messages": ["liveliness_token"], "key_exprs": [f"{any_run}/world/alive", f"{any_run}/ac/*/alive"]},
         ]

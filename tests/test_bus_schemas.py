@@ -110,7 +110,7 @@ def test_wire_layout_is_a_map_with_version_and_type():
     cmd = Command("r", 1, 2.0, 0.1, 0.01, "ok")
     wire = msgpack.unpackb(encode(cmd))
     assert wire == {"v": SCHEMA_VERSION, "type": "Command", "run": "r", "ac_id": 1, "t": 2.0,
-                    "turn_rate": 0.1, "solve_time_s": 0.01, "status": "ok"}
+                    "turn_rate": 0.1, "solve_time_s": 0.01, "status": "ok", "session": ""}
     intent = msgpack.unpackb(encode(Intent("r", 1, 0.0, 50.0, [Waypoint(1.0, 2.0, 0.0)], 0,
                                            Plan(0.0, 1.0, [(1.0, 2.0)]), [])))
     assert intent["route"] == [{"x": 1.0, "y": 2.0, "sigma": 0.0}]

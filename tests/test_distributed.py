@@ -197,3 +197,26 @@ def test_circle6_file_is_the_circle_encounter_and_toml_round_trips(tmp_path):
         f = tmp_path / f"{s.name}.toml"
         f.write_text(dump_toml(s))
         assert load_scenario(f) == s
+
+
+def test_a_second_agent_for_an_aircraft_is_refused_and_the_first_keeps_it(procs, tmp_path):
+    """Two `daa-agent --id 2` at once: the world keeps the session that commanded first, refuses the
+    other's commands, records it, and tells it (it exits 1); the run is the in-process run."""
+    scenario = ["--track", "90", "--speed", "120", "--equipage", "partial"]  # 600 s: long enough to notice
+    port, out, ref = free_port(), tmp_path / "dist.json", tmp_path / "ref.json"
+    r = procs.reference(ref, scenario)
+    w = procs.world(port, out, scenario, run="dup")
+    procs.agent(1, port, run="dup")
+    twins = [procs.agent(2, port, run="dup", name="agent2a"), procs.agent(2, port, run="dup", name="agent2b")]
+    assert procs.wait(w, 300) == 0, procs.logs()
+    codes = sorted(procs.wait(p, 30) for p in twins)
+    assert codes == [0, 1], procs.logs()
+    refused = next(p for p in twins if p.returncode == 1)
+    assert "already has an agent" in refused.logfile.read_text()
+    # Zenoh merges the twins' tokens: either both got the config and the world refused the later
+    # one's commands, or only one did and the other noticed the run going on without it
+    res = json.loads(out.read_text())
+    assert res["status"] == "ok" and res["distributed"]["agents_refused"] == {"2": 1}
+    assert [e["ac_id"] for e in res["events"] if e["kind"] == "agent_refused"] == [2]
+    assert procs.wait(r, 300) == 0
+    assert metrics_of(res) == metrics_of(json.loads(ref.read_text()))  # the refused one never steered

@@ -247,6 +247,7 @@ class DistributedWorld:
             elif ac in self.alive:
                 self.alive.discard(ac)
                 self.ready.discard(ac)
+                self.node.owner.pop(ac, None)  # its agent is gone: the next one to command it keeps it
                 self.world.event("agent_left", ac, "liveliness token lost")
                 log.warning("aircraft %d: agent left at t=%.1f", ac, self.world.t)
             self.cond.notify_all()
@@ -263,6 +264,13 @@ class DistributedWorld:
 
     def _on_event(self, key: str, payload: bytes) -> None:
         ev = codec.safe_decode(payload, msg.Event, self.stats, log, key=key)
+        if ev is not None and ev.kind == "agent_refused" and ev.detail.startswith("self:") \
+                and ev.ac_id in self.world.ac:  # a second agent that found the aircraft taken
+            with self.cond:
+                self.node.refused_sessions.setdefault(ev.ac_id, set()).add(ev.detail)
+                self.world.event("agent_refused", ev.ac_id, f"a second agent gave up: {ev.detail[5:]}"[:200])
+            log.warning("aircraft %d: a second agent gave up (%s)", ev.ac_id, ev.detail)
+            return
         if ev is None or ev.kind != "agent_joined" or ev.ac_id not in self.world.ac:
             return
         with self.cond:
@@ -367,6 +375,7 @@ class DistributedWorld:
             "solve_time_total_s": float(sum(solve)),
             "joins": {str(k): v for k, v in self.joins.items()},
             "commands_missed_live": self.missed_live, "commands_late": self.node.late,
+            "agents_refused": {str(k): len(v) for k, v in self.node.refused_sessions.items()},
             "realtime_overruns": self.overruns,
             "decode_rejected": {**self.node.stats.snapshot(), **self.stats.snapshot()},
             "trajectory_sha256": trajectory_digest(res),

@@ -20,6 +20,8 @@ class WorldNode:
         self.bus, self.world, self.run = bus, world, world.run_id
         self.stats = codec.DecodeStats()
         self.commands: dict[int, msg.Command] = {}
+        self.owner: dict[int, str] = {}  # aircraft -> the session of the agent whose commands it takes
+        self.refused_sessions: dict[int, set[str]] = {}
         self.on_command = None  # optional hook(Command), e.g. for recording
         self._sub = bus.subscribe(keys.cmd_all(self.run), self._on_cmd)
         # the agents' plans: what an aircraft flies if its commands stop (World.fallback_command)
@@ -39,9 +41,28 @@ class WorldNode:
         if c.ac_id not in self.world.ac or c.t != self.world.t:
             self.stats.record("Command.t: not for this tick")
             return
+        if not self._owned_by(c):
+            return
         self.commands[c.ac_id] = c
         if self.on_command is not None:
             self.on_command(c)
+
+    def _owned_by(self, c: msg.Command) -> bool:
+        """One agent per aircraft: the first session that commands it keeps it (until its agent
+        leaves); another session's commands are refused, recorded once, and that agent is told."""
+        owner = self.owner.setdefault(c.ac_id, c.session)
+        if c.session == owner:
+            return True
+        self.stats.record("Command.session: a second agent for this aircraft")
+        seen = self.refused_sessions.setdefault(c.ac_id, set())
+        if c.session not in seen:
+            seen.add(c.session)
+            self.world.event("agent_refused", c.ac_id, f"a second agent (session {c.session!r}); "
+                             f"aircraft kept by session {owner!r}")
+            log.warning("aircraft %d: refused a second agent (session %s)", c.ac_id, c.session)
+        self.bus.publish(keys.events(self.run), codec.encode(
+            msg.Event(self.run, self.world.t, "agent_refused", c.ac_id, f"session={c.session}")))
+        return False
 
     def _on_intent(self, key: str, payload: bytes) -> None:
         it = codec.safe_decode(payload, msg.Intent, self.stats, log)
