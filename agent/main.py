@@ -58,7 +58,6 @@ MAX_QUEUED = 16
 DEFAULT_INTENT_WAIT_S = 5.0
 DUPLICATE_AFTER_S = 3.0  # s of percepts without a config before an agent concludes another has its aircraft
 AUTOPILOT_CONNECT_S = 20.0  # s to wait for the autopilot's heartbeat and first fix
-AUTOPILOT_LOST = "autopilot_lost"  # command status prefix: the autopilot did not get it (world.main knows it)
 
 
 class _Dispatch:
@@ -299,7 +298,7 @@ class DistributedAgentNode(AgentNode):
             return cmd
         if ap.command_turn_rate(cmd.turn_rate):
             return cmd
-        return dataclasses.replace(cmd, status=f"{AUTOPILOT_LOST}: {cmd.status}"[:64])
+        return dataclasses.replace(cmd, status=f"{msg.AUTOPILOT_LOST}: {cmd.status}"[:64])
 
     def decide(self, p: msg.Percept) -> None:
         if self._stopping:
@@ -439,8 +438,8 @@ def _main(argv: list[str] | None) -> int:
                 print(f"error: aircraft {a.id} already has an agent: the run goes on without this one",
                       file=sys.stderr)
                 bus.publish(keys.events(a.run), codec.encode(msg.Event(
-                    a.run, 0.0, "agent_refused", a.id,
-                    f"self: session={node.session}: percepts for this aircraft but no config")))
+                    a.run, 0.0, "agent_gave_up", a.id,
+                    f"session={node.session}: percepts for this aircraft but no config")))
                 node._finish("refused")
                 break
             if not node.configured.is_set() and time.monotonic() - t_token > CONFIG_RETRY_S:

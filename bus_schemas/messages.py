@@ -36,6 +36,7 @@ MIN_Z, MAX_Z = -1.0e3, 1.0e5  # m
 MAX_ABS_SIGMA = 1.0e6  # rad: any finite angle is allowed (receivers wrap); this bounds garbage
 MAX_OBS_SPEED = 1000.0  # m/s per velocity component of an observation (noise included)
 SEED_MAX = 2**64 - 1
+AUTOPILOT_LOST = "autopilot_lost"  # Command.status prefix: the agent could not pass it to its autopilot
 SEQ_MAX = 2**63 - 1
 
 RUN_CONTROL_KINDS = frozenset({"start", "stop", "abort"})
@@ -52,6 +53,7 @@ EVENT_KINDS = frozenset(
         "nmac",
         "autopilot_lost",  # an agent's MAVLink autopilot stopped answering (agent.autopilot)
         "agent_refused",  # the world refuses a second agent for an aircraft (detail: its session)
+        "agent_gave_up",  # a second agent that never got a config, giving up (detail: its session)
         "autopilot_back",
         "info",
         "warning",

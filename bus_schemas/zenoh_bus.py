@@ -344,16 +344,16 @@ class ZenohBus:
             if self._closed:
                 return
             self._queues.setdefault(id(backlog), backlog)
-            self._pending += 1 - backlog.add((self._seq, box, callback, args), size)
+            dropped_now = backlog.add((self._seq, box, callback, args), size)
+            self._pending += 1 - dropped_now
             self._seq += 1
-            n = backlog.dropped
             if self._dispatcher is None:
                 self._dispatcher = threading.Thread(target=self._dispatch, name="zenoh-bus-dispatch",
                                                     daemon=True)
                 self._dispatcher.start()
             self._qcv.notify()
-        if n and n != self.dropped.get(backlog.what):
-            self._count_drop(backlog.what, None, n)
+        if dropped_now:
+            self._count_drop(backlog.what, None, backlog.dropped)
 
     def _count_drop(self, what: str, key_expr: str | None, total: int | None = None) -> None:
         with self._qcv:

@@ -48,7 +48,6 @@ class SitlAircraft:
         except Exception:
             self.close()
             raise
-        self.sent = 0
 
     def _service(self) -> None:
         self.vehicle.step(SERVICE_S)

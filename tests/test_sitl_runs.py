@@ -104,14 +104,14 @@ def test_an_aircraft_whose_commands_stop_flies_its_last_plan_then_wings_level():
     agents = [AgentNode(bus, "x", i) for i in (1, 2)]
     wn.send_configs()
     t_stop = 95.0  # AC2 is turning then (it starts near t = 88 s)
-    plan = None
     while not world.done:
         if world.t == t_stop:
             agents[1].close()  # AC2's agent is gone: no more commands, no more intents
-            plan, u_last = world.ac[2].plan, world.ac[2].last_issued
+            u_last = world.ac[2].last_issued
         wn.tick()
         wn.advance()
-    assert u_last != 0.0 and plan is not None
+    plan = world.ac[2].plan  # the plan the world flew it on (decoded when its commands stopped)
+    assert u_last != 0.0 and plan is not None and plan[0] == t_stop - 1  # its agent's last one
     res = world.result()
     t0, xy = plan  # published at t_stop - 1
     k0 = int(t_stop - t0)

@@ -130,8 +130,8 @@ def test_corrupt_messages_are_counted_by_world_and_agent_never_fatal(pair):
             router.publish(keys.intent(run, 2), g)
             router.publish(keys.control(run), g)
         n = len(garbage)
-        # the world's node reads commands and (for the last-plan policy) intents: 2 n rejections
-        assert _until(lambda: dw.node.stats.total_rejected == 2 * n and dw.stats.total_rejected == n)
+        # the world's node decodes commands; intents it keeps as bytes until a fallback needs a plan
+        assert _until(lambda: dw.node.stats.total_rejected == n and dw.stats.total_rejected == n)
         assert _until(lambda: node.stats.total_rejected == 4 * n)
         assert node.core is None and not node.stop.is_set()
         # still working: a real config arrives and is acknowledged to the world

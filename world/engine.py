@@ -21,6 +21,7 @@ from world.scenario import Scenario, to_toml_dict
 from world.sensor_noise import NoSensorErrors, SensorErrorModel
 
 MAX_TURN_RATE_RAD_S = math.radians(2.0)  # each aircraft's turn-rate limit, 2 deg/s (paper §IV)
+ON_PLAN, WINGS_LEVEL = "its last plan", "wings level"  # how an aircraft without a command flies (fallback_command)
 LIMIT_TOL = 1e-9  # relative slack before a command counts as beyond the limit (float round-off)
 
 
@@ -171,6 +172,7 @@ class World:
         by the composition root); a scenario that needs one and lacks it is refused."""
         self.scenario = scenario
         self.external = dict(external or {})
+        self.plan_source = None  # see note_plan
         wanted = sorted(a.id for a in scenario.aircraft if a.dynamics == "sitl")
         if sorted(self.external) != wanted:
             raise ValueError(f"aircraft {wanted} fly external dynamics but simulators were given for "
@@ -239,7 +241,9 @@ class World:
 
     def note_plan(self, ac_id: int, plan: msg.Plan | None) -> None:
         """The agent's newest published plan (from its intent): what the aircraft flies if its
-        commands stop (``fallback_command``)."""
+        commands stop (``fallback_command``). ``plan_source``, if set, is asked first: a callable
+        ``(ac_id) -> None`` that calls ``note_plan`` with an intent it kept undecoded (the bus node
+        decodes an intent only when a fallback needs it, not every tick)."""
         a = self.ac.get(ac_id)
         if a is None or plan is None or plan.dt != self.dt or len(plan.xy) < 3:
             return
@@ -254,6 +258,8 @@ class World:
         sigma_k, and sigma_{k+1} = sigma_k + dt u_k). Without a plan, or past its end: 0 (wings
         level), not the last turn rate, which would circle the aircraft for as long as its agent
         is gone."""
+        if self.plan_source is not None:
+            self.plan_source(ac_id)
         a = self.ac[ac_id]
         if a.plan is not None:
             t0, xy = a.plan
@@ -261,8 +267,8 @@ class World:
             if 0 <= k and k + 2 < len(xy):
                 d0, d1 = xy[k + 1] - xy[k], xy[k + 2] - xy[k + 1]
                 u = math.remainder(math.atan2(d1[1], d1[0]) - math.atan2(d0[1], d0[0]), 2 * math.pi) / self.dt
-                return max(-a.max_turn_rate, min(a.max_turn_rate, u)), f"its last plan (of t={t0:g})"
-        return 0.0, "wings level (no plan left)"
+                return max(-a.max_turn_rate, min(a.max_turn_rate, u)), f"{ON_PLAN} (of t={t0:g})"
+        return 0.0, f"{WINGS_LEVEL} (no plan left)"
 
     def percept(self, ac_id: int) -> msg.Percept:
         """Everything ``ac_id`` is told at this tick: its own state and its observations."""
@@ -284,8 +290,8 @@ class World:
                 if c is not None:
                     a.refused += 1
                     self.event("command_refused", i, f"refused command {c!r}; flying {how}")
-                a.held += how.startswith("its last plan")
-                a.levelled += how.startswith("wings level")
+                a.held += how.startswith(ON_PLAN)
+                a.levelled += how.startswith(WINGS_LEVEL)
                 c = u
             elif abs(c) > a.max_turn_rate * (1.0 + LIMIT_TOL):
                 if a.clipped == 0 or abs(a.last_issued) < a.max_turn_rate * (1.0 - LIMIT_TOL):

@@ -100,26 +100,20 @@ def trajectory_digest(res: RunResult) -> str:
 
 
 SITL_BASE_PORT = 14550  # aircraft N's hosted autopilot listens on udp 14550 + N by default (MAVLink's GCS port)
-AUTOPILOT_LOST = "autopilot_lost"  # a command status: the agent could not pass it to its autopilot
 
 
 def _hosted_sitl(sc: Scenario, urls: dict[int, str]) -> dict:
-    ids = [a.id for a in sc.aircraft if a.dynamics == "sitl"]
-    if not ids:
+    """A hosted SITL aircraft per ``dynamics = "sitl"`` aircraft (their delays are set once the
+    World has drawn them)."""
+    if not any(a.dynamics == "sitl" for a in sc.aircraft):
         return {}
-    from world.delays import DELAY_PRESETS
     from world.sitl.hosted import HostedSitl
 
     out = {}
     try:
         for a in sc.aircraft:
-            if a.dynamics != "sitl":
-                continue
-            d = sc.aircraft_delay(a)
-            d = DELAY_PRESETS.get(d, d) if isinstance(d, str) else d
-            if isinstance(d, str):
-                raise ValueError(f"aircraft {a.id}: a stochastic delay on a SITL aircraft is not supported yet")
-            out[a.id] = HostedSitl(a, sc.origin, urls.get(a.id, f"udpin:127.0.0.1:{SITL_BASE_PORT + a.id}"), float(d))
+            if a.dynamics == "sitl":
+                out[a.id] = HostedSitl(a, sc.origin, urls.get(a.id, f"udpin:127.0.0.1:{SITL_BASE_PORT + a.id}"))
     except Exception:
         for sim in out.values():
             sim.close()
@@ -130,11 +124,10 @@ def _hosted_sitl(sc: Scenario, urls: dict[int, str]) -> dict:
 class _DistWorldNode(WorldNode):
     """WorldNode whose command handler runs on Zenoh's threads: guarded by a lock, wakes waiters."""
 
-    def __init__(self, bus, world: World, cond: threading.Condition, realtime: bool):
-        self.cond, self.realtime = cond, realtime
+    def __init__(self, bus, world: World, cond: threading.Condition, realtime: bool, sims: dict):
+        self.cond, self.realtime, self.sims = cond, realtime, sims  # sims: the world's hosted SITL aircraft
         self.late = 0
         self.awaited: set[int] = set()
-        self.sims: dict = {}  # the world's hosted SITL aircraft (DistributedWorld sets them)
         super().__init__(bus, world)
 
     def _on_cmd(self, key: str, payload: bytes) -> None:
@@ -187,7 +180,7 @@ class _DistWorldNode(WorldNode):
                 elif cmds[i].status.startswith(FALLBACK_PREFIX):
                     w.event("solver_fallback", i, cmds[i].status)
             for i, sim in self.sims.items():  # a tick its agent commanded: its guidance must be in
-                if i in cmds and not cmds[i].status.startswith(AUTOPILOT_LOST):
+                if i in cmds and not cmds[i].status.startswith(msg.AUTOPILOT_LOST):
                     sim.expected += 1
             w.step({i: c.turn_rate for i, c in cmds.items()}, {i: c.solve_time_s for i, c in cmds.items()})
             return missed
@@ -215,13 +208,14 @@ class DistributedWorld:
                 sim.close()
             raise ValueError("aircraft on dynamics 'sitl' fly in lock-step only (the world steps their JSBSim)")
         self.world = World(scenario, run_id, self.sims)
+        for i, sim in self.sims.items():  # the delay the world drew, in its steps, as for the unicycle
+            sim.endpoint.delay_s = self.world.ac[i].delay_steps * self.world.dt
         self.cond = threading.Condition()
         self.alive: set[int] = set()
         self.ready: set[int] = set()
         self.joins: dict[int, int] = {i: 0 for i in self.world.ac}
         self.stats = codec.DecodeStats()
-        self.node = _DistWorldNode(bus, self.world, self.cond, realtime=(clock == "realtime"))
-        self.node.sims = self.sims
+        self.node = _DistWorldNode(bus, self.world, self.cond, realtime=(clock == "realtime"), sims=self.sims)
         self.tick_wall_s: list[float] = []
         self.missed_live = 0
         self.overruns = 0
@@ -264,11 +258,10 @@ class DistributedWorld:
 
     def _on_event(self, key: str, payload: bytes) -> None:
         ev = codec.safe_decode(payload, msg.Event, self.stats, log, key=key)
-        if ev is not None and ev.kind == "agent_refused" and ev.detail.startswith("self:") \
-                and ev.ac_id in self.world.ac:  # a second agent that found the aircraft taken
-            with self.cond:
+        if ev is not None and ev.kind == "agent_gave_up" and ev.ac_id in self.world.ac:
+            with self.cond:  # a second agent that found the aircraft taken
                 self.node.refused_sessions.setdefault(ev.ac_id, set()).add(ev.detail)
-                self.world.event("agent_refused", ev.ac_id, f"a second agent gave up: {ev.detail[5:]}"[:200])
+                self.world.event("agent_refused", ev.ac_id, f"a second agent gave up: {ev.detail}"[:200])
             log.warning("aircraft %d: a second agent gave up (%s)", ev.ac_id, ev.detail)
             return
         if ev is None or ev.kind != "agent_joined" or ev.ac_id not in self.world.ac:

@@ -25,6 +25,8 @@ class WorldNode:
         self.on_command = None  # optional hook(Command), e.g. for recording
         self._sub = bus.subscribe(keys.cmd_all(self.run), self._on_cmd)
         # the agents' plans: what an aircraft flies if its commands stop (World.fallback_command)
+        self._intents: dict[int, bytes] = {}
+        world.plan_source = self._load_plan
         self._intent_sub = bus.subscribe(keys.intent_all(self.run), self._on_intent)
 
     def send_configs(self) -> None:
@@ -65,10 +67,17 @@ class WorldNode:
         return False
 
     def _on_intent(self, key: str, payload: bytes) -> None:
+        ac = keys.parse_ac(key)
+        if ac in self.world.ac:  # kept as bytes: decoded only if the aircraft's commands stop
+            self._intents[ac] = payload
+
+    def _load_plan(self, ac: int) -> None:
+        payload = self._intents.pop(ac, None)
+        if payload is None:
+            return  # none newer than the plan already noted
         it = codec.safe_decode(payload, msg.Intent, self.stats, log)
-        if it is None or keys.parse_ac(key) != it.ac_id or it.ac_id not in self.world.ac:
-            return  # bound to its key, as commands are
-        self.world.note_plan(it.ac_id, it.plan)
+        if it is not None and it.ac_id == ac:  # bound to its key, as commands are
+            self.world.note_plan(ac, it.plan)
 
     def tick(self) -> None:
         self.commands = {}

@@ -29,7 +29,7 @@ GUIDANCE_WAIT_S = 1.0  # wall s the world waits for a tick's guidance before ste
 
 
 class HostedSitl:
-    def __init__(self, spec, origin, url: str, delay_s: float, model: str = DEFAULT_MODEL):
+    def __init__(self, spec, origin, url: str, delay_s: float = 0.0, model: str = DEFAULT_MODEL):
         self.id, self.origin = spec.id, origin
         lat, lon, course = start_geodetic(spec.x_m, spec.y_m, spec.z, spec.sigma, origin)
         self.vehicle = FixedWingSim(lat, lon, spec.z, course, spec.speed, model=model)
