@@ -17,6 +17,7 @@ from __future__ import annotations
 import socket
 
 from agent.autopilot import AutopilotLink, Origin
+from daa.runner import RunFailed
 from world.scenario import AircraftSpec, Scenario
 from world.sitl.frame import enu_truth, start_geodetic
 from world.sitl.mavlink_server import GuidedEndpoint
@@ -26,8 +27,9 @@ SERVICE_S = 0.05  # s between endpoint/adapter exchanges inside a step (telemetr
 HANDSHAKE_S = 10.0  # simulated seconds allowed for the heartbeat and the switch to GUIDED
 
 
-class SitlFailed(RuntimeError):
-    """A SITL aircraft could not be flown (handshake refused, autopilot lost)."""
+class SitlFailed(RunFailed):
+    """A SITL aircraft could not be flown (not built, handshake refused, autopilot lost): the run
+    fails, as for a logic that cannot be built; it never goes on as if the aircraft were flown."""
 
 
 class SitlAircraft:
@@ -81,7 +83,12 @@ def external_dynamics(scenario: Scenario) -> dict[int, SitlAircraft]:
     out: dict[int, SitlAircraft] = {}
     try:
         for a in sitl:
-            out[a.id] = SitlAircraft(a, origin)
+            try:
+                out[a.id] = SitlAircraft(a, origin)
+            except (ValueError, RuntimeError, OSError) as err:  # JSBSim refused, no port, no handshake
+                if isinstance(err, SitlFailed):
+                    raise
+                raise SitlFailed(f"aircraft {a.id}: its SITL aircraft cannot be built: {err}") from err
     except Exception:
         for s in out.values():
             s.close()

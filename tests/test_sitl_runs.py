@@ -131,3 +131,16 @@ def test_an_aircraft_whose_commands_stop_flies_its_last_plan_then_wings_level():
     assert missed and "its last plan" in missed[0]["detail"] and "wings level" in missed[-1]["detail"]
     for a in agents:
         a.close()
+
+
+def test_a_sitl_aircraft_that_cannot_fly_fails_the_run(monkeypatch):
+    """Not a plausible result: the run fails (RunFailed: daa run exits 1, a sweep records nothing)."""
+    from daa import sitl
+    from daa.runner import RunFailed
+
+    def no_trim(*a, **k):
+        raise RuntimeError("DHC6 does not trim at 900 kt")
+
+    monkeypatch.setattr(sitl, "FixedWingSim", no_trim)
+    with pytest.raises(RunFailed, match="aircraft 2: its SITL aircraft cannot be built: DHC6 does not trim"):
+        run_inprocess(paper_encounter(90, 120, "partial", dynamics="sitl", duration=10.0, t_cpa=5.0))
