@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from agent.mpc_logic import MpcLogic, MpcLogicConfig
-from agent.prediction import intent_path
+from agent.prediction import intent_path, plan_positions
 from agent.route import RouteTracker
 from agent.types import Decision, OwnState, Pose, Track, TrackPlan
 from bus_schemas import messages as msg
@@ -22,6 +22,21 @@ from bus_schemas import messages as msg
 
 SIDED_R = 1e9  # control-difference weight of the default variant (ours, tuned on the paper grid)
 SIDED_CROSS_RATIO = 0.01  # cross-track share of Q in the default variant (ours, tuned on the paper grid)
+# Turn-rate change per second of the default variant (ours; deg/s per s): a full reversal from
+# +2 to -2 deg/s takes 2 s. At 120 kt, 2 deg/s is a 12.4 deg bank, so this asks a roll rate of
+# about 12 deg/s. 1 deg/s per s (JSBSim's DHC-6 behind world/sitl slews its bank at 5 deg/s, about
+# 0.8) cost 4 % of HMD in an encounter detected late (CPA 150 s after the start, 3186 m against
+# 3311 m: tests/test_encounters.py); 2 cost 1 %. Without a limit, two equipped aircraft answering
+# each other's last plan fell into a period-2 cycle of full reversals (benchmarks/reversals.py).
+SIDED_TURN_ACCEL_DEG = 2.0
+# A neighbour's plan is predicted by the mean of its last two plans when they are at most this far
+# apart (s). Two equipped aircraft that each answer the other's latest plan at the same tick form a
+# synchronous (Jacobi) best-response iteration; in 6 of the 8 all-equipped quick-delay encounters
+# it settled into a period-2 cycle (each plan flipping between "I avoid" and "you avoid"), which
+# the turn-rate limit alone only shrank to +-0.5 deg/s. The mean is that iteration relaxed by 1/2,
+# the standard damping of a period-2 mode; a genuine change of plan is seen at half weight for one
+# tick (ours; benchmarks/reversals.py).
+PLAN_MEAN_MAX_GAP_S = 1.5
 
 
 class RouteFollower:
@@ -53,12 +68,21 @@ def mpc_config(cfg: msg.AgentConfig) -> MpcLogicConfig:
     mpc = replace(MpcParams(), max_turn_rate=cfg.max_turn_rate, horizon=horizon,
                   r=float(prm.get("r", SIDED_R if sided else MpcParams().r)),
                   disk_constraints=bool(prm.get("disk", not sided)),
-                  cross_ratio=float(prm.get("cross_ratio", SIDED_CROSS_RATIO if sided else 1.0)))
+                  cross_ratio=float(prm.get("cross_ratio", SIDED_CROSS_RATIO if sided else 1.0)),
+                  max_turn_accel=_turn_accel(prm.get("turn_accel_deg", SIDED_TURN_ACCEL_DEG if sided else 0.0)))
     return MpcLogicConfig(variant=variant, policy=cfg.policy, nominal_delay_s=cfg.nominal_delay_s,
                           reference=str(prm.get("reference", "route" if sided else "intent")), mpc=mpc,
                           solver=str(prm.get("solver", default_solver(variant))),
                           sqp=replace(SqpSettings(), max_iter=int(prm.get("sqp_max_iter", SqpSettings().max_iter)),
                                       step_tol_deg=float(prm.get("sqp_step_tol_deg", SqpSettings().step_tol_deg))))
+
+
+def _turn_accel(deg_per_s2) -> float | None:
+    """The logic parameter ``turn_accel_deg`` (deg/s per s; 0 = no limit) in rad/s per s."""
+    value = float(deg_per_s2)
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ValueError(f"turn_accel_deg must be a finite number >= 0 (deg/s per s), got {deg_per_s2!r}")
+    return math.radians(value) if value > 0.0 else None
 
 
 def default_solver(variant: str) -> str:
@@ -84,7 +108,7 @@ class AgentCore:
     def __init__(self, cfg: msg.AgentConfig):
         self.cfg = cfg
         self.logic = make_logic(cfg)
-        self._intents: dict[int, list[msg.Intent]] = {}  # newest last, at most two kept
+        self._intents: dict[int, list[msg.Intent]] = {}  # newest last, at most three kept
         self.last_decision: Decision | None = None
 
     def on_intent(self, intent: msg.Intent) -> None:
@@ -93,24 +117,36 @@ class AgentCore:
         lst = self._intents.setdefault(intent.ac_id, [])
         lst.append(intent)
         lst.sort(key=lambda m: m.t)
-        del lst[:-2]
+        del lst[:-3]  # the two before this tick, and one that may have come during it
 
-    def _intent_before(self, ac_id: int, t: float) -> msg.Intent | None:
-        usable = [m for m in self._intents.get(ac_id, []) if m.t < t]
-        return usable[-1] if usable else None
+    def _intents_before(self, ac_id: int, t: float) -> list[msg.Intent]:
+        return [m for m in self._intents.get(ac_id, []) if m.t < t][-2:]
+
+    def _plan(self, usable: list[msg.Intent]) -> TrackPlan | None:
+        """The newest usable plan, averaged with the one before it (``PLAN_MEAN_MAX_GAP_S``)."""
+        new = usable[-1].plan
+        if new is None:
+            return None
+        xy = np.asarray(new.xy, dtype=float)
+        if len(usable) == 2 and usable[0].plan is not None and len(usable[0].plan.xy) >= 2 and \
+                len(xy) >= 2 and usable[1].t - usable[0].t <= PLAN_MEAN_MAX_GAP_S:
+            old = usable[0].plan
+            times = new.t0 + np.arange(len(xy)) * new.dt
+            xy = 0.5 * (xy + plan_positions(old.t0, old.dt, np.asarray(old.xy, dtype=float), times))
+        return TrackPlan(new.t0, new.dt, xy)
 
     def tracks(self, t: float, observations: list[msg.Observation]) -> list[Track]:
         out = []
         for o in observations:
-            it = self._intent_before(o.target, t)
+            usable = self._intents_before(o.target, t)
             wp = plan = None
             queued: tuple[float, ...] = ()
-            if it is not None:
+            if usable:
+                it = usable[-1]
                 if 0 <= it.next_wp < len(it.route):
                     w = it.route[it.next_wp]
                     wp = Pose(w.x, w.y, w.sigma)
-                if it.plan is not None:
-                    plan = TrackPlan(it.plan.t0, it.plan.dt, np.asarray(it.plan.xy, dtype=float))
+                plan = self._plan(usable)
                 queued = tuple(it.queued_turn_rates)
             out.append(Track(o.target, o.t, o.x, o.y, o.vx, o.vy, wp, plan, queued))
         return out

@@ -39,6 +39,14 @@ class MpcParams:
     cross_ratio: float = 1.0  # cross-track share of Q on position; 1 = eq. (2)'s isotropic Q (ours)
     r: float = 1000.0  # R on successive control differences (paper §IV)
     max_turn_rate: float = 2.0 * DEG  # |u| <= 2 deg/s (paper §IV)
+    # |u_k - u_{k-1}| <= max_turn_accel * dt for every free control, the first one against the
+    # last command already on its way (rad/s per s). None: eq. (2) as printed, no limit. The
+    # sided variant sets agent.core.SIDED_TURN_ACCEL.
+    max_turn_accel: float | None = None
+    # The limit binds the first this many free controls (ours): the one issued next and the near
+    # part of the plan. Over the whole horizon, up to 119 rows active at once made the QP's slowest
+    # solves 2-3x slower (circle6: 150 ms against 50 ms), for a far plan re-made every second.
+    turn_accel_steps: int = 10
     slack_weight: float = 1.0  # weight of eps_k^2 (eq. (2) prints weight 1)
     side_slack_weight: float = 1e3  # per km^2 of side-constraint slack (ours, not the paper's)
     side_slack_l1: float = 1e4  # per km of side-constraint slack: an exact penalty, well conditioned (ours)
@@ -136,6 +144,12 @@ class MpcSolver:
                 lbg.append(0.0)
                 ubg.append(ca.inf)
 
+        self._rate_rows = len(lbg)  # first of the rate rows, if any: u_k - u_{k-1}, k = 1..N-1
+        if p.max_turn_accel is not None:  # bounds per solve: only the free controls are limited
+            for k in range(1, N):
+                g.append(U[k] - U[k - 1])
+                lbg.append(-ca.inf)
+                ubg.append(ca.inf)
         w = ca.vertcat(ca.reshape(X, -1, 1), U, E, S)
         par = ca.vertcat(x0, ca.reshape(ref, -1, 1), ca.reshape(q, -1, 1), nrm, ca.reshape(h, -1, 1), u_prev)
         # J does not use u_prev directly in eq. (2) (sum starts at k=1); kept as a parameter so
@@ -224,8 +238,16 @@ class MpcSolver:
             lbw[self._nx : self._nx + nfix] = fu
             ubw[self._nx : self._nx + nfix] = fu
 
+        lbg, ubg = self._lbg, self._ubg
+        if p.max_turn_accel is not None:  # rows k = max(nfix, 1)..nfix + steps - 1 (row k-1 of the block)
+            du = p.max_turn_accel * p.dt / DEG
+            lbg, ubg = lbg.copy(), ubg.copy()
+            first = self._rate_rows + max(nfix, 1) - 1
+            last = self._rate_rows + min(nfix + p.turn_accel_steps - 1, N - 1)
+            lbg[first:last] = -du
+            ubg[first:last] = du
         w0, lam_x0, lam_g0 = self._initial_guess(x0k, init_u, lbw, ubw)
-        args = dict(x0=w0, p=par, lbx=lbw, ubx=ubw, lbg=self._lbg, ubg=self._ubg)
+        args = dict(x0=w0, p=par, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
         if lam_x0 is not None:
             args.update(lam_x0=lam_x0, lam_g0=lam_g0)
         t0 = time.perf_counter()

@@ -50,9 +50,9 @@ def predict_track(track: Track, t: float, max_turn_rate: float, n_steps: int, dt
     times = t + np.arange(n_steps + 1) * dt
     if use_plan and track.plan is not None and len(track.plan.xy) >= 2:
         xy = np.asarray(track.plan.xy, float)
-        at_obs = _plan_positions(track.plan.t0, track.plan.dt, xy, np.array([track.t]))[0]
+        at_obs = plan_positions(track.plan.t0, track.plan.dt, xy, np.array([track.t]))[0]
         shift = np.array([track.x, track.y]) - at_obs
-        return _plan_positions(track.plan.t0, track.plan.dt, xy, times) + shift
+        return plan_positions(track.plan.t0, track.plan.dt, xy, times) + shift
     speed = max(track.speed, 1e-3)
     lead = max(0.0, t - track.t)
     nlead = int(round(lead / dt))
@@ -61,7 +61,8 @@ def predict_track(track: Track, t: float, max_turn_rate: float, n_steps: int, dt
     return states[nlead:, :2]
 
 
-def _plan_positions(t0: float, pdt: float, xy: np.ndarray, times: np.ndarray) -> np.ndarray:
+def plan_positions(t0: float, pdt: float, xy: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """A plan's positions (m) at ``times``: interpolated, extended straight with its last velocity."""
     s = (times - t0) / pdt
     n = len(xy)
     out = np.empty((len(times), 2))

@@ -65,6 +65,8 @@ class SqpSettings:
     max_qp_rounds: int = 3  # QP solves per SQP iteration while steps switch soft/hard (then the step is taken)
     screen_km: float = 0.1  # a side row farther than this from active at the current iterate starts outside the QP
     row_tol_km: float = 1e-6  # an omitted row that the QP step violates by more than this (1 mm) joins it
+    rate_screen_deg: float = 0.25  # deg/s: a rate row farther than this from its limit starts outside the QP
+    rate_tol_deg: float = 1e-9  # deg/s: an omitted rate row the QP step violates by more than this joins it
     exact_hessian: bool = True  # add the convex part of the second-order term to Gauss-Newton
     multiplier_curvature: bool = True  # include the side rows' curvature (multiplier-weighted) in the Hessian
 
@@ -92,6 +94,8 @@ class SqpSolver:
         self._DtD = D.T @ D
         self._maxlm = np.maximum(np.arange(N)[:, None], np.arange(N)[None, :])
         self._umax = params.max_turn_rate
+        # the largest change of u between steps (rad/s), or None: no rate rows
+        self._du = None if params.max_turn_accel is None else params.max_turn_accel * dt
         self._warm: np.ndarray | None = None  # previous plan's controls (rad/s)
         self._active = None  # the last QP's active set, by horizon step, to warm-start the next step's
         self._structures: dict[int, dict] = {}
@@ -160,6 +164,8 @@ class SqpSolver:
         if nfix:
             u[:nfix] = np.asarray(fixed_u[:nfix], dtype=float)
         u = np.clip(u, -umax, umax)
+        if self._du is not None:  # start from a plan within the rate limit: every iterate stays so
+            u = _rate_feasible(u, max(nfix, 1), self._du, umax, nfix + self.p.turn_accel_steps)
         rows = self._rows(intruders, normals, offsets)
         c_ref, s_ref = np.cos(ref[:, 2]), np.sin(ref[:, 2])
         ws = self._working_set(nfix, rows)
@@ -235,20 +241,26 @@ class SqpSolver:
         su = np.zeros(N - nfix, dtype=np.int32)
         ss = np.zeros(N, dtype=np.int32)
         sr = np.zeros(nr, dtype=np.int32)
+        sd = np.zeros(self._n_rate_rows(nfix), dtype=np.int32)
         if self._active is not None:
-            pu, pss, pr, _ = self._active
+            pu, pss, pr, _, pd = self._active
             su[:] = pu[nfix:]
             ss[:] = pss
+            if sd.size:
+                sd[:] = pd[nfix + 1:nfix + 1 + sd.size]
             if nr and pr:
                 for i, key in enumerate(zip(rows[6].tolist(), rows[0].tolist())):
                     sr[i] = pr.get(key, 0)
         slk = np.zeros(N, dtype=bool) if self._active is None else self._active[3].copy()
-        return {"u": su, "s": ss, "r": sr, "in": sr != 0, "slk": slk, "pos": slk.copy(), "lam_r": None}
+        return {"u": su, "s": ss, "r": sr, "d": sd, "in": sr != 0, "slk": slk, "pos": slk.copy(), "lam_r": None}
 
     def _shift_memory(self, ws, nfix, rows):
         """The final working set keyed by horizon step, moved one step earlier for the next solve."""
         pu = np.zeros(self.N, dtype=np.int32)
         pu[nfix:] = ws["u"]
+        pd = np.zeros(self.N, dtype=np.int32)  # rate rows by the step of their later control
+        if ws["d"].size:
+            pd[nfix + 1:nfix + 1 + ws["d"].size] = ws["d"]
         pr = {}
         if rows is not None:
             for i in np.nonzero(ws["r"])[0]:
@@ -256,7 +268,7 @@ class SqpSolver:
                 if k > 1:
                     pr[(int(rows[6][i]), k - 1)] = int(ws["r"][i])
         slk = np.append(ws["pos"][1:], False)  # steps whose slack ended positive
-        return np.append(pu[1:], 0), np.append(ws["s"][1:], 0), pr, slk
+        return np.append(pu[1:], 0), np.append(ws["s"][1:], 0), pr, slk, np.append(pd[1:], 0)
 
     def _solve_qp(self, qp, ws, slack):
         """Solve one SQP iteration's QP with no slack variable (``_solve_qp_substituted``); should
@@ -281,15 +293,24 @@ class SqpSolver:
         the solution violates join. Ends when nothing changes (then it is the full soft QP's
         solution), or after ``max_qp_rounds`` solves (then its step is still a descent step)."""
         p, s, N = self.p, self.s, self.N
-        Hd, gd, lo, hi, Ar, rhs, step = qp
+        Hd, gd, lo, hi, Ar, rhs, step, rate = qp
         nf = gd.size
+        self._screen_rates(rate, ws)
         w1, w2 = p.side_slack_l1, p.side_slack_weight
         if Ar is None:
-            z, _, flag, info = daqp.solve(Hd, gd, np.zeros((0, nf)), hi, lo, ws["u"].copy(), iter_limit=s.qp_iter_limit)
-            if flag not in DAQP_OK or not np.all(np.isfinite(z)):
-                return None, 0.0, f"QP_failed_daqp_{flag}", 1
-            ws["u"] = _sense(np.asarray(info["lam"]))
-            return z, float(-(gd @ z + 0.5 * z @ (Hd @ z))), "", 1
+            solves = 0
+            while True:
+                solves += 1
+                Ad, dlo, dhi, di = _rate_rows(rate, nf, ws)
+                z, _, flag, info = daqp.solve(Hd, gd, Ad, np.concatenate([hi, dhi]), np.concatenate([lo, dlo]),
+                                              np.concatenate([ws["u"], ws["d"][di]]), iter_limit=s.qp_iter_limit)
+                if flag not in DAQP_OK or not np.all(np.isfinite(z)):
+                    return None, 0.0, f"QP_failed_daqp_{flag}", solves
+                flags = _sense(np.asarray(info["lam"]))
+                ws["u"] = flags[:nf]
+                _keep_rate_flags(ws, di, flags[nf:])
+                if not self._rates_violated(rate, ws, z):
+                    return z, float(-(gd @ z + 0.5 * z @ (Hd @ z))), "", solves
         ws["in"] |= (slack[step] - rhs) <= s.screen_km  # rows near activity at du = 0 (and the warm set)
         soft = slack > 0.0  # by step
         primary = np.full(N, -1)  # the row whose violation is the step's slack
@@ -315,15 +336,19 @@ class SqpSolver:
             Ap, bp = A[is_prim], b[is_prim]
             H = Hd + (2.0 * w2) * (Ap.T @ Ap) if Ap.size else Hd
             g = gd - (Ap.T @ (2.0 * w2 * bp + w1)) if Ap.size else gd
-            sense = np.concatenate([ws["u"], np.where(is_soft, 0, ws["r"][idx])])
-            z, _, flag, info = daqp.solve(H, g, A, np.concatenate([hi, bu]), np.concatenate([lo, bl]), sense,
-                                          iter_limit=s.qp_iter_limit)
+            Ad, dlo, dhi, di = _rate_rows(rate, nf, ws)
+            nd = di.size
+            sense = np.concatenate([ws["u"], ws["d"][di], np.where(is_soft, 0, ws["r"][idx])])
+            z, _, flag, info = daqp.solve(H, g, np.vstack([Ad, A]), np.concatenate([hi, dhi, bu]),
+                                          np.concatenate([lo, dlo, bl]), sense, iter_limit=s.qp_iter_limit)
             if flag not in DAQP_OK or not np.all(np.isfinite(z)):
                 return None, 0.0, f"QP_failed_daqp_{flag}", solves
             lam = np.asarray(info["lam"])
             flags = _sense(lam)
             ws["u"] = flags[:nf]
-            lr = lam[nf:]
+            _keep_rate_flags(ws, di, flags[nf:nf + nd])
+            flags = np.concatenate([flags[:nf], flags[nf + nd:]])  # bounds, then the side rows
+            lr = lam[nf + nd:]
             # multipliers as in the explicit-slack QP (<= 0 on active rows): a soft step's rows
             # share -(2 w2 S + w1); a secondary row carries its own, the primary the rest
             S_step = np.zeros(N)
@@ -357,9 +382,11 @@ class SqpSolver:
             if viol.any():
                 ws["in"] |= viol
                 again = True
+            rate_viol = self._rates_violated(rate, ws, z)
+            again |= rate_viol
             if not again:
                 break
-            if solves >= s.max_qp_rounds and not viol.any():
+            if solves >= s.max_qp_rounds and not viol.any() and not rate_viol:
                 # Not settled: z solves the QP restricted to this classification, so it is
                 # feasible for the soft QP and decreases its model; the next SQP iteration
                 # classifies the steps again at the new iterate.
@@ -382,8 +409,9 @@ class SqpSolver:
         that weight a zero slack is optimal, so the hard row gives the soft QP's solution).
         Returns (du in deg/s or None, the model's predicted decrease, failure status, QP solves)."""
         p, s, N = self.p, self.s, self.N
-        Hd, gd, lo, hi, Ar, rhs, step = qp
+        Hd, gd, lo, hi, Ar, rhs, step, rate = qp
         nf = gd.size
+        self._screen_rates(rate, ws)
         if Ar is not None:  # rows nearly active at the current iterate (du = 0, its own slacks)
             ws["in"] |= (slack[step] - rhs) <= s.screen_km
             ws["slk"] |= slack > 0.0
@@ -402,6 +430,8 @@ class SqpSolver:
                 steps = np.zeros(0, dtype=int)
             ns = steps.size
             nz = nf + ns
+            Ad, dlo, dhi, di = _rate_rows(rate, nz, ws)
+            nd = di.size
             if nr:
                 H = np.zeros((nz, nz))
                 H[:nf, :nf] = Hd
@@ -410,11 +440,14 @@ class SqpSolver:
                 A = np.zeros((nr, nz))
                 A[:, :nf] = Ar[idx]
                 A[np.nonzero(has)[0], nf + col] = 1.0
-                bl = np.concatenate([lo, np.zeros(ns), rhs[idx]])
-                bu = np.concatenate([hi, np.full(ns + nr, QP_INF)])
-                sense = np.concatenate([ws["u"], ws["s"][steps], ws["r"][idx]])
+                A = np.vstack([Ad, A])
+                bl = np.concatenate([lo, np.zeros(ns), dlo, rhs[idx]])
+                bu = np.concatenate([hi, np.full(ns, QP_INF), dhi, np.full(nr, QP_INF)])
+                sense = np.concatenate([ws["u"], ws["s"][steps], ws["d"][di], ws["r"][idx]])
             else:
-                H, g, A, bl, bu, sense = Hd, gd, np.zeros((0, nf)), lo, hi, ws["u"].copy()
+                H, g, A = Hd, gd, Ad
+                bl, bu = np.concatenate([lo, dlo]), np.concatenate([hi, dhi])
+                sense = np.concatenate([ws["u"], ws["d"][di]])
             z, _, flag, info = daqp.solve(H, g, A, bu, bl, sense, iter_limit=s.qp_iter_limit)
             if flag == DAQP_INFEASIBLE and nr and not ws["slk"][step[idx]].all():
                 ws["slk"][step[idx]] = True  # the hard rows conflict: every step in the QP gets its slack
@@ -426,9 +459,14 @@ class SqpSolver:
             ws["u"] = flags[:nf]
             ws["s"][:] = 0
             ws["s"][steps] = flags[nf:nz]
+            _keep_rate_flags(ws, di, flags[nz:nz + nd])
+            flags = np.concatenate([flags[:nz], flags[nz + nd:]])  # bounds, then the side rows
+            lam = np.concatenate([lam[:nz], lam[nz + nd:]])
             dz, sl = z[:nf], z[nf:]
             ws["pos"] = np.zeros(N, dtype=bool)
             ws["pos"][steps[sl > 0.0]] = True
+            if self._rates_violated(rate, ws, dz):
+                continue
             if Ar is None:
                 break
             ws["r"][:] = 0
@@ -459,6 +497,38 @@ class SqpSolver:
             p.side_slack_weight * (sl_now @ sl_now - sl @ sl) + p.side_slack_l1 * (sl_now.sum() - sl.sum())
         return dz, float(predicted), "", solves
 
+    def _n_rate_rows(self, nfix: int) -> int:
+        """Rate rows between free controls: within the first turn_accel_steps of them (the first
+        free control's limit against the last fixed one is a bound)."""
+        if self._du is None:
+            return 0
+        return max(min(self.N - nfix, self.p.turn_accel_steps) - 1, 0)
+
+    def _screen_rates(self, rate, ws) -> None:
+        """Rate rows in the QP: those within rate_screen_deg of their limit at the current iterate,
+        and those active in the warm working set."""
+        if rate is not None:
+            _, dlo, dhi = rate
+            scr = self.s.rate_screen_deg
+            ws["din"] = (dlo >= -scr) | (dhi <= scr) | (ws["d"] != 0)
+
+    def _rates_violated(self, rate, ws, dz) -> bool:
+        """If the QP's solution violates a rate row left out of it, every rate row joins (one
+        more solve, not one per row as they come: they chain along the horizon); True then."""
+        if rate is None:
+            return False
+        D, dlo, dhi = rate
+        out = ~ws["din"]
+        if not out.any():
+            return False
+        step = D[out] @ dz[:D.shape[1]]
+        tol = self.s.rate_tol_deg
+        bad = (step < dlo[out] - tol) | (step > dhi[out] + tol)
+        if not bad.any():
+            return False
+        ws["din"][:] = True
+        return True
+
     def _violated_omitted(self, ws, Ar, rhs, step, dz, slack_by_step):
         """Rows left out of the QP that its solution violates, against their step's slack."""
         return ~ws["in"] & (Ar @ dz + slack_by_step[step] < rhs - self.s.row_tol_km)
@@ -473,7 +543,8 @@ class SqpSolver:
             Hc = 2.0 * (T.T @ (self._w[:, None] * T)) + (2.0 * self._r * DEG * DEG) * self._DtD[sl, sl]
             st = {"mask": np.ascontiguousarray(self._mask2[:, sl]), "Hc": Hc,
                   "DtD": np.ascontiguousarray(self._DtD[sl]),
-                  "maxlm": np.ascontiguousarray(self._maxlm[sl, sl]), "buf": np.empty((2 * (N + 1), N - nfix))}
+                  "maxlm": np.ascontiguousarray(self._maxlm[sl, sl]), "buf": np.empty((2 * (N + 1), N - nfix)),
+                  "D": np.diff(np.eye(N - nfix), axis=0)[:self._n_rate_rows(nfix)]}  # rate rows: du_i - du_{i-1}
             self._structures[nfix] = st
         return st
 
@@ -534,8 +605,16 @@ class SqpSolver:
             Hd += np.take(Gp, st["maxlm"])
         lo = (-self._umax - u[nfix:]) / DEG
         hi = (self._umax - u[nfix:]) / DEG
+        rate = None
+        if self._du is not None:
+            du = self._du
+            if nfix:  # the first free control against the last one on its way: a bound
+                lo[0] = max(lo[0], (u[nfix - 1] - du - u[nfix]) / DEG)
+                hi[0] = min(hi[0], (u[nfix - 1] + du - u[nfix]) / DEG)
+            step_u = np.diff(u[nfix:])[:st["D"].shape[0]]
+            rate = (st["D"], (-du - step_u) / DEG, (du - step_u) / DEG)
         if rows is None:
-            return Hd, gd, lo, hi, None, None, None
+            return Hd, gd, lo, hi, None, None, None, rate
         kk, nx, ny, qx, qy, h, _ = rows
         # n . d p_k / d u_l = al [(ny CC[k-1] - nx CS[k-1]) - (ny CC[l] - nx CS[l])] for k >= l + 2
         Kr = np.stack([ny, -nx], axis=1)
@@ -543,7 +622,37 @@ class SqpSolver:
         Ar *= mask[kk]
         Ar *= al / KM
         rhs = (h - (nx * (x[kk] - qx) + ny * (y[kk] - qy))) / KM
-        return Hd, gd, lo, hi, Ar, rhs, kk - 1
+        return Hd, gd, lo, hi, Ar, rhs, kk - 1, rate
+
+
+def _rate_rows(rate, ncols: int, ws):
+    """The rate rows in the QP (``ws["din"]``) for ``ncols`` variables (the controls first):
+    matrix, lower, upper bounds and their indices among all rate rows."""
+    if rate is None:
+        return np.zeros((0, ncols)), np.zeros(0), np.zeros(0), np.zeros(0, dtype=int)
+    D, dlo, dhi = rate
+    di = np.nonzero(ws["din"])[0]
+    Dd = D[di]
+    if Dd.shape[1] != ncols:
+        Dd = np.hstack([Dd, np.zeros((Dd.shape[0], ncols - Dd.shape[1]))])
+    return Dd, dlo[di], dhi[di], di
+
+
+def _keep_rate_flags(ws, di: np.ndarray, flags: np.ndarray) -> None:
+    """DAQP's working-set flags of the rate rows in the QP; rows left out are inactive."""
+    ws["d"][:] = 0
+    ws["d"][di] = flags
+
+
+def _rate_feasible(u: np.ndarray, start: int, du: float, umax: float, stop: int) -> np.ndarray:
+    """``u`` with each control k in [start, stop) moved into [u_{k-1} - du, u_{k-1} + du] (and the box)."""
+    stop = min(stop, u.size)
+    if stop - max(start, 1) < 1 or np.all(np.abs(np.diff(u[max(start, 1) - 1:stop])) <= du):
+        return u
+    u = u.copy()
+    for k in range(max(start, 1), stop):
+        u[k] = min(max(u[k], u[k - 1] - du, -umax), u[k - 1] + du, umax)
+    return u
 
 
 def _overloaded_steps(steps: np.ndarray, lam: np.ndarray, w1: float, n: int) -> np.ndarray:

@@ -104,16 +104,26 @@ class RunsFile:
     def __init__(self, path: Path):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._lock = open(str(self.path) + ".lock", "a")
-        try:
-            import fcntl
+        self._lock_path = Path(str(self.path) + ".lock")
+        for _ in range(10):
+            self._lock = open(self._lock_path, "a")
+            try:
+                import fcntl
 
-            fcntl.flock(self._lock.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except ImportError:  # not POSIX: no lock
-            pass
-        except OSError:
+                fcntl.flock(self._lock.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except ImportError:  # not POSIX: no lock
+                break
+            except OSError:
+                self._lock.close()
+                raise SweepError(f"another sweep is writing to {self.path}; wait for it or use another folder") from None
+            try:  # the lock file a closing writer removed is not the lock any more: take the new one
+                if os.stat(self._lock_path).st_ino == os.fstat(self._lock.fileno()).st_ino:
+                    break
+            except FileNotFoundError:
+                pass
             self._lock.close()
-            raise SweepError(f"another sweep is writing to {self.path}; wait for it or use another folder") from None
+        else:
+            raise SweepError(f"could not take the lock {self._lock_path}")
         repair_tail(self.path)
         self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
 
@@ -130,7 +140,12 @@ class RunsFile:
         if self._fd is not None:
             os.close(self._fd)
             self._fd = None
-        self._lock.close()
+        if not self._lock.closed:
+            try:  # removed while still held, so no empty lock file is left behind
+                os.unlink(self._lock_path)
+            except FileNotFoundError:
+                pass
+            self._lock.close()
 
     def __enter__(self):
         return self

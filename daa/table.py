@@ -18,6 +18,7 @@ from daa.paper_table import PAPER, ROWS_ALL, ROWS_DETERMINISTIC
 from daa.sweep import RUNS_FILE, load_done, run_sweep  # noqa: F401  (load_done: kept importable here)
 from world.grid import AC2_SPEEDS_KT, DURATION_S, RELATIVE_TRACKS_DEG, T_CPA_S, paper_encounter
 from world.metrics import RunMetrics, aggregate_row
+from world.provenance import code_fingerprint, networks_fingerprint
 from world.streams import STREAM_SCHEME
 
 MAX_HORIZON = 600  # steps (agent.mpc_logic.MAX_HORIZON): the whole of a paper encounter
@@ -56,11 +57,16 @@ class RunSpec:
              f"{int(self.rel_track)}|{int(self.speed_kt)}|{self.seed}")
         if self.stochastic:  # a run drawn under an earlier stream scheme is a different run
             k += f"|streams={STREAM_SCHEME}"
-        # the optional fields join the key only when set, so keys of the paper grid never change
+        # the optional fields join the key only when set
         for name in ("policy", "t_cpa", "duration", "solver", "horizon", "dynamics"):
             v = getattr(self, name)
             if v is not None:
                 k += f"|{name}={v:g}" if isinstance(v, float) else f"|{name}={v}"
+        # What else determines the result: the code, and for ACAS Xu the network set. A table
+        # resumed after either changed computes its runs again instead of keeping the old ones.
+        k += f"|code={code_fingerprint()}"
+        if LOGICS[self.logic][0] == "acasxu":
+            k += f"|nets={networks_fingerprint()}"
         return k
 
     def scenario(self):

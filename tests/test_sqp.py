@@ -82,6 +82,45 @@ def test_converged_sqp_is_no_worse_than_ipopt_from_the_same_start(i):
         np.testing.assert_allclose(sol.u[:len(fixed)], fixed, atol=1e-12)
 
 
+RATE_DEG = 0.5  # deg/s per s: tighter than the default, so that the rate rows bind in many problems
+
+
+def _free_steps(u, fixed, steps=MpcParams().turn_accel_steps):
+    """Changes of u between steps that the rate limit covers: the first ``steps`` free controls,
+    the first of them against the last fixed one."""
+    nfix = len(fixed) if fixed is not None else 0
+    start = max(nfix, 1)
+    return np.abs(np.diff(u)[start - 1:nfix + steps - 1])
+
+
+@pytest.mark.parametrize("i", range(len(PROBLEMS)))
+def test_with_a_turn_rate_change_limit_both_solvers_keep_it_and_agree(i):
+    p = PROBLEMS[i]
+    x0, ref, q, n, h, fixed = _args(p)
+    prm = replace(p["params"], max_turn_accel=RATE_DEG * DEG)
+    fast = SqpSolver(prm, p["speed"], SqpSettings(max_iter=40, step_tol_deg=1e-3))
+    fast.restore_warm(np.append(p["warm_u"][0], p["warm_u"][:-1]))
+    sol = fast.solve(x0, ref, q, n, h, fixed)
+    assert sol.success, sol.status
+    ipopt = MpcSolver(replace(prm, max_intruders=len(q)), p["speed"])
+    ref_sol = ipopt.solve(x0, ref, q, n, h, fixed_u=fixed, init_u=p["warm_u"])
+    for u in (sol.u, ref_sol.u):
+        assert _free_steps(u, fixed).max() <= RATE_DEG * DEG * (1.0 + 1e-6) + 1e-9
+    if fixed is not None:
+        np.testing.assert_allclose(sol.u[:len(fixed)], fixed, atol=1e-12)
+    c_fast = fast.objective(x0, sol.u, ref, q, n, h)
+    c_ipopt = fast.objective(x0, ref_sol.u, ref, q, n, h)
+    agree = float(np.max(np.abs(sol.u - ref_sol.u))) / DEG <= PLAN_TOL_DEG
+    assert c_fast <= c_ipopt * (1.0 + REL_COST_TOL) or agree, (c_fast, c_ipopt, p["case"])
+
+
+def test_the_turn_rate_change_limit_binds_in_the_stored_problems():
+    """Without the limit, IPOPT's plans change u faster than RATE_DEG in many stored problems:
+    the test above is not vacuous."""
+    fast_changes = [_free_steps(p["ipopt_u"], p["fixed_u"] if len(p["fixed_u"]) else None).max() for p in PROBLEMS]
+    assert sum(c > 1.2 * RATE_DEG * DEG for c in fast_changes) >= 8
+
+
 @pytest.mark.parametrize("i", range(len(PROBLEMS)))
 def test_one_real_time_iteration_never_makes_the_warm_start_worse(i):
     p = PROBLEMS[i]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -19,6 +20,7 @@ import pytest
 
 from daa import table as tb
 from daa.sweep import RunsFile, SweepError, load_done, repair_tail, run_sweep
+from world.provenance import CODE_PACKAGES, code_fingerprint
 
 REPO = Path(__file__).resolve().parents[1]
 ROW = "stoch-sens-all"
@@ -103,14 +105,16 @@ def test_second_writer_is_refused(tmp_path):
         with pytest.raises(SweepError, match="another sweep"):
             RunsFile(path)
     RunsFile(path).close()  # free again once the first writer is closed
+    assert not Path(str(path) + ".lock").exists()  # and no lock file is left behind
 
 
-def test_optional_fields_keep_paper_keys():
+def test_run_keys_name_the_settings_and_the_code():
     s = tb.RunSpec("mpc", "auto", False, "partial", 90.0, 120.0, 0)
-    assert s.key == "mpc|auto|nosens|partial|90|120|0"  # the keys of existing runs.jsonl files
+    code = f"|code={code_fingerprint()}"
+    assert s.key == "mpc|auto|nosens|partial|90|120|0" + code
     short = tb.RunSpec("mpc", "auto", False, "partial", 90.0, 120.0, 0, policy="common", t_cpa=150.0,
                        duration=260.0)
-    assert short.key == s.key + "|policy=common|t_cpa=150|duration=260"
+    assert short.key == "mpc|auto|nosens|partial|90|120|0|policy=common|t_cpa=150|duration=260" + code
     sc = short.scenario()
     assert sc.duration_s == 260.0 and sc.policy == "common"
     specs = tb.specs_for(tb.rows_named("auto-nosens-partial,stoch-sens-all"), ["acasxu"], 3,
@@ -218,3 +222,41 @@ def test_full_table_specs_and_latex(tmp_path):
     assert first.startswith("auto & no & partial & det.")
     assert "\\makecell{0.00 \\\\ \\textcolor{blue}{0.00}} & \\makecell{12.50 \\\\ \\textcolor{blue}{0.00}}" in first
     assert "\\textcolor{blue}{3339}" in first  # the paper's MPC HMD mean of that row
+
+
+def test_a_different_network_folder_gives_other_acasxu_keys(tmp_path, monkeypatch):
+    """A table resumed with another network set computes its ACAS Xu runs again (issue 12)."""
+    good = Path(os.environ.get("DAA_ACASXU_DIR") or Path(__file__).resolve().parents[2] / "shared" / "acasxu")
+    nets = sorted(good.glob("*.nnet"))
+    assert len(nets) == 45
+    copy = tmp_path / "nets"
+    copy.mkdir()
+    for f in nets:
+        shutil.copy(f, copy / f.name)
+    spec = tb.RunSpec("acasxu", "auto", False, "partial", 90.0, 120.0, 0)
+    mpc = tb.RunSpec("mpc", "auto", False, "partial", 90.0, 120.0, 0)
+    monkeypatch.setenv("DAA_ACASXU_DIR", str(copy))
+    same = spec.key
+    monkeypatch.setenv("DAA_ACASXU_DIR", str(good))
+    assert spec.key == same  # the same networks elsewhere: the same key
+    first = copy / nets[0].name
+    first.write_bytes(first.read_bytes()[: first.stat().st_size // 2])  # a damaged network
+    monkeypatch.setenv("DAA_ACASXU_DIR", str(copy))
+    damaged = spec.key
+    assert damaged != same and damaged.startswith("acasxu|auto|nosens|partial|90|120|0|code=")
+    assert mpc.key == f"mpc|auto|nosens|partial|90|120|0|code={code_fingerprint()}"  # no networks in it
+    # a run recorded under the good networks is not "done" for the damaged set
+    path = tmp_path / "runs.jsonl"
+    path.write_text(json.dumps({"key": same, "value": 1, "seed": 0}) + "\n")
+    assert damaged not in load_done(path)
+
+
+def test_the_code_fingerprint_follows_every_source_file(tmp_path):
+    for pkg in CODE_PACKAGES:
+        (tmp_path / pkg).mkdir()
+        (tmp_path / pkg / "m.py").write_text("x = 1\n")
+    a = code_fingerprint(tmp_path)
+    (tmp_path / "README.md").write_text("not code")
+    assert code_fingerprint.__wrapped__(tmp_path) == a
+    (tmp_path / "agent" / "m.py").write_text("x = 2\n")
+    assert code_fingerprint.__wrapped__(tmp_path) != a

@@ -161,6 +161,24 @@ def additional_flight_distance(p_actual, p_planned) -> float:
 
 
 # --- Scoring a run ----------------------------------------------------------------------------------
+# --- Chatter of the issued turn rate (ours; issue 12, benchmarks/reversals.py) ------------------
+FULL_REVERSAL_SHARE = 1.9  # a sign change of u by at least 1.9 x the 2 deg/s limit (paper §IV) is full
+WOBBLE_RAD_S = math.radians(0.5)  # a direction change: du reverses, both |du| >= this (3 deg bank at 120 kt)
+
+
+def full_reversals(u, max_turn_rate: float = math.radians(2.0)) -> int:
+    """Sign changes between consecutive commands of at least FULL_REVERSAL_SHARE x the limit."""
+    u = np.asarray(u, dtype=float)
+    return int(np.sum((u[:-1] * u[1:] < 0) & (np.abs(np.diff(u)) >= FULL_REVERSAL_SHARE * max_turn_rate)))
+
+
+def direction_changes(u, tol: float = WOBBLE_RAD_S) -> int:
+    """Steps where the change of u reverses sign, both changes at least ``tol``: the signature of a
+    period-2 cycle of any amplitude, which a limit on the change alone hides from full_reversals."""
+    du = np.diff(np.asarray(u, dtype=float))
+    return int(np.sum((du[:-1] * du[1:] < 0) & (np.abs(du[:-1]) >= tol) & (np.abs(du[1:]) >= tol)))
+
+
 def pair_key(i: int, j: int) -> str:
     """Key of an unordered aircraft pair, lower id first: ``"1-2"``."""
     a, b = sorted((i, j))

@@ -6,6 +6,7 @@ settings, so that a number can be traced to the code and data that made it.
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import hashlib
 import os
 import platform
@@ -50,8 +51,45 @@ def acasxu_checksum(folder: str | os.PathLike | None = None) -> str | None:
     return hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else None
 
 
+CODE_PACKAGES = ("agent", "bus_schemas", "world", "daa")  # what determines a run's result
+FINGERPRINT_HEX = 12  # hex digits of a fingerprint in a run key (48 bits)
+
+
+@functools.lru_cache(maxsize=None)
+def code_fingerprint(repo: Path = _REPO) -> str:
+    """SHA-256 over the paths and contents of every .py file of CODE_PACKAGES: any change of
+    code changes it; a change of the README, tests or benchmarks does not."""
+    h = hashlib.sha256()
+    for pkg in CODE_PACKAGES:
+        for f in sorted((repo / pkg).rglob("*.py")):
+            h.update(str(f.relative_to(repo)).encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:FINGERPRINT_HEX]
+
+
+def acasxu_folder() -> Path:
+    """The network folder in effect: $DAA_ACASXU_DIR, else ../shared/acasxu beside the repository."""
+    return Path(os.environ.get(ACASXU_ENV) or (_REPO.parent / "shared" / "acasxu"))
+
+
+@functools.lru_cache(maxsize=None)
+def _networks_fingerprint(folder: str, stamp: tuple) -> str:
+    h = hashlib.sha256()
+    for f in sorted(Path(folder).glob("*.nnet")):
+        h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:FINGERPRINT_HEX]
+
+
+def networks_fingerprint(folder: str | os.PathLike | None = None) -> str:
+    """SHA-256 over the names and contents of the folder's .nnet files (a damaged or different
+    network set gives another); cached while no file's size or time stamp changes."""
+    folder = Path(folder) if folder else acasxu_folder()
+    files = sorted(folder.glob("*.nnet")) if folder.is_dir() else []
+    stamp = tuple((f.name, f.stat().st_size, f.stat().st_mtime_ns) for f in files)
+    return _networks_fingerprint(str(folder.resolve()) if folder.is_dir() else str(folder), stamp)
+
+
 def provenance() -> dict:
     return {"package": PACKAGE, "version": package_version(), "git": git_state(),
             "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
             "python": platform.python_version(), "libraries": {d: _version(d) for d in LIBRARIES},
-            "acasxu_sha256sums_sha256": acasxu_checksum()}
+            "acasxu_sha256sums_sha256": acasxu_checksum(), "code_fingerprint": code_fingerprint()}

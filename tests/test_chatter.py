@@ -1,0 +1,74 @@
+"""Commands a real aircraft can follow (issue 12): no full reversals of the issued turn rate.
+
+Two mechanisms (agent/core.py): the default MPC changes its turn rate by at most
+SIDED_TURN_ACCEL_DEG per second, and a neighbour's plan is predicted by the mean of its last two
+plans, which damps the period-2 cycle two equipped aircraft fell into (in the 180 deg / 120 kt
+quick encounter: 51 full reversals per aircraft before, benchmarks/results/reversals.json).
+"""
+import math
+
+import numpy as np
+import pytest
+
+from agent.core import PLAN_MEAN_MAX_GAP_S, SIDED_TURN_ACCEL_DEG, AgentCore
+from bus_schemas import messages as msg
+from daa.runner import run_inprocess
+from world.grid import AC2_SPEEDS_KT, RELATIVE_TRACKS_DEG, paper_encounter
+from world.metrics import direction_changes, full_reversals
+
+DEG = math.pi / 180.0
+
+
+@pytest.fixture(scope="module")
+def quick_all():
+    """The 8 all-equipped encounters at the quick delay (4 s), with the default MPC."""
+    return {(h, v): run_inprocess(paper_encounter(h, v, "all", delay="quick"))
+            for h in RELATIVE_TRACKS_DEG for v in AC2_SPEEDS_KT}
+
+
+def test_no_full_reversal_and_the_change_limit_holds_end_to_end(quick_all):
+    for key, res in quick_all.items():
+        assert not res.metrics.ldwc and not res.metrics.nmac, key
+        for ac, u in res.issued.items():
+            assert full_reversals(u) <= 1, (key, ac)
+            # what the world applied changes by at most the limit per 1 s step
+            assert np.max(np.abs(np.diff(u))) <= SIDED_TURN_ACCEL_DEG * DEG * (1 + 1e-9), (key, ac)
+
+
+def test_the_head_on_cycle_is_gone(quick_all):
+    """180/120: a period-2 cycle of full reversals (51 per aircraft) before; not even a wobble now."""
+    for ac, u in quick_all[(180.0, 120.0)].issued.items():
+        assert direction_changes(u) == 0, ac
+
+
+def _intent(t: float, xy_at) -> msg.Intent:
+    plan = msg.Plan(t, 1.0, [xy_at(t + k) for k in range(5)])
+    return msg.Intent("r", 2, t, 61.7, [msg.Waypoint(0.0, 0.0, 0.0)], 0, plan, [])
+
+
+def _core() -> AgentCore:
+    cfg = msg.AgentConfig(run="r", ac_id=1, speed=61.7, z=2438.4, initial=msg.Waypoint(0.0, 0.0, 0.0),
+                          route=[msg.Waypoint(1e4, 0.0, 0.0)], equipped=True, logic="mpc", policy="predict",
+                          nominal_delay_s=1.0, max_turn_rate=2 * DEG, params={})
+    return AgentCore(cfg)
+
+
+def test_a_neighbours_plan_is_the_mean_of_its_last_two():
+    core = _core()
+    core.on_intent(_intent(10.0, lambda t: (100.0 * t, 0.0)))
+    core.on_intent(_intent(11.0, lambda t: (100.0 * t, 40.0)))
+    core.on_intent(_intent(12.0, lambda t: (100.0 * t, 999.0)))  # published during tick 12: not used
+    obs = [msg.Observation("r", 1, 2, 12.0, 1200.0, 20.0, 2438.4, 100.0, 0.0)]
+    (tr,) = core.tracks(12.0, obs)
+    assert tr.plan.t0 == 11.0
+    np.testing.assert_allclose(tr.plan.xy[:, 1], 20.0)  # (0 + 40) / 2 at the newest plan's times
+    np.testing.assert_allclose(tr.plan.xy[:, 0], 100.0 * (11.0 + np.arange(5)))
+
+
+def test_a_stale_older_plan_is_not_averaged_in():
+    core = _core()
+    core.on_intent(_intent(10.0, lambda t: (100.0 * t, 0.0)))
+    core.on_intent(_intent(10.0 + PLAN_MEAN_MAX_GAP_S + 1.0, lambda t: (100.0 * t, 40.0)))
+    obs = [msg.Observation("r", 1, 2, 20.0, 0.0, 0.0, 2438.4, 100.0, 0.0)]
+    (tr,) = core.tracks(20.0, obs)
+    np.testing.assert_allclose(tr.plan.xy[:, 1], 40.0)
