@@ -53,10 +53,21 @@ def predict_track(track: Track, t: float, max_turn_rate: float, n_steps: int, dt
         at_obs = plan_positions(track.plan.t0, track.plan.dt, xy, np.array([track.t]))[0]
         shift = np.array([track.x, track.y]) - at_obs
         return plan_positions(track.plan.t0, track.plan.dt, xy, times) + shift
-    speed = max(track.speed, 1e-3)
+    speed, sigma = max(track.speed, 1e-3), track.sigma
+    if track.plan is not None and len(track.plan.xy) >= 2:
+        # A neighbour that publishes its plan says where it is heading: its intent path starts at
+        # the observed (noisy) position with the plan's velocity at the observation's time, not
+        # with the observed velocity, whose error (4 m/s SD, correlated over minutes) would bend
+        # the path by about 4 deg for minutes. With sensor errors and both aircraft equipped this
+        # took the mean AFD of seeds 0-3 of the auto row from 1750 to 1631 m (docs/results).
+        xy = np.asarray(track.plan.xy, float)
+        a, b = plan_positions(track.plan.t0, track.plan.dt, xy, np.array([track.t, track.t + dt]))
+        d = b - a
+        if np.hypot(d[0], d[1]) > 1e-6:
+            speed, sigma = float(np.hypot(d[0], d[1]) / dt), float(np.arctan2(d[1], d[0]))
     lead = max(0.0, t - track.t)
     nlead = int(round(lead / dt))
-    states, _ = intent_path(Pose(track.x, track.y, track.sigma), track.waypoint, speed, max_turn_rate,
+    states, _ = intent_path(Pose(track.x, track.y, sigma), track.waypoint, speed, max_turn_rate,
                             n_steps + nlead, dt)
     return states[nlead:, :2]
 

@@ -51,7 +51,7 @@ def test_stochastic_run_keys_carry_the_stream_scheme():
     det, sto = specs[0], specs[-1]
     assert "streams=" not in det.key  # deterministic runs draw nothing: their keys are unchanged
     assert f"|streams={STREAM_SCHEME}|" in sto.key
-    assert RunSpec("acasxu", "auto", True, "all", 45, 120, 0).key.endswith(f"|streams={STREAM_SCHEME}")
+    assert f"|0|streams={STREAM_SCHEME}|code=" in RunSpec("acasxu", "auto", True, "all", 45, 120, 0).key
 
 
 def test_world_clips_a_command_beyond_the_turn_limit_and_records_it():
@@ -192,3 +192,19 @@ def test_a_damaged_network_fails_the_sweep_and_records_no_run(tmp_path, monkeypa
     assert r.exit_code == 1, r.output
     runs = out / "runs.jsonl"
     assert not runs.exists() or runs.read_text().strip() == ""
+
+
+def test_a_published_plan_gives_the_intent_path_its_heading_not_the_noisy_velocity():
+    """The intent path of a neighbour that publishes its plan starts at the observed position
+    (the position error stays) with the plan's velocity (the velocity error does not bend it)."""
+    from agent.prediction import predict_track
+    from agent.types import Pose, Track, TrackPlan
+
+    v = 61.7
+    plan = TrackPlan(10.0, 1.0, np.array([[v * k, 0.0] for k in range(5)]))  # east at 61.7 m/s
+    noisy = Track(2, 11.0, v + 30.0, 20.0, v, 4.0, Pose(1e5, 20.0, 0.0), plan)  # 30/20 m off, 3.7 deg off
+    path = predict_track(noisy, 11.0, math.radians(2.0), 60, use_plan=False)
+    np.testing.assert_allclose(path[0], [v + 30.0, 20.0])  # from the observed position
+    np.testing.assert_allclose(np.diff(path[:3], axis=0), [[v, 0.0], [v, 0.0]], atol=1e-9)  # the plan's velocity
+    bare = Track(2, 11.0, v + 30.0, 20.0, v, 4.0, Pose(1e5, 20.0, 0.0))  # no plan: the observed velocity
+    assert predict_track(bare, 11.0, math.radians(2.0), 60, use_plan=False)[1, 1] > 22.0  # bent north
