@@ -112,6 +112,8 @@ class DistributedAgentNode(AgentNode):
         self.skipped_states = 0
         self.dropped_queued = 0
         self.decisions = 0
+        self.recorder = None  # agent.recording.AgentRecorder of --record, or None
+        self._recorded = None  # the last decision recorded (a failed decision leaves it in place)
         super().__init__(_Dispatch(bus, self, run, ac_id), run, ac_id)
         self._worker = threading.Thread(target=self._work, name=f"agent-{ac_id}-decide", daemon=True)
         self._worker.start()
@@ -312,6 +314,10 @@ class DistributedAgentNode(AgentNode):
         super().decide(p)
         self._prev = (self._prev + [p.t])[-2:]
         self.decisions += 1
+        d = self.core.last_decision if self.core is not None else None
+        if self.recorder is not None and d is not None and d is not self._recorded:
+            self._recorded = d
+            self.recorder.log_decision(p.t, d)
 
     def _await_intents(self, p: msg.Percept) -> None:
         if not self._prev:
@@ -383,6 +389,9 @@ def parser() -> argparse.ArgumentParser:
                    help="fly a MAVLink autopilot in GUIDED (pymavlink URL: udpout:HOST:PORT for daa-world's hosted "
                         "SITL, udpin:0.0.0.0:14550 for ArduPlane SITL's --out): own state from its telemetry, "
                         "turn rates as heading targets (agent/autopilot.py)")
+    p.add_argument("--record", type=Path, default=None, metavar="FILE.rrd",
+                   help="record this agent's decisions (commands sent, plans, neighbour predictions) in Rerun; "
+                        "join it with the world's file: daa merge-recordings OUT.rrd WORLD.rrd FILE.rrd ...")
     p.add_argument("--verbose", "-v", action="store_true")
     return p
 
@@ -427,6 +436,10 @@ def _main(argv: list[str] | None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 1
     node = DistributedAgentNode(bus, a.run, a.id, autopilot_url=a.autopilot)
+    if a.record is not None:
+        from agent.recording import AgentRecorder
+
+        node.recorder = AgentRecorder(a.run, a.id, a.record)
     signal.signal(signal.SIGTERM, lambda *_: node._finish("SIGTERM"))
     signal.signal(signal.SIGINT, lambda *_: node._finish("SIGINT"))
     token = bus.declare_token(keys.alive(a.run, a.id))
@@ -450,6 +463,8 @@ def _main(argv: list[str] | None) -> int:
     finally:
         token.undeclare()
         node.close()
+        if node.recorder is not None:
+            node.recorder.close()  # after the decision thread has stopped: the file gets its footer
         if node.autopilot is not None:
             node.autopilot.close()
         bus.close()

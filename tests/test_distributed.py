@@ -13,6 +13,7 @@ import signal
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.dist_util import PY, Procs, free_port, metrics_of, wait_for_line
@@ -220,3 +221,42 @@ def test_a_second_agent_for_an_aircraft_is_refused_and_the_first_keeps_it(procs,
     assert [e["ac_id"] for e in res["events"] if e["kind"] == "agent_refused"] == [2]
     assert procs.wait(r, 300) == 0
     assert metrics_of(res) == metrics_of(json.loads(ref.read_text()))  # the refused one never steered
+
+
+def test_world_and_agents_record_their_own_files_and_they_merge(procs, tmp_path):
+    """`daa-world --record` and `daa-agent --record`: one file per process, same recording id (the
+    run id); `daa merge-recordings` joins them; read back with Rerun's reader, the world's and both
+    agents' entities are there, sample for sample."""
+    from typer.testing import CliRunner
+
+    from bus_schemas import rerun_layout as L
+    from daa.cli import app
+    from tests.test_recording import load, series
+
+    run = "recorded"
+    port, out = free_port(), tmp_path / "dist.json"
+    files = {"world": tmp_path / "world.rrd", 1: tmp_path / "ac1.rrd", 2: tmp_path / "ac2.rrd"}
+    w = procs.world(port, out, [*SHORT, "--equipage", "all"], run=run,
+                    extra=["--record", str(files["world"])])
+    agents = [procs.agent(i, port, run=run, extra=["--record", str(files[i])]) for i in (1, 2)]
+    assert procs.wait(w, 300) == 0, procs.logs()
+    for a in agents:
+        assert procs.wait(a, 30) == 0, procs.logs()
+    res = json.loads(out.read_text())
+    for f in files.values():
+        assert load(f)[0].recording_id == run
+    merged = tmp_path / "merged.rrd"
+    r = CliRunner().invoke(app, ["merge-recordings", str(merged), *map(str, files.values())])
+    assert r.exit_code == 0, r.output
+    store, rec = load(merged)
+    assert (store.application_id, store.recording_id) == (L.APPLICATION_ID, run)
+    steps = res["distributed"]["steps"]
+    t, sep = series(rec, L.separation("1-2"))
+    assert len(t) == steps + 1 and t[-1] == steps  # the world: every sample, k = 0..T
+    assert abs(sep.min() - res["hmd_m"]) < 200.0  # sampled every second, the HMD between samples
+    for i in (1, 2):
+        ts, sent = series(rec, L.command_sent(i))  # the agent: every decision
+        assert len(ts) == steps
+        ti, issued = series(rec, L.command_issued(i))  # the world's view of the same commands
+        np.testing.assert_allclose(sent, issued, atol=1e-12)
+        assert "/" + L.plan(i) in rec  # each agent's plan, which only the agent knows

@@ -217,6 +217,7 @@ class DistributedWorld:
         self.stats = codec.DecodeStats()
         self.node = _DistWorldNode(bus, self.world, self.cond, realtime=(clock == "realtime"), sims=self.sims)
         self.tick_wall_s: list[float] = []
+        self.on_tick = None  # called with the world after each step (a recorder's log_tick)
         self.missed_live = 0
         self.overruns = 0
         self.status = "created"
@@ -348,6 +349,8 @@ class DistributedWorld:
             with self.cond:
                 live = set(self.node.awaited & self.alive)
             self.missed_live += self.node.advance(live)
+            if self.on_tick is not None:
+                self.on_tick(w)
             if self.progress_every_s > 0 and w.k % max(1, round(self.progress_every_s / w.dt)) == 0:
                 print(f"daa-world: t={w.t:.0f} s", flush=True)
         w.event("run_finished", None, f"{w.k} steps")
@@ -491,6 +494,9 @@ def parser() -> argparse.ArgumentParser:
     c.add_argument("--speed-factor", type=float, default=1.0, help="realtime: simulated seconds per wall second")
     c.add_argument("--join-timeout", type=float, default=120.0, help="seconds to wait for all agents (default 120)")
     p.add_argument("--out", type=Path, default=None, help="write the results (JSON) to this file")
+    p.add_argument("--record", type=Path, default=None, metavar="FILE.rrd",
+                   help="record the world's side in Rerun (truth, commands issued and in effect, separation, "
+                        "well-clear and NMAC status, settings); join the agents' files with daa merge-recordings")
     p.add_argument("--progress", type=float, default=0.0, metavar="SECONDS",
                    help="print the simulated time every SECONDS simulated seconds (default: never)")
     p.add_argument("--verbose", "-v", action="store_true")
@@ -572,6 +578,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         bus.close()
         return EXIT_BAD_INPUT
+    rec = None
+    if a.record is not None:
+        from world.recording import WorldRecorder
+
+        try:
+            rec = WorldRecorder(a.run, a.record)
+        except Exception as err:  # a folder that cannot be written: named, before any agent joins
+            print(f"error: --record {a.record}: {err}", file=sys.stderr)
+            dw.close("abort")
+            bus.close()
+            return EXIT_BAD_INPUT
+        rec.start(dw.world)  # settings, routes, series styles, sample k = 0
+        dw.on_tick = rec.log_tick
     print(f"daa-world: run {a.run!r}, scenario {sc.name}, {len(dw.world.ac)} aircraft, clock {a.clock}; "
           f"listening on {', '.join(listen)}", flush=True)
     code, kind = EXIT_FAILED, "abort"
@@ -626,6 +645,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             dw.close(kind)
         finally:
+            if rec is not None:
+                rec.close()  # what was recorded is kept, whatever ended the run
             bus.close()
 
 
