@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import threading
 import time
 from collections import deque
@@ -234,8 +235,8 @@ class ZenohBus:
                 return zenoh.open(cfg)
             except zenoh.ZError as err:
                 if not connecting or time.monotonic() >= t_end:
-                    raise ConnectionError(f"cannot open zenoh session: {err}") from None
-                _log.info("zenoh: not connected yet (%s); retrying", str(err).split(" at ")[0])
+                    raise ConnectionError(f"cannot open zenoh session: {_without_source(err)}") from None
+                _log.info("zenoh: not connected yet (%s); retrying", _without_source(err))
                 time.sleep(0.5)
 
     # -- Bus -------------------------------------------------------------------------------------
@@ -411,3 +412,8 @@ class ZenohBus:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _without_source(err: Exception) -> str:
+    """Zenoh's message without the Rust source location it ends with (`` at /root/.cargo/...rs:388.``)."""
+    return re.sub(r"\s+at\s+\S+\.rs:\d+\.?\s*$", "", str(err)).rstrip(". ") or str(err)

@@ -230,3 +230,12 @@ def test_agent_queue_is_bounded_and_garbage_never_counts_as_a_percept(pair):
     finally:
         gate.set()
         node.close()
+
+
+def test_a_connection_error_names_the_endpoint_without_rust_source_paths():
+    from bus_schemas.zenoh_bus import _without_source
+
+    raw = ("Unable to connect to any of [Single(tcp/127.0.0.1:1)]. Timeout! at "
+           "/root/.cargo/git/checkouts/zenoh-9c599d5ef3e0480e/cc83980/zenoh/src/net/runtime/orchestrator.rs:388.")
+    assert _without_source(Exception(raw)) == "Unable to connect to any of [Single(tcp/127.0.0.1:1)]. Timeout!"
+    assert _without_source(Exception("plain message")) == "plain message"
