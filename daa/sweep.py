@@ -220,20 +220,18 @@ def open_client(workers: int = 2, scheduler: str | None = None):
             return Client(scheduler, timeout="30s"), None
         except (OSError, TimeoutError, ValueError) as err:
             raise SweepError(f"cannot connect to the Dask scheduler {scheduler!r}: {err}") from None
-    # The worker processes ignore SIGINT (they inherit SIG_IGN from their start): a Ctrl-C at the
-    # terminal reaches the whole process group, and only this process should act on it, by
-    # cancelling the futures and closing the cluster, which stops the workers. A Ctrl-C during these
-    # few seconds of start-up is ignored.
+    # The worker processes ignore SIGINT from their start (daa/sweep_worker.py, preloaded): a Ctrl-C at
+    # the terminal reaches the whole process group, and only this process acts on it, by cancelling
+    # the futures and closing the cluster, which stops the workers. A Ctrl-C while the cluster
+    # starts interrupts the start (KeyboardInterrupt), like one at any other time.
     # dashboard_address ":0": the scheduler's HTTP server takes a free port (None would still try 8787,
     # which another sweep on the machine may hold).
-    main = threading.current_thread() is threading.main_thread()
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
         cluster = LocalCluster(n_workers=max(1, int(workers)), threads_per_worker=1, processes=True,
-                               dashboard_address=":0", silence_logs=logging.CRITICAL)
-    finally:
-        if main:
-            signal.signal(signal.SIGINT, old)
+                               dashboard_address=":0", silence_logs=logging.CRITICAL, preload=[WORKER_PRELOAD])
+    except KeyboardInterrupt:
+        _drop_half_started_clusters()
+        raise
     try:
         client = Client(cluster)
         client.register_plugin(_QuietWorker(), name="daa-quiet-worker")
@@ -247,6 +245,34 @@ try:
     from distributed.diagnostics.plugin import WorkerPlugin as _WorkerPlugin
 except ImportError:  # dask not installed: the sweep says so when it starts
     _WorkerPlugin = object
+
+
+WORKER_PRELOAD = "daa.sweep_worker"  # each LocalCluster worker ignores SIGINT (see that module)
+
+
+def _drop_half_started_clusters() -> None:
+    """After a Ctrl-C in the middle of LocalCluster's start: close what was started, and keep
+    dask's exit hook from tripping over the half-made cluster (an AssertionError traceback)."""
+    for name in ("asyncio", "distributed", "tornado"):  # the workers' aborted start, reported as errors
+        logging.getLogger(name).setLevel(logging.CRITICAL)
+    try:
+        from distributed.deploy.spec import SpecCluster
+    except ImportError:
+        return
+    instances = getattr(SpecCluster, "_instances", None)
+    for c in list(instances or ()):
+        with contextlib.suppress(BaseException):
+            c.close(timeout=5)
+    with contextlib.suppress(Exception):
+        instances.clear()
+    # a worker process still being spawned would die reading its start-up data from us, with a
+    # traceback on the terminal: stop it first (SIGTERM ends it silently)
+    import multiprocessing
+
+    for child in multiprocessing.active_children():
+        with contextlib.suppress(Exception):
+            child.terminate()
+            child.join(2)
 
 
 class _QuietWorker(_WorkerPlugin):
@@ -302,7 +328,13 @@ def run_sweep(specs: Iterable, path: Path, fn: Callable, *, workers: int = 2, sc
         if todo:
             own = client is None
             if own:
-                client, cluster = open_client(workers, scheduler)
+                try:
+                    client, cluster = open_client(workers, scheduler)
+                except KeyboardInterrupt:
+                    bar.close()
+                    print(f"interrupted while the workers started: {len(done)} of {total} runs are in {path}; "
+                          "run the same command again to resume", file=sys.stderr, flush=True)
+                    raise
             futures = []
             graceful = False
             try:

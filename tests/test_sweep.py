@@ -6,6 +6,7 @@ logic on short encounters (t_cpa 150 s, 260 s simulated): 2 encounters x 2 seeds
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -127,8 +128,11 @@ def _daa_table(out: Path) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "daa.cli", "table", "--rows", ROW, "--logic", "acasxu", "--encounters", ENCOUNTERS,
            "--seeds", str(SEEDS), "--t-cpa", f"{T_CPA:g}", "--duration", f"{DURATION:g}", "--workers", "1",
            "--out", str(out)]
-    # its own session: the signal goes to its process group, as Ctrl-C at a terminal does
-    return subprocess.Popen(cmd, cwd=REPO, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    # its own session: the signal goes to its process group, as Ctrl-C at a terminal does; and SIGINT
+    # as a terminal gives it (a test runner started in the background may pass it on ignored, and
+    # Python keeps an inherited SIG_IGN: the sweep would never see the Ctrl-C)
+    return subprocess.Popen(cmd, cwd=REPO, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def _interrupt_after_new_line(proc: subprocess.Popen, path: Path, sig: int) -> tuple[int, str]:
@@ -260,3 +264,38 @@ def test_the_code_fingerprint_follows_every_source_file(tmp_path):
     assert code_fingerprint.__wrapped__(tmp_path) == a
     (tmp_path / "agent" / "m.py").write_text("x = 2\n")
     assert code_fingerprint.__wrapped__(tmp_path) != a
+
+
+def test_ctrl_c_while_the_cluster_starts_stops_the_sweep_and_says_so(tmp_path):
+    """Issue 12: a Ctrl-C in the first seconds of `daa table`, while its LocalCluster starts its
+    worker processes, used to be ignored (SIGINT was set to SIG_IGN for the start)."""
+    out = tmp_path / "start"
+    proc = _daa_table(out)
+    def children() -> list[str]:  # of every thread: the cluster's event loop thread starts the workers
+        out = []
+        for f in Path(f"/proc/{proc.pid}/task").glob("*/children"):
+            with contextlib.suppress(OSError):
+                out += f.read_text().split()
+        return out
+
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and proc.poll() is None:
+        if children():  # the first worker process is starting
+            os.killpg(proc.pid, signal.SIGINT)
+            break
+        time.sleep(0.005)
+    else:
+        pytest.fail("the sweep never started a worker process")
+    log, _ = proc.communicate(timeout=60)
+    log = log.decode(errors="replace")
+    assert proc.returncode == 130, log
+    assert "interrupted" in log and "Traceback" not in log, log
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 10:  # nothing of the sweep is left running
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    else:
+        pytest.fail("processes of the interrupted sweep are still running")
