@@ -145,16 +145,20 @@ def _interrupt_after_new_line(proc: subprocess.Popen, path: Path, sig: int) -> t
         time.sleep(0.01)
     out, _ = proc.communicate(timeout=60)
     if sig == signal.SIGKILL:  # the whole group (the cluster's workers too) is gone
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 10:
-            try:
-                os.killpg(proc.pid, 0)
-            except ProcessLookupError:
-                break
-            time.sleep(0.1)
-        else:
-            pytest.fail("processes of the killed sweep are still running")
+        _group_gone(proc, "killed")
     return proc.returncode, out.decode(errors="replace")
+
+
+def _group_gone(proc: subprocess.Popen, what: str, timeout_s: float = 10.0) -> None:
+    """Within ``timeout_s``, no process of the sweep's process group is left."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    pytest.fail(f"processes of the {what} sweep are still running")
 
 
 def test_interrupted_sweep_resumes_without_loss_or_duplicates(tmp_path):
@@ -290,12 +294,4 @@ def test_ctrl_c_while_the_cluster_starts_stops_the_sweep_and_says_so(tmp_path):
     log = log.decode(errors="replace")
     assert proc.returncode == 130, log
     assert "interrupted" in log and "Traceback" not in log, log
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < 10:  # nothing of the sweep is left running
-        try:
-            os.killpg(proc.pid, 0)
-        except ProcessLookupError:
-            break
-        time.sleep(0.1)
-    else:
-        pytest.fail("processes of the interrupted sweep are still running")
+    _group_gone(proc, "interrupted")
