@@ -435,11 +435,18 @@ def _main(argv: list[str] | None) -> int:
     except ConnectionError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
-    node = DistributedAgentNode(bus, a.run, a.id, autopilot_url=a.autopilot)
+    recorder = None
     if a.record is not None:
         from agent.recording import AgentRecorder
 
-        node.recorder = AgentRecorder(a.run, a.id, a.record)
+        try:
+            recorder = AgentRecorder(a.run, a.id, a.record)
+        except Exception as err:  # a folder that cannot be written: named, before joining the run
+            print(f"error: --record {a.record}: {err}", file=sys.stderr)
+            bus.close()
+            return 2
+    node = DistributedAgentNode(bus, a.run, a.id, autopilot_url=a.autopilot)
+    node.recorder = recorder
     signal.signal(signal.SIGTERM, lambda *_: node._finish("SIGTERM"))
     signal.signal(signal.SIGINT, lambda *_: node._finish("SIGINT"))
     token = bus.declare_token(keys.alive(a.run, a.id))

@@ -39,9 +39,9 @@ class MpcParams:
     cross_ratio: float = 1.0  # cross-track share of Q on position; 1 = eq. (2)'s isotropic Q (ours)
     r: float = 1000.0  # R on successive control differences (paper §IV)
     max_turn_rate: float = 2.0 * DEG  # |u| <= 2 deg/s (paper §IV)
-    # |u_k - u_{k-1}| <= max_turn_accel * dt for every free control, the first one against the
-    # last command already on its way (rad/s per s). None: eq. (2) as printed, no limit. The
-    # sided variant sets agent.core.SIDED_TURN_ACCEL.
+    # |u_k - u_{k-1}| <= max_turn_accel * dt for the first turn_accel_steps free controls, the first
+    # one against the last command already on its way (rad/s per s). None: eq. (2) as printed, no
+    # limit. The sided variant sets agent.core.SIDED_TURN_ACCEL_DEG.
     max_turn_accel: float | None = None
     # The limit binds the first this many free controls (ours): the one issued next and the near
     # part of the plan. Over the whole horizon, up to 119 rows active at once made the QP's slowest

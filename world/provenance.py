@@ -46,8 +46,7 @@ def git_state(repo: Path = _REPO) -> dict:
 
 def acasxu_checksum(folder: str | os.PathLike | None = None) -> str | None:
     """SHA-256 of the network folder's SHA256SUMS file (None without one)."""
-    folder = folder or os.environ.get(ACASXU_ENV) or (_REPO.parent / "shared" / "acasxu")
-    p = Path(folder) / "SHA256SUMS"
+    p = Path(folder or acasxu_folder()) / "SHA256SUMS"
     return hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else None
 
 
