@@ -227,9 +227,7 @@ class MpcLogic:
             for sol in self._solvers.values():
                 sol.reset()
             for tr in near:
-                self.sides.update(own.t, tr.ac_id, ps.extend_straight(ref, self._detect_factor),
-                                  ps.extend_straight(intents[tr.ac_id], self._detect_factor), True,
-                                  np.array([own.x - tr.x, own.y - tr.y]))
+                self._side(own, tr, ref, intents)
             plan_u, plan_states = ref_u, ref
         else:
             plan_u, plan_states, info = self._solve(own, pose, ref_cost, ref_u, fixed, threats, preds, info, intents)
@@ -242,6 +240,17 @@ class MpcLogic:
         self._last_plan = (own.t, plan_states)
         self._last_u = np.asarray(plan_u, dtype=float)
         return Decision(turn_rate=cmd, plan_u=plan_u, plan_states=plan_states, info=info)
+
+    def _side(self, own, tr, ref, intents) -> ps.SideChoice | None:
+        """Start, keep, re-choose or end the passing side against one neighbour. One that publishes
+        its plan is equipped: the pair rule says who gives way. One that does not is given way to."""
+        cooperative = tr.plan is not None
+        give_way = not cooperative or ps.gives_way(
+            (own.x, own.y), (math.cos(own.sigma), math.sin(own.sigma)), (tr.x, tr.y), (tr.vx, tr.vy),
+            self.ac_id, tr.ac_id)
+        return self.sides.update(own.t, tr.ac_id, ps.extend_straight(ref, self._detect_factor),
+                                 ps.extend_straight(intents[tr.ac_id], self._detect_factor), give_way,
+                                 np.array([own.x - tr.x, own.y - tr.y]), cooperative)
 
     def _solve(self, own, pose, ref, ref_u, fixed, threats, preds, info, intents):
         """Solve eq. (2) against the threats.
@@ -263,12 +272,7 @@ class MpcLogic:
         window = ref if window is None else window
         qs, ns, hs = [], [], []
         for tr in threats:
-            give_way = tr.plan is None or ps.gives_way(
-                (own.x, own.y), (math.cos(own.sigma), math.sin(own.sigma)), (tr.x, tr.y), (tr.vx, tr.vy),
-                self.ac_id, tr.ac_id)
-            choice = self.sides.update(own.t, tr.ac_id, ps.extend_straight(ref, self._detect_factor),
-                                       ps.extend_straight(intents[tr.ac_id], self._detect_factor), give_way,
-                                       np.array([own.x - tr.x, own.y - tr.y]))
+            choice = self._side(own, tr, ref, intents)
             slots = [(preds[tr.ac_id], p.rho)]
             if tr.plan is not None:
                 slots.append((intents[tr.ac_id], SHARE * p.rho))

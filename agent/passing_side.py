@@ -64,6 +64,7 @@ class SideChoice:
     orientation: int  # +1: r on the left of the relative track, -1: on the right
     since: float  # time the side was chosen
     t_hat: np.ndarray  # unit relative track at the choice, kept fixed: a stable half-plane
+    cooperative: bool = False  # chosen by the pair rule, knowing the other publishes its plan
 
 
 def extend_straight(traj: np.ndarray, factor: float) -> np.ndarray:
@@ -144,28 +145,37 @@ class PassingSideMemory:
         self.choices: dict[int, SideChoice] = {}
 
     def update(self, t: float, intruder_id: int, own_ref: np.ndarray, other: np.ndarray,
-               give_way: bool, rel_now: np.ndarray | None = None) -> SideChoice | None:
+               give_way: bool, rel_now: np.ndarray | None = None, cooperative: bool = False) -> SideChoice | None:
         """Start, keep or end the conflict with one intruder.
 
         ``own_ref`` and ``other`` are the unmodified intent paths (own route reference, the
         intruder's Dubins intent), not the plans: they do not react to either aircraft's
         avoidance, so both aircraft of a pair see the same conflict start and end, and an
         avoidance that works does not end its own conflict. ``rel_now`` = p_own - p_intruder now.
+        ``cooperative``: the intruder publishes its plan (it is equipped), so ``give_way`` is the
+        pair rule's. A side chosen before that was known is chosen again by the pair rule when the
+        first plan arrives: until then both aircraft of an equipped pair took the other for
+        unequipped, and both gave way (passed behind each other: sides that disagree).
         """
         k, d = closest_approach(own_ref, other)
         choice = self.choices.get(intruder_id)
-        if choice is None:
-            if d < self.rho + DETECT_MARGIN and k < len(own_ref) - 1:
-                choice = SideChoice(choose_orientation(own_ref, other, k, give_way), t,
-                                    relative_track(own_ref, other, k))
-                self.choices[intruder_id] = choice
-        else:
+        if choice is not None:
             passed = rel_now is not None and float(np.dot(rel_now, choice.t_hat)) > self.rho * (1.0 + WINDOW_MARGIN)
             if passed or d > self.rho + RELEASE_MARGIN:
                 del self.choices[intruder_id]
-                choice = None
+                return None
+            if cooperative and not choice.cooperative:
+                choice = self._choose(intruder_id, t, own_ref, other, k, give_way, cooperative)
+        elif d < self.rho + DETECT_MARGIN and k < len(own_ref) - 1:
+            choice = self._choose(intruder_id, t, own_ref, other, k, give_way, cooperative)
+        return choice
+
+    def _choose(self, intruder_id, t, own_ref, other, k, give_way, cooperative) -> SideChoice:
+        choice = SideChoice(choose_orientation(own_ref, other, k, give_way), t,
+                            relative_track(own_ref, other, k), cooperative)
+        self.choices[intruder_id] = choice
         return choice
 
     def flip(self, intruder_id: int, t: float) -> None:
         c = self.choices[intruder_id]
-        self.choices[intruder_id] = SideChoice(-c.orientation, t, c.t_hat)
+        self.choices[intruder_id] = SideChoice(-c.orientation, t, c.t_hat, c.cooperative)

@@ -24,3 +24,13 @@ def test_unequipped_pair_collides():
     m = run_inprocess(sc).metrics
     assert m.nmac and m.ldwc and m.hmd_m < 100.0
     assert m.afd_m == pytest.approx(0.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("track,delay,t_cpa", [(45, "auto", 150.0), (135, "quick", 200.0)])
+def test_equipped_pair_in_conflict_from_the_first_tick_keeps_separation(track, delay, t_cpa):
+    # Conflict detected at t = 0, before either aircraft has the other's plan. Both used to give way
+    # (both passed behind the other) and kept those sides: HMD 6 m and 14 m, NMACs.
+    sc = paper_encounter(track, 120, "all", delay=delay, t_cpa=t_cpa, duration=t_cpa + 200.0)
+    m = run_inprocess(sc).metrics
+    assert not m.ldwc and not m.nmac
+    assert m.hmd_m >= 0.98 * RHO

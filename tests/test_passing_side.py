@@ -82,3 +82,27 @@ def test_memory_keeps_side_then_releases_once_passed():
     assert again is c  # kept
     far_past = c.t_hat * RHO * 3
     assert mem.update(400.0, 2, a, b, True, far_past) is None  # passed: released
+
+
+def _orientation_normal(c: ps.SideChoice) -> np.ndarray:
+    return c.orientation * ps._left_normal(c.t_hat)
+
+
+@pytest.mark.parametrize("rel", [45.0, 90.0, 135.0])
+def test_side_chosen_before_the_plan_arrives_is_chosen_again_by_the_pair_rule(rel):
+    # A conflict seen at the first tick, before either aircraft has the other's plan: each takes the
+    # other for unequipped and gives way, so both pass behind each other (sides that disagree).
+    a, b = _pair(rel, t_before=150.0)
+    m1, m2 = ps.PassingSideMemory(RHO), ps.PassingSideMemory(RHO)
+    c1 = m1.update(0.0, 2, a, b, True, a[0, :2] - b[0, :2])
+    c2 = m2.update(0.0, 1, b, a, True, b[0, :2] - a[0, :2])
+    assert not np.allclose(_orientation_normal(c2), -_orientation_normal(c1))  # disagree
+    # the plans arrive: the pair rule decides who gives way, and both sides agree
+    gw1 = ps.gives_way(a[1, :2], a[2, :2] - a[1, :2], b[1, :2], b[2, :2] - b[1, :2], 1, 2)
+    gw2 = ps.gives_way(b[1, :2], b[2, :2] - b[1, :2], a[1, :2], a[2, :2] - a[1, :2], 2, 1)
+    c1 = m1.update(1.0, 2, a[1:], b[1:], gw1, a[1, :2] - b[1, :2], cooperative=True)
+    c2 = m2.update(1.0, 1, b[1:], a[1:], gw2, b[1, :2] - a[1, :2], cooperative=True)
+    assert c1.cooperative and c2.cooperative
+    np.testing.assert_allclose(_orientation_normal(c2), -_orientation_normal(c1), atol=1e-9)
+    # and once chosen by the pair rule, the side is kept
+    assert m1.update(2.0, 2, a[2:], b[2:], not gw1, a[2, :2] - b[2, :2], cooperative=True) is c1
