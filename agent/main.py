@@ -40,6 +40,9 @@ import threading
 import time
 from collections import deque
 from pathlib import Path
+from typing import List, Optional
+
+import typer
 
 from agent.node import AgentNode
 from bus_schemas import codec, keys
@@ -368,32 +371,52 @@ def _version() -> str:
         return "unknown"
 
 
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="daa-agent", description="One aircraft's DAA agent, connected to daa-world over Zenoh.")
-    p.add_argument("--version", action="version", version=f"daa-agent {_version()}")
-    p.add_argument("--id", type=int, required=True, help="aircraft id (as in the scenario)")
-    p.add_argument("--connect", action="append", default=None,
-                   help=f"world's zenoh endpoint, repeatable (default tcp/127.0.0.1:{DEFAULT_PORT}, "
-                        f"tls/... with --secure)")
-    p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
-                   help="a Zenoh JSON5 configuration of your own as the base (the options here are written over it)")
-    p.add_argument("--secure", type=Path, default=None, metavar="DIR",
-                   help="credentials folder made by `daa keys` (this aircraft's aircraft-N.pem/.key and ca.pem): "
-                        "mTLS to the world, which admits it only on its own keys")
-    p.add_argument("--mode", default="client", choices=("client", "peer"), help="zenoh mode (default client)")
-    p.add_argument("--run", default="dist", help="run id, as given to daa-world (default dist)")
-    p.add_argument("--connect-timeout", type=float, default=60.0, help="seconds to keep trying to connect (default 60)")
-    p.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS,
-                   help=f"zenoh link lease, ms (default {DEFAULT_LEASE_MS})")
-    p.add_argument("--autopilot", default=None, metavar="URL",
-                   help="fly a MAVLink autopilot in GUIDED (pymavlink URL: udpout:HOST:PORT for daa-world's hosted "
-                        "SITL, udpin:0.0.0.0:14550 for ArduPlane SITL's --out): own state from its telemetry, "
-                        "turn rates as heading targets (agent/autopilot.py)")
-    p.add_argument("--record", type=Path, default=None, metavar="FILE.rrd",
-                   help="record this agent's decisions (commands sent, plans, neighbour predictions) in Rerun; "
-                        "join it with the world's file: daa merge-recordings OUT.rrd WORLD.rrd FILE.rrd ...")
-    p.add_argument("--verbose", "-v", action="store_true")
-    return p
+NETWORK_PANEL = "Network"
+app = typer.Typer(add_completion=False, context_settings={"help_option_names": ["--help", "-h"]})
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(f"daa-agent {_version()}")
+        raise typer.Exit()
+
+
+@app.command(help="One aircraft's DAA agent, connected to daa-world over Zenoh.")
+def _command(
+    id: int = typer.Option(..., "--id", help="aircraft id (as in the scenario)"),
+    connect: Optional[List[str]] = typer.Option(None, metavar="ENDPOINT", rich_help_panel=NETWORK_PANEL,
+                                                help=f"world's zenoh endpoint, repeatable (default "
+                                                     f"tcp/127.0.0.1:{DEFAULT_PORT}, tls/... with --secure)"),
+    zenoh_config: Optional[Path] = typer.Option(None, "--zenoh-config", metavar="FILE", rich_help_panel=NETWORK_PANEL,
+                                                help="a Zenoh JSON5 configuration of your own as the base (the "
+                                                     "options here are written over it)"),
+    secure: Optional[Path] = typer.Option(None, metavar="DIR", rich_help_panel=NETWORK_PANEL,
+                                          help="credentials folder made by `daa keys` (this aircraft's "
+                                               "aircraft-N.pem/.key and ca.pem): mTLS to the world, which admits it "
+                                               "only on its own keys"),
+    mode: str = typer.Option("client", rich_help_panel=NETWORK_PANEL, help="client | peer: zenoh mode"),
+    run: str = typer.Option("dist", rich_help_panel=NETWORK_PANEL, help="run id, as given to daa-world"),
+    connect_timeout: float = typer.Option(60.0, "--connect-timeout", rich_help_panel=NETWORK_PANEL,
+                                          help="seconds to keep trying to connect"),
+    lease_ms: int = typer.Option(DEFAULT_LEASE_MS, "--lease-ms", rich_help_panel=NETWORK_PANEL,
+                                 help="zenoh link lease, ms"),
+    autopilot: Optional[str] = typer.Option(None, metavar="URL",
+                                            help="fly a MAVLink autopilot in GUIDED (pymavlink URL: udpout:HOST:PORT "
+                                                 "for daa-world's hosted SITL, udpin:0.0.0.0:14550 for ArduPlane "
+                                                 "SITL's --out): own state from its telemetry, turn rates as heading "
+                                                 "targets (agent/autopilot.py)"),
+    record: Optional[Path] = typer.Option(None, metavar="FILE.rrd",
+                                          help="record this agent's decisions (commands sent, plans, neighbour "
+                                               "predictions) in Rerun; join it with the world's file: daa "
+                                               "merge-recordings OUT.rrd WORLD.rrd FILE.rrd ..."),
+    verbose: bool = typer.Option(False, "--verbose", "-v", metavar=""),
+    version: bool = typer.Option(False, "--version", metavar="", callback=_print_version, is_eager=True,
+                                 help="print the version and exit"),
+) -> None:
+    options = dict(locals())
+    del options["version"]
+    options["connect"] = list(options["connect"] or []) or None
+    raise typer.Exit(_run_limited(argparse.Namespace(**options)))
 
 
 # one BLAS thread: the MPC's matrices are small, and every aircraft is a process of its own
@@ -401,16 +424,27 @@ BLAS_THREADS = 1
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command line ``argv`` (default: this process's); its exit code."""
+    try:
+        app(args=argv, prog_name="daa-agent")
+    except SystemExit as e:  # typer always ends by exiting: its code is the command's
+        return e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+    return 0
+
+
+def _run_limited(a: argparse.Namespace) -> int:
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=BLAS_THREADS, user_api="blas"):
-        return _main(argv)
+        return _main(a)
 
 
-def _main(argv: list[str] | None) -> int:
-    a = parser().parse_args(argv)
+def _main(a: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING,
                         format=f"%(asctime)s daa-agent[{a.id}] %(levelname)s %(message)s")
+    if a.mode not in ("client", "peer"):
+        print(f"error: --mode must be client or peer, got {a.mode!r}", file=sys.stderr)
+        return 2
     if not (0 <= a.id <= msg.AC_ID_MAX) or not re.fullmatch(msg.RUN_ID_PATTERN, a.run):
         print(f"error: --id must be in 0..{msg.AC_ID_MAX} and --run must match {msg.RUN_ID_PATTERN}", file=sys.stderr)
         return 2

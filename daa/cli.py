@@ -6,6 +6,7 @@ the results are written, and say so, but are not a clean run of the logic).
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
@@ -31,7 +32,7 @@ def _version_cb(value: bool) -> None:
 
 
 @app.callback()
-def _main_options(version: bool = typer.Option(False, "--version", callback=_version_cb, is_eager=True,
+def _main_options(version: bool = typer.Option(False, "--version", metavar="", callback=_version_cb, is_eager=True,
                                                help="print the version and exit")) -> None:
     """Intent-aware MPC detect-and-avoid vs ACAS Xu: encounters, Table 1, figures."""
 
@@ -83,7 +84,7 @@ def _metrics_line(m) -> str:
             f"HMD {m.hmd_m:.0f} m  AFD {m.afd_m:.0f} m")
 
 
-GRID_OPTIONS = ("track", "speed", "delay", "equipage", "logic", "policy", "sensor_errors", "solver", "horizon",
+GRID_OPTIONS = ("track", "speed", "any_geometry", "delay", "equipage", "logic", "policy", "sensor_errors", "solver", "horizon",
                 "dynamics")
 DYNAMICS_HELP = ("unicycle (default, the paper's) | sitl: every equipped aircraft flies daa-sitl (JSBSim DHC-6 "
                  "behind the MAVLink adapter, in GUIDED)")
@@ -101,18 +102,36 @@ def _given(ctx: typer.Context, names) -> list[str]:
     return [n for n, src in srcs.items() if src is not None and src.name != "DEFAULT"]  # by name: typer may vendor click
 
 
+@contextlib.contextmanager
+def _progress(sc):
+    """A progress bar of simulated time on a terminal's stderr (none when stderr is not a terminal:
+    logs and pipes get only the result lines). Yields the run's on_step callback."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    console = Console(stderr=True)
+    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("t = {task.completed:.0f} / "
+                  "{task.total:.0f} s"), TimeElapsedColumn(), console=console, transient=True,
+                  disable=not console.is_terminal) as bar:
+        task = bar.add_task(sc.name, total=sc.duration_s)
+        yield lambda world, _decisions: bar.update(task, completed=world.t)
+
+
 @app.command()
 def run(
     ctx: typer.Context,
     scenario: Optional[Path] = typer.Option(None, "--scenario", "-s", help="TOML scenario file, instead of the "
                                             "grid options (which are then refused); --seed overrides its seed"),
-    track: float = typer.Option(90.0, help="AC2 relative track, deg (paper grid: 45, 90, 135, 180)"),
-    speed: float = typer.Option(120.0, help="AC2 speed, kt (paper grid: 120 or 140)"),
+    track: float = typer.Option(90.0, help="AC2 relative track, deg (paper grid: 45, 90, 135, 180; others with "
+                                "--any-geometry)"),
+    speed: float = typer.Option(120.0, help="AC2 speed, kt (paper grid: 120 or 140; others with --any-geometry)"),
+    any_geometry: bool = typer.Option(False, "--any-geometry", metavar="",
+                                      help="accept a --track / --speed outside the paper's grid"),
     delay: str = typer.Option("auto", help="auto (1 s) | quick (4 s) | slow (12 s) | stoch | seconds"),
     equipage: str = typer.Option("partial", help="partial (only AC2 equipped) | all"),
     logic: str = typer.Option("mpc", help="mpc | mpc-paper | acasxu"),
     policy: Optional[str] = typer.Option(None, help="common | delay | predict (default: the logic's own)"),
-    sensor_errors: bool = typer.Option(False, "--sensor-errors", help="AR(1) surveillance errors"),
+    sensor_errors: bool = typer.Option(False, "--sensor-errors", metavar="", help="AR(1) surveillance errors"),
     acasxu_dir: Optional[Path] = typer.Option(None, "--acasxu-dir", envvar="DAA_ACASXU_DIR",
                                               help="folder of the ACAS Xu .nnet files (default ../shared/acasxu)"),
     seed: int = typer.Option(0, help="seed of every random draw (recorded with the results)"),
@@ -122,7 +141,7 @@ def run(
     dynamics: str = typer.Option("unicycle", help=DYNAMICS_HELP),
     plot: Optional[Path] = typer.Option(None, help="write the run's figure (PNG) to this file"),
     out: Optional[Path] = typer.Option(None, help="write the run's results (JSON) to this file"),
-    trajectories: bool = typer.Option(False, "--trajectories", help="with --out: also every step's true state, "
+    trajectories: bool = typer.Option(False, "--trajectories", metavar="", help="with --out: also every step's true state, "
                                       "planned position and the commands issued and in effect (SI units)"),
     record: Optional[Path] = typer.Option(None, help="record the run in Rerun to this .rrd file (see `daa review`)"),
 ) -> None:
@@ -132,7 +151,7 @@ def run(
     _use_acasxu_dir(acasxu_dir)
     from daa.runner import run_inprocess
     from daa.table import LOGICS
-    from world.grid import paper_encounter
+    from world.grid import check_on_grid, paper_encounter
     from world.scenario import ScenarioError, load_scenario
 
     if scenario is not None:
@@ -157,6 +176,7 @@ def run(
         if policy is not None and policy not in ("common", "delay", "predict"):
             _fail(f"--policy must be common, delay or predict, got {policy!r}")
         try:
+            check_on_grid(track, speed, any_geometry)
             params = _mpc_params(logic, solver, horizon)
             sc = paper_encounter(track, speed, equipage, delay=_delay_value(delay), sensor_errors=sensor_errors,
                                  seed=seed, logic=lg, variant=variant, policy=policy or pol, logic_params=params,
@@ -167,12 +187,13 @@ def run(
     from daa.runner import RunFailed
 
     try:
-        if record is not None:
-            from daa.recording import record_run
+        with _progress(sc) as on_step:
+            if record is not None:
+                from daa.recording import record_run
 
-            res = record_run(sc, record)
-        else:
-            res = run_inprocess(sc)
+                res = record_run(sc, record, on_step=on_step)
+            else:
+                res = run_inprocess(sc, on_step=on_step)
     except RunFailed as err:
         typer.echo(f"error: the run failed, no result: {err}", err=True)
         raise typer.Exit(1)
@@ -195,7 +216,7 @@ def run(
         from daa.plots import run_figure
 
         plot.parent.mkdir(parents=True, exist_ok=True)
-        run_figure(res, plot, f"{sc.name}  {sc.logic}/{sc.variant}/{sc.policy}  delay {sc.delay}  —  "
+        run_figure(res, plot, f"{sc.name}  {sc.logic}{variant}/{sc.policy}  delay {sc.delay}  —  "
                    + _metrics_line(res.metrics))
         typer.echo(f"figure: {plot}")
     if record is not None:
@@ -221,15 +242,15 @@ def table(
     seeds: int = typer.Option(10, min=1, help="Monte Carlo runs (seeds 0..N-1) per encounter of a stochastic row"),
     t_cpa: Optional[float] = typer.Option(None, "--t-cpa", help="planned CPA time, s (default 300; shorter runs for tests)"),
     duration: Optional[float] = typer.Option(None, help="simulated time per run, s (default 600)"),
-    trajectories: bool = typer.Option(False, "--trajectories", help="also store each run's trajectories in "
+    trajectories: bool = typer.Option(False, "--trajectories", metavar="", help="also store each run's trajectories in "
                                       "runs.jsonl (about 40 kB a run; `daa figures --results` reuses them)"),
-    plot: bool = typer.Option(False, "--plot", help="also write the 2x2 trajectory panels per row"),
+    plot: bool = typer.Option(False, "--plot", metavar="", help="also write the 2x2 trajectory panels per row"),
     solver: Optional[str] = typer.Option(None, help="MPC solver: sqp (default of mpc) | ipopt (default of mpc-paper)"),
     horizon: Optional[int] = typer.Option(None, help="MPC horizon N, steps of 1 s (default 120, the paper's)"),
     dynamics: str = typer.Option("unicycle", help=DYNAMICS_HELP),
     bound_dir: Optional[Path] = typer.Option(None, "--bound", help="a `daa bound` output folder: adds each "
                                              "logic's mean AFD / full-information bound per row"),
-    only_done: bool = typer.Option(False, "--only-done", help="run nothing: aggregate the runs already in "
+    only_done: bool = typer.Option(False, "--only-done", metavar="", help="run nothing: aggregate the runs already in "
                                    "OUT/runs.jsonl (also while a sweep is writing it); incomplete rows are named"),
 ) -> None:
     """Run the paper's Table 1 rows on Dask; print Markdown beside the paper's figures; write CSV/LaTeX/JSON.
@@ -331,7 +352,7 @@ def figures(
     configs: str = typer.Option("default", help="default (paper figs 4-5) | paper (figs 4-10) | all (32) | ids "
                                 "like auto-nosens-partial-120,slow-sens-all-140"),
     logic: str = typer.Option("mpc,acasxu", help="comma-separated logics of the trajectory panels"),
-    policy_figure: bool = typer.Option(True, "--policy-figure/--no-policy-figure",
+    policy_figure: bool = typer.Option(True, "--policy-figure/--no-policy-figure", metavar="",
                                        help="π_common vs π_delay (paper fig. 3; 8 runs of mpc-paper, the slowest part)"),
     seed: int = typer.Option(0, help="seed of the runs drawn (matters for stochastic configurations)"),
     workers: int = typer.Option(2, min=1, help="worker processes of the embedded Dask LocalCluster"),

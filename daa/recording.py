@@ -75,12 +75,19 @@ class InProcessRecorder:
         self.stream.disconnect()  # finalizes the file (footer)
 
 
-def record_run(scenario: Scenario, path: str | Path, run_id: str | None = None) -> RunResult:
-    """Run ``scenario`` in process and record it to ``path`` (one .rrd)."""
+def record_run(scenario: Scenario, path: str | Path, run_id: str | None = None, on_step=None) -> RunResult:
+    """Run ``scenario`` in process and record it to ``path`` (one .rrd); ``on_step`` as for
+    ``run_inprocess``, after the recorder's."""
     run_id = run_id or new_run_id(scenario)
     rec = InProcessRecorder(path, run_id)
+
+    def step(world, decisions):
+        rec.on_step(world, decisions)
+        if on_step is not None:
+            on_step(world, decisions)
+
     try:
-        return run_inprocess(scenario, run_id, on_step=rec.on_step)
+        return run_inprocess(scenario, run_id, on_step=step)
     finally:
         rec.finish()
 

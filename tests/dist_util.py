@@ -107,9 +107,9 @@ def reference_main(argv: list[str]) -> None:
     """``python -m tests.dist_util OUT -- <scenario options>``: the in-process run's metrics + digest."""
     out, rest = argv[0], argv[argv.index("--") + 1:]
     from daa.runner import run_inprocess
-    from world.main import build_scenario, parser, trajectory_digest
+    from world.main import build_scenario, parse_args, trajectory_digest
 
-    sc = build_scenario(parser().parse_args(rest))
+    sc = build_scenario(parse_args(rest))
     res = run_inprocess(sc)
     s = res.summary()
     s["trajectory_sha256"] = trajectory_digest(res)

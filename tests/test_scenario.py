@@ -87,7 +87,19 @@ def test_non_finite_grid_options_are_refused_with_their_name():
         for v in ("nan", "inf", "-inf"):
             res = CliRunner().invoke(app, ["run", opt, v])
             assert res.exit_code == 2, (opt, v, res.output)
-            assert opt.strip("-") in res.output and "finite" in res.output
+            assert opt in res.output and "finite" in res.output
+
+
+def test_a_geometry_off_the_grid_is_refused_unless_asked_for():
+    from world.main import build_scenario, parse_args
+
+    for cmd in (["run", "--track", "60"], ["run", "--speed", "130"]):
+        res = CliRunner().invoke(app, cmd)
+        assert res.exit_code == 2 and "not on the paper's grid" in res.output and "--any-geometry" in res.output
+    with pytest.raises(ValueError, match="--track 60 is not on the paper's grid"):
+        build_scenario(parse_args(["--track", "60"]))
+    sc = build_scenario(parse_args(["--track", "60", "--speed", "130", "--any-geometry"]))
+    assert sc.aircraft[1].track_deg == pytest.approx(60.0)
 
 
 def test_scenario_file_with_grid_options_is_refused_naming_them(tmp_path):
@@ -138,10 +150,12 @@ def test_every_command_has_version(capsys):
 
     r = CliRunner().invoke(app, ["--version"])
     assert r.exit_code == 0 and r.output.startswith("daa ")
-    for prog, fn in (("daa-world", world_main), ("daa-agent", agent_main)):
-        with pytest.raises(SystemExit) as e:
-            fn(["--version"])
-        assert e.value.code == 0 and capsys.readouterr().out.startswith(prog + " ")
+    from world.sitl.main import main as sitl_main
+
+    for prog, fn in (("daa-world", world_main), ("daa-agent", agent_main), ("daa-sitl", sitl_main)):
+        assert fn(["--version"]) == 0 and capsys.readouterr().out.startswith(prog + " ")
+        assert fn(["--no-such-option"]) == 2  # a usage error, as click (typer) reports it for `daa` too
+        capsys.readouterr()
 
 
 def test_the_readme_scenario_example_is_a_valid_scenario(tmp_path):
@@ -158,3 +172,35 @@ def test_the_readme_scenario_example_is_a_valid_scenario(tmp_path):
     sc = load_scenario(f)
     assert sc.name == "paper-90deg-120kt-partial" and [a.id for a in sc.aircraft] == [1]
     assert "aircraft.1 (id 2)" in readme  # the error naming the README describes
+
+
+def test_run_shows_progress_on_a_terminal_only(tmp_path):
+    import os
+    import pty
+    import subprocess
+    import sys
+
+    src = (Path(__file__).resolve().parents[1] / "scenarios" / "paper_90deg_120kt_partial.toml").read_text()
+    f = tmp_path / "short.toml"
+    f.write_text(src.replace("duration_s = 600.0", "duration_s = 40.0"))
+    assert "duration_s = 40.0" in f.read_text()
+    env = {**os.environ, "TERM": "xterm", "COLUMNS": "100"}
+    master, slave = pty.openpty()
+    p = subprocess.run([sys.executable, "-m", "daa.cli", "run", "--scenario", str(f)],
+                       stdout=subprocess.PIPE, stderr=slave, env=env, timeout=300)
+    os.close(slave)
+    seen = b""
+    while True:
+        try:
+            chunk = os.read(master, 65536)
+        except OSError:
+            break
+        if not chunk:
+            break
+        seen += chunk
+    os.close(master)
+    assert p.returncode == 0 and b"LDWC" in p.stdout
+    assert b"t = " in seen and b"/ 40 s" in seen  # the bar, on the terminal
+    piped = subprocess.run([sys.executable, "-m", "daa.cli", "run", "--scenario", str(f)], capture_output=True,
+                           env=env, timeout=300)
+    assert piped.returncode == 0 and b"t = " not in piped.stderr  # no bar into a pipe

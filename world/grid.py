@@ -26,6 +26,18 @@ EQUIPAGES = ("partial", "all")  # partial: only AC2 runs the logic (paper §IV)
 SITL_ORIGIN = {"lat_deg": 47.0, "lon_deg": 8.0, "alt_m": 0.0}
 
 
+def check_on_grid(rel_track_deg: float, ac2_speed_kt: float, any_geometry: bool = False) -> None:
+    """The --track and --speed of a command line: finite, and on the paper's grid unless the user
+    asked for any geometry (a slip such as 60 for 90 would otherwise fly an encounter nobody asked
+    for, and it would look like a grid result)."""
+    for what, v, grid in (("track", rel_track_deg, RELATIVE_TRACKS_DEG), ("speed", ac2_speed_kt, AC2_SPEEDS_KT)):
+        if not math.isfinite(v):
+            raise ValueError(f"--{what} must be a finite number, got {v}")
+        if v not in grid and not any_geometry:
+            raise ValueError(f"--{what} {v:g} is not on the paper's grid ({', '.join(f'{g:g}' for g in grid)}); "
+                             "pass --any-geometry to fly it anyway")
+
+
 def _aircraft(ac_id: int, track_deg: float, speed_kt: float, equipped: bool, t_cpa: float, duration: float) -> dict:
     sigma = math.radians(90.0 - track_deg)
     v = speed_kt * KT

@@ -60,8 +60,10 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import List, Optional
 
 import numpy as np
+import typer
 
 from bus_schemas import codec, keys
 from bus_schemas import messages as msg
@@ -430,7 +432,7 @@ def _delay_value(delay: str):
 
 def build_scenario(a: argparse.Namespace) -> Scenario:
     """The scenario of the command line: a file, or one encounter of the paper grid."""
-    from world.grid import DURATION_S, T_CPA_S, paper_encounter
+    from world.grid import DURATION_S, T_CPA_S, check_on_grid, paper_encounter
 
     if a.scenario is not None:
         sc = load_scenario(a.scenario)
@@ -445,6 +447,7 @@ def build_scenario(a: argparse.Namespace) -> Scenario:
         raise ValueError(f"--equipage must be partial or all, got {a.equipage!r}")
     if a.policy is not None and a.policy not in ("common", "delay", "predict"):
         raise ValueError(f"--policy must be common, delay or predict, got {a.policy!r}")
+    check_on_grid(a.track, a.speed, a.any_geometry)
     lg, variant, pol = LOGIC_PRESETS[a.logic]
     return paper_encounter(a.track, a.speed, a.equipage, delay=_delay_value(a.delay),
                            sensor_errors=a.sensor_errors, seed=a.seed or 0, logic=lg, variant=variant,
@@ -453,54 +456,103 @@ def build_scenario(a: argparse.Namespace) -> Scenario:
                            dynamics=None if a.dynamics == "unicycle" else a.dynamics)
 
 
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="daa-world", description="Host one DAA run for daa-agent processes over Zenoh.")
-    p.add_argument("--version", action="version", version=f"daa-world {package_version()}")
-    g = p.add_argument_group("scenario (a file, or the paper grid options of `daa run`)")
-    g.add_argument("--scenario", "-s", type=Path, help="TOML scenario file (overrides the grid options)")
-    g.add_argument("--track", type=float, default=90.0, help="AC2 relative track, deg (default 90)")
-    g.add_argument("--speed", type=float, default=120.0, help="AC2 speed, kt (default 120)")
-    g.add_argument("--delay", default="auto", help="auto | quick | slow | stoch | seconds")
-    g.add_argument("--equipage", default="partial", help="partial | all")
-    g.add_argument("--logic", default="mpc", help="mpc | mpc-paper | acasxu")
-    g.add_argument("--policy", default=None, help="common | delay | predict (default: the logic's own)")
-    g.add_argument("--sensor-errors", action="store_true", help="AR(1) surveillance errors")
-    g.add_argument("--seed", type=int, default=None, help="seed of every random draw (default 0 / the file's)")
-    g.add_argument("--t-cpa", type=float, default=None, help="grid: planned closest approach, s (default 300)")
-    g.add_argument("--duration", type=float, default=None, help="simulated seconds (default 600 / the file's)")
-    g.add_argument("--dynamics", default="unicycle", choices=("unicycle", "sitl"),
-                   help="grid: sitl flies every equipped aircraft on a JSBSim autopilot hosted here, which its "
-                        "agent must fly with `daa-agent --autopilot` (default unicycle)")
-    g.add_argument("--sitl-mavlink", action="append", default=[], metavar="ID=URL",
-                   help=f"where aircraft ID's hosted autopilot listens (default udpin:127.0.0.1:{SITL_BASE_PORT}+ID)")
-    n = p.add_argument_group("network")
-    n.add_argument("--run", default="dist", help="run id: the agents must use the same (default dist)")
-    n.add_argument("--listen", action="append", default=None,
-                   help=f"zenoh endpoint to listen on, repeatable (default tcp/127.0.0.1:{DEFAULT_PORT}, or "
-                        f"tls/0.0.0.0:{DEFAULT_PORT} with --secure)")
-    n.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
-                   help="a Zenoh JSON5 configuration of your own as the base: the options here (mode, endpoints, "
-                        "lease, no scouting, --secure) are written over it, the rest of the file is kept")
-    n.add_argument("--secure", type=Path, default=None, metavar="DIR",
-                   help="credentials folder made by `daa keys`: mTLS links and access control (aircraft N may "
-                        "publish only its own intent, command and token; only the world configures and ticks)")
-    n.add_argument("--connect", action="append", default=[], help="zenoh endpoint to connect to (optional)")
-    n.add_argument("--mode", default="router", choices=("router", "peer"), help="zenoh mode (default router)")
-    n.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS,
-                   help=f"zenoh link lease, ms (default {DEFAULT_LEASE_MS})")
-    c = p.add_argument_group("clock")
-    c.add_argument("--clock", default="lockstep", choices=CLOCKS)
-    c.add_argument("--deadline", type=float, default=10.0, help="lockstep: seconds to await each command (default 10)")
-    c.add_argument("--speed-factor", type=float, default=1.0, help="realtime: simulated seconds per wall second")
-    c.add_argument("--join-timeout", type=float, default=120.0, help="seconds to wait for all agents (default 120)")
-    p.add_argument("--out", type=Path, default=None, help="write the results (JSON) to this file")
-    p.add_argument("--record", type=Path, default=None, metavar="FILE.rrd",
-                   help="record the world's side in Rerun (truth, commands issued and in effect, separation, "
-                        "well-clear and NMAC status, settings); join the agents' files with daa merge-recordings")
-    p.add_argument("--progress", type=float, default=0.0, metavar="SECONDS",
-                   help="print the simulated time every SECONDS simulated seconds (default: never)")
-    p.add_argument("--verbose", "-v", action="store_true")
-    return p
+SCENARIO_PANEL = "Scenario (a file, or the paper grid options of `daa run`)"
+NETWORK_PANEL, CLOCK_PANEL, OUTPUT_PANEL = "Network", "Clock", "Output"
+app = typer.Typer(add_completion=False, context_settings={"help_option_names": ["--help", "-h"]})
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"daa-world {package_version()}")
+        raise typer.Exit()
+
+
+CHOICES = {"equipage": ("partial", "all"), "dynamics": ("unicycle", "sitl"), "mode": ("router", "peer"),
+           "clock": CLOCKS}
+
+
+@app.command(help="Host one DAA run for daa-agent processes over Zenoh.")
+def _command(
+    scenario: Optional[Path] = typer.Option(None, "--scenario", "-s", rich_help_panel=SCENARIO_PANEL,
+                                            help="TOML scenario file (overrides the grid options)"),
+    track: float = typer.Option(90.0, rich_help_panel=SCENARIO_PANEL,
+                                help="AC2 relative track, deg (paper grid: 45, 90, 135, 180; others with --any-geometry)"),
+    speed: float = typer.Option(120.0, rich_help_panel=SCENARIO_PANEL,
+                                help="AC2 speed, kt (paper grid: 120 or 140; others with --any-geometry)"),
+    any_geometry: bool = typer.Option(False, "--any-geometry", metavar="", rich_help_panel=SCENARIO_PANEL,
+                                      help="accept a --track / --speed outside the paper's grid"),
+    delay: str = typer.Option("auto", rich_help_panel=SCENARIO_PANEL, help="auto | quick | slow | stoch | seconds"),
+    equipage: str = typer.Option("partial", rich_help_panel=SCENARIO_PANEL, help="partial | all"),
+    logic: str = typer.Option("mpc", rich_help_panel=SCENARIO_PANEL, help="mpc | mpc-paper | acasxu"),
+    policy: Optional[str] = typer.Option(None, rich_help_panel=SCENARIO_PANEL,
+                                         help="common | delay | predict (default: the logic's own)"),
+    sensor_errors: bool = typer.Option(False, "--sensor-errors", metavar="", rich_help_panel=SCENARIO_PANEL,
+                                       help="AR(1) surveillance errors"),
+    seed: Optional[int] = typer.Option(None, rich_help_panel=SCENARIO_PANEL,
+                                       help="seed of every random draw (default 0 / the file's)"),
+    t_cpa: Optional[float] = typer.Option(None, "--t-cpa", rich_help_panel=SCENARIO_PANEL,
+                                          help="grid: planned closest approach, s (default 300)"),
+    duration: Optional[float] = typer.Option(None, rich_help_panel=SCENARIO_PANEL,
+                                             help="simulated seconds (default 600 / the file's)"),
+    dynamics: str = typer.Option("unicycle", rich_help_panel=SCENARIO_PANEL,
+                                 help="unicycle | sitl. grid: sitl flies every equipped aircraft on a JSBSim autopilot hosted here, "
+                                      "which its agent must fly with `daa-agent --autopilot`"),
+    sitl_mavlink: Optional[List[str]] = typer.Option(None, "--sitl-mavlink", metavar="ID=URL",
+                                                     rich_help_panel=SCENARIO_PANEL,
+                                                     help="where aircraft ID's hosted autopilot listens, repeatable "
+                                                          f"(default udpin:127.0.0.1:{SITL_BASE_PORT}+ID)"),
+    run: str = typer.Option("dist", rich_help_panel=NETWORK_PANEL, help="run id: the agents must use the same"),
+    listen: Optional[List[str]] = typer.Option(None, metavar="ENDPOINT", rich_help_panel=NETWORK_PANEL,
+                                               help=f"zenoh endpoint to listen on, repeatable (default "
+                                                    f"tcp/127.0.0.1:{DEFAULT_PORT}, or tls/0.0.0.0:{DEFAULT_PORT} "
+                                                    "with --secure)"),
+    zenoh_config: Optional[Path] = typer.Option(None, "--zenoh-config", metavar="FILE", rich_help_panel=NETWORK_PANEL,
+                                                help="a Zenoh JSON5 configuration of your own as the base: the options "
+                                                     "here (mode, endpoints, lease, no scouting, --secure) are written "
+                                                     "over it, the rest of the file is kept"),
+    secure: Optional[Path] = typer.Option(None, metavar="DIR", rich_help_panel=NETWORK_PANEL,
+                                          help="credentials folder made by `daa keys`: mTLS links and access control "
+                                               "(aircraft N may publish only its own intent, command and token; only "
+                                               "the world configures and ticks)"),
+    connect: Optional[List[str]] = typer.Option(None, metavar="ENDPOINT", rich_help_panel=NETWORK_PANEL,
+                                                help="zenoh endpoint to connect to, repeatable (optional)"),
+    mode: str = typer.Option("router", rich_help_panel=NETWORK_PANEL, help="router | peer: zenoh mode"),
+    lease_ms: int = typer.Option(DEFAULT_LEASE_MS, "--lease-ms", rich_help_panel=NETWORK_PANEL,
+                                 help="zenoh link lease, ms"),
+    clock: str = typer.Option("lockstep", rich_help_panel=CLOCK_PANEL, help=" | ".join(CLOCKS)),
+    deadline: float = typer.Option(10.0, rich_help_panel=CLOCK_PANEL, help="lockstep: seconds to await each command"),
+    speed_factor: float = typer.Option(1.0, "--speed-factor", rich_help_panel=CLOCK_PANEL,
+                                       help="realtime: simulated seconds per wall second"),
+    join_timeout: float = typer.Option(120.0, "--join-timeout", rich_help_panel=CLOCK_PANEL,
+                                       help="seconds to wait for all agents"),
+    out: Optional[Path] = typer.Option(None, rich_help_panel=OUTPUT_PANEL, help="write the results (JSON) to this file"),
+    record: Optional[Path] = typer.Option(None, metavar="FILE.rrd", rich_help_panel=OUTPUT_PANEL,
+                                          help="record the world's side in Rerun (truth, commands issued and in "
+                                               "effect, separation, well-clear and NMAC status, settings); join the "
+                                               "agents' files with daa merge-recordings"),
+    progress: float = typer.Option(0.0, metavar="SECONDS", rich_help_panel=OUTPUT_PANEL,
+                                   help="print the simulated time every SECONDS simulated seconds (0: never)"),
+    verbose: bool = typer.Option(False, "--verbose", "-v", metavar="", rich_help_panel=OUTPUT_PANEL),
+    version: bool = typer.Option(False, "--version", metavar="", callback=_version, is_eager=True,
+                                 help="print the version and exit"),
+) -> None:
+    options = dict(locals())
+    del options["version"]
+    raise typer.Exit(_main(_namespace(options)))
+
+
+def _namespace(options: dict) -> argparse.Namespace:
+    for name in ("sitl_mavlink", "connect"):  # repeatable, none given: an empty list
+        options[name] = list(options[name] or [])
+    if options["listen"] is not None:
+        options["listen"] = list(options["listen"]) or None
+    return argparse.Namespace(**options)
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    """The options of a daa-world command line, parsed as the command does (for tools and tests)."""
+    ctx = typer.main.get_command(app).make_context("daa-world", list(argv))
+    return _namespace(dict(ctx.params))
 
 
 def _network(a: argparse.Namespace, sc: Scenario) -> tuple[list[str], dict | None]:
@@ -529,10 +581,21 @@ def _write(out: Path | None, summary: dict) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    a = parser().parse_args(argv)
+    """Run the command line ``argv`` (default: this process's); its exit code."""
+    try:
+        app(args=argv, prog_name="daa-world")
+    except SystemExit as e:  # typer always ends by exiting: its code is the command's
+        return e.code if isinstance(e.code, int) else (0 if e.code is None else EXIT_BAD_INPUT)
+    return EXIT_OK
+
+
+def _main(a: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING,
                         format="%(asctime)s daa-world %(levelname)s %(message)s")
     try:
+        for name, allowed in CHOICES.items():
+            if getattr(a, name) not in allowed:
+                raise ValueError(f"--{name} must be {' or '.join(allowed)}, got {getattr(a, name)!r}")
         sc = build_scenario(a)
         if not re.fullmatch(msg.RUN_ID_PATTERN, a.run):
             raise ValueError(f"--run must match {msg.RUN_ID_PATTERN}, got {a.run!r}")

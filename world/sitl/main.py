@@ -20,30 +20,56 @@ import sys
 import threading
 import time
 
+import typer
+
 from bus_schemas.units import FT, KT
 
 log = logging.getLogger("daa.sitl")
 SERVICE_HZ = 50.0  # wall-clock loop rate: the FDM advances 1/SERVICE_HZ of simulated time per pass
 
 
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="daa-sitl", description=__doc__.splitlines()[0])
-    p.add_argument("--id", type=int, required=True, help="aircraft id (the MAVLink system id is the same, 1..255)")
-    p.add_argument("--mavlink", default="udpout:127.0.0.1:14550", help="MAVLink address (pymavlink URL)")
-    p.add_argument("--lat", type=float, required=True, help="initial latitude, deg")
-    p.add_argument("--lon", type=float, required=True, help="initial longitude, deg")
-    p.add_argument("--alt-ft", type=float, default=8000.0, help="initial altitude, ft above mean sea level")
-    p.add_argument("--heading-deg", type=float, default=0.0, help="initial course, deg true")
-    p.add_argument("--speed-kt", type=float, default=120.0, help="initial (and held) airspeed, kt")
-    p.add_argument("--model", default="DHC6", help="JSBSim aircraft model (bundled with the jsbsim package)")
-    p.add_argument("--speed-factor", type=float, default=1.0, help="simulated seconds per wall second")
-    p.add_argument("--duration", type=float, default=math.inf, help="simulated seconds to fly")
-    p.add_argument("-v", "--verbose", action="store_true")
-    return p
+app = typer.Typer(add_completion=False, context_settings={"help_option_names": ["--help", "-h"]})
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from world.provenance import package_version
+
+        typer.echo(f"daa-sitl {package_version()}")
+        raise typer.Exit()
+
+
+@app.command(help=__doc__.splitlines()[0])
+def _command(
+    id: int = typer.Option(..., "--id", help="aircraft id (the MAVLink system id is the same, 1..255)"),
+    mavlink: str = typer.Option("udpout:127.0.0.1:14550", help="MAVLink address (pymavlink URL)"),
+    lat: float = typer.Option(..., help="initial latitude, deg"),
+    lon: float = typer.Option(..., help="initial longitude, deg"),
+    alt_ft: float = typer.Option(8000.0, "--alt-ft", help="initial altitude, ft above mean sea level"),
+    heading_deg: float = typer.Option(0.0, "--heading-deg", help="initial course, deg true"),
+    speed_kt: float = typer.Option(120.0, "--speed-kt", help="initial (and held) airspeed, kt"),
+    model: str = typer.Option("DHC6", help="JSBSim aircraft model (bundled with the jsbsim package)"),
+    speed_factor: float = typer.Option(1.0, "--speed-factor", help="simulated seconds per wall second"),
+    duration: float = typer.Option(math.inf, help="simulated seconds to fly"),
+    verbose: bool = typer.Option(False, "--verbose", "-v", metavar=""),
+    version: bool = typer.Option(False, "--version", metavar="", callback=_print_version, is_eager=True,
+                                 help="print the version and exit"),
+) -> None:
+    options = dict(locals())
+    del options["version"]
+    raise typer.Exit(_main(argparse.Namespace(**options)))
 
 
 def main(argv: list[str] | None = None) -> int:
-    a = parser().parse_args(argv)
+    """Run the command line ``argv`` (default: this process's); its exit code."""
+    try:
+        app(args=argv, prog_name="daa-sitl")
+    except SystemExit as e:  # typer always ends by exiting: its code is the command's
+        return e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+    return 0
+
+
+def _main(a: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     if not 1 <= a.id <= 255:
         print("error: --id must be 1..255 (it is the MAVLink system id)", file=sys.stderr)
