@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import math
 import secrets
 import re
 import signal
@@ -59,6 +60,7 @@ MAX_PENDING_INTENTS = 1000
 # newest anyway.
 MAX_QUEUED = 16
 DEFAULT_INTENT_WAIT_S = 5.0
+DEFAULT_REJOIN_TIMEOUT_S = 60.0  # s an agent waits for a lost world to come back before it exits (ours)
 DUPLICATE_AFTER_S = 3.0  # s of percepts without a config before an agent concludes another has its aircraft
 AUTOPILOT_CONNECT_S = 20.0  # s to wait for the autopilot's heartbeat and first fix
 
@@ -89,7 +91,8 @@ class _Dispatch:
 class DistributedAgentNode(AgentNode):
     """An ``AgentNode`` that decides on a worker thread and keeps lock-step ordering (module doc)."""
 
-    def __init__(self, bus: ZenohBus, run: str, ac_id: int, autopilot_url: str | None = None):
+    def __init__(self, bus: ZenohBus, run: str, ac_id: int, autopilot_url: str | None = None,
+                 rejoin_timeout_s: float = DEFAULT_REJOIN_TIMEOUT_S):
         self.raw_bus = bus
         self.session = secrets.token_hex(8)  # this process, in its commands: the world keeps one agent per aircraft
         self._unconfigured_since: float | None = None
@@ -111,6 +114,10 @@ class DistributedAgentNode(AgentNode):
         self.stop = threading.Event()
         self.stop_reason = ""
         self._world_seen = False
+        self.rejoin_timeout_s = rejoin_timeout_s
+        self._world_lost_at: float | None = None  # monotonic time the world's token went, while it is gone
+        self.world_losses = 0  # times the world was lost and came back
+        self._config: msg.AgentConfig | None = None  # the config the logic was built from
         self.intent_waits = {"n": 0, "timeouts": 0, "total_s": 0.0}
         self.skipped_states = 0
         self.dropped_queued = 0
@@ -188,9 +195,26 @@ class DistributedAgentNode(AgentNode):
 
     def _on_world_alive(self, key: str, alive: bool) -> None:
         if alive:
+            if self._world_lost_at is not None:
+                self.world_losses += 1
+                log.warning("aircraft %d: the world is back after %.1f s", self.ac_id,
+                            time.monotonic() - self._world_lost_at)
+            self._world_lost_at = None
             self._world_seen = True
-        elif self._world_seen:
-            self._finish("world lost")
+        elif self._world_seen and self._world_lost_at is None:
+            # a partition and a dead world look the same from here: wait for it to come back (Zenoh
+            # reconnects with bounded backoff, ZenohBus's connect retry), up to rejoin_timeout_s
+            self._world_lost_at = time.monotonic()
+            if self.rejoin_timeout_s <= 0:
+                self._finish("world lost")
+            else:
+                log.warning("aircraft %d: world lost; waiting up to %g s for it to come back", self.ac_id,
+                            self.rejoin_timeout_s)
+
+    def world_lost_for(self) -> float:
+        """Seconds since the world's token went (0 while the world is there)."""
+        t = self._world_lost_at
+        return 0.0 if t is None else time.monotonic() - t
 
     def _on_world_event(self, key: str, payload: bytes) -> None:
         ev = codec.safe_decode(payload, msg.Event, None, log, key=key)
@@ -228,6 +252,13 @@ class DistributedAgentNode(AgentNode):
                 log.exception("aircraft %d: handler failed on %s", self.ac_id, key)
 
     def _on_config(self, key: str, payload: bytes) -> None:
+        cfg = codec.safe_decode(payload, msg.AgentConfig, None, log, key=key)
+        if cfg is not None and self.core is not None and cfg == self._config:
+            # the same config again: the world lost this agent (a partition) and found it; the logic
+            # goes on with its memory (plans, passing sides, queued commands), and says it is ready
+            self._ack_config()
+            log.info("aircraft %d: config received again: rejoined", self.ac_id)
+            return
         old = self.core
         super()._on_config(key, payload)
         if self.failure is not None and self.core is None:
@@ -247,10 +278,14 @@ class DistributedAgentNode(AgentNode):
         self.clock = str(p.get("dist.clock", "lockstep"))
         self.intent_wait_s = float(p.get("dist.intent_wait_s", DEFAULT_INTENT_WAIT_S))
         self._prev = []
-        self.bus.publish(keys.events(self.run), codec.encode(
-            msg.Event(self.run, 0.0, "agent_joined", self.ac_id, "configured")))
+        self._config = cfg
+        self._ack_config()
         self.configured.set()
         log.info("aircraft %d: configured (logic %s, clock %s)", self.ac_id, self.core.cfg.logic, self.clock)
+
+    def _ack_config(self) -> None:
+        self.bus.publish(keys.events(self.run), codec.encode(
+            msg.Event(self.run, 0.0, "agent_joined", self.ac_id, "configured")))
 
     # -- the autopilot (--autopilot URL) --------------------------------------------------------------
     def _connect_autopilot(self, params) -> str | None:
@@ -400,6 +435,9 @@ def _command(
                                           help="seconds to keep trying to connect"),
     lease_ms: int = typer.Option(DEFAULT_LEASE_MS, "--lease-ms", rich_help_panel=NETWORK_PANEL,
                                  help="zenoh link lease, ms"),
+    rejoin_timeout: float = typer.Option(DEFAULT_REJOIN_TIMEOUT_S, "--rejoin-timeout", rich_help_panel=NETWORK_PANEL,
+                                         help="seconds to wait for a lost world (a partition) to come back "
+                                              "before exiting with code 1; 0: exit at once"),
     autopilot: Optional[str] = typer.Option(None, metavar="URL",
                                             help="fly a MAVLink autopilot in GUIDED (pymavlink URL: udpout:HOST:PORT "
                                                  "for daa-world's hosted SITL, udpin:0.0.0.0:14550 for ArduPlane "
@@ -445,6 +483,9 @@ def _main(a: argparse.Namespace) -> int:
     if a.mode not in ("client", "peer"):
         print(f"error: --mode must be client or peer, got {a.mode!r}", file=sys.stderr)
         return 2
+    if not (math.isfinite(a.rejoin_timeout) and a.rejoin_timeout >= 0):
+        print(f"error: --rejoin-timeout must be a finite number of seconds >= 0, got {a.rejoin_timeout}", file=sys.stderr)
+        return 2
     if not (0 <= a.id <= msg.AC_ID_MAX) or not re.fullmatch(msg.RUN_ID_PATTERN, a.run):
         print(f"error: --id must be in 0..{msg.AC_ID_MAX} and --run must match {msg.RUN_ID_PATTERN}", file=sys.stderr)
         return 2
@@ -479,7 +520,7 @@ def _main(a: argparse.Namespace) -> int:
             print(f"error: --record {a.record}: {err}", file=sys.stderr)
             bus.close()
             return 2
-    node = DistributedAgentNode(bus, a.run, a.id, autopilot_url=a.autopilot)
+    node = DistributedAgentNode(bus, a.run, a.id, autopilot_url=a.autopilot, rejoin_timeout_s=a.rejoin_timeout)
     node.recorder = recorder
     signal.signal(signal.SIGTERM, lambda *_: node._finish("SIGTERM"))
     signal.signal(signal.SIGINT, lambda *_: node._finish("SIGINT"))
@@ -488,6 +529,9 @@ def _main(a: argparse.Namespace) -> int:
     log.info("aircraft %d: connected to %s, token declared", a.id, ", ".join(connect))
     try:
         while not node.stop.wait(0.5):
+            if node.world_lost_for() > a.rejoin_timeout > 0:
+                node._finish("world lost")
+                break
             if node.duplicate_suspected():
                 print(f"error: aircraft {a.id} already has an agent: the run goes on without this one",
                       file=sys.stderr)

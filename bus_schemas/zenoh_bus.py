@@ -85,14 +85,22 @@ def _merge(base: dict, extra: dict) -> dict:
     return out
 
 
+# settings that are optional sections in Zenoh's schema (absent until set): written whole, since a
+# leaf of an absent section cannot be set
+_WHOLE = frozenset({"connect/retry"})
+
+
 def _leaves(d: dict, prefix: str = ""):
     """(path, value) of every leaf of a nested dict, paths as Zenoh's ``a/b/c``; lists are leaves."""
     for k, v in d.items():
         path = f"{prefix}/{k}" if prefix else k
-        if isinstance(v, dict) and v:
+        if isinstance(v, dict) and v and path not in _WHOLE:
             yield from _leaves(v, path)
         else:
             yield path, v
+
+
+RETRY_INIT_MS, RETRY_MAX_MS = 250, 2000  # reconnect backoff of a client, first and longest wait (ours)
 
 
 def zenoh_config(mode: str = "client", listen: Iterable[str] = (), connect: Iterable[str] = (), *,
@@ -119,7 +127,11 @@ def zenoh_config(mode: str = "client", listen: Iterable[str] = (), connect: Iter
     elif mode != "router":
         cfg["listen"] = {"endpoints": []}
     if connect:
-        cfg["connect"] = {"endpoints": connect, "timeout_ms": int(connect_timeout_ms)}
+        # after a lost link, try again at 0.25, 0.5, 1, 2, 2, ... s (bounded backoff): an agent
+        # partitioned from its world rejoins soon after the link is back (ours)
+        cfg["connect"] = {"endpoints": connect, "timeout_ms": int(connect_timeout_ms),
+                          "retry": {"period_init_ms": RETRY_INIT_MS, "period_max_ms": RETRY_MAX_MS,
+                                    "period_increase_factor": 2.0}}
     if extra:
         cfg = _merge(cfg, extra)
     if base_file is not None:

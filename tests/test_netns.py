@@ -76,3 +76,45 @@ def test_world_and_agents_in_separate_network_namespaces(two_hosts, tmp_path):
         assert rx_bytes > 100_000, stats  # 200 ticks of intents and commands
     finally:
         procs.close()
+
+
+def test_agents_rejoin_after_the_link_is_down_for_6_s(two_hosts, tmp_path):
+    """The veth link goes down for 6 s mid-run (twice the 3 s lease): both sides see the other go.
+    The agents wait for the world instead of exiting, Zenoh reconnects, the world sends the configs
+    again and the run completes, degraded, with the absent intervals; meanwhile the aircraft flew
+    their agents' last plans."""
+    import time
+
+    from tests.dist_util import wait_for_line
+
+    ns_w, ns_a, if_w = two_hosts
+    procs = Procs(tmp_path)
+    try:
+        out = tmp_path / "dist.json"
+        scenario = ["--track", "90", "--speed", "120", "--t-cpa", "150", "--duration", "300", "--equipage", "all"]
+        w = procs.world(PORT, out, scenario, run="part", host=WORLD_IP, prefix=["ip", "netns", "exec", ns_w],
+                        extra=["--clock", "realtime", "--speed-factor", "5"])
+        agents = [procs.agent(i, PORT, run="part", host=WORLD_IP, prefix=["ip", "netns", "exec", ns_a])
+                  for i in (1, 2)]
+        wait_for_line(w.logfile, "agents ready; running", 120, w)
+        time.sleep(8.0)  # 40 s of flight
+        _ip("-n", ns_w, "link", "set", if_w, "down")
+        time.sleep(6.0)
+        _ip("-n", ns_w, "link", "set", if_w, "up")
+        assert procs.wait(w, 300) == 4, procs.logs()  # completed, degraded
+        for a in agents:
+            assert procs.wait(a, 60) == 0, procs.logs()  # stopped by the world's stop, not "world lost"
+            assert "the world is back" in a.logfile.read_text(), procs.logs()
+        dist = json.loads(out.read_text())
+        assert dist["status"] == "degraded" and "commands_missed" in dist["degraded"]
+        assert dist["distributed"]["status"] == "completed"  # it ran to its end
+        for ac in ("1", "2"):
+            gaps = dist["absent"][ac]
+            assert len(gaps) == 1, dist["absent"]
+            t0, t1 = gaps[0]
+            assert 30.0 < t0 < t1 < 150.0 and t1 - t0 >= 5.0  # the agent left during the 30 s (at 5x) down, and came back
+            assert dist["without_command"][ac]["last_plan"] > 0  # flew its last plan meanwhile
+        joined = [e for e in dist["events"] if e["kind"] == "agent_joined" and "config sent" in e["detail"]]
+        assert len(joined) == 4  # each aircraft: the start, and the rejoin
+    finally:
+        procs.close()
