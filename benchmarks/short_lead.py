@@ -29,7 +29,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/short_lead.json"))
     a = ap.parse_args()
-    runs, t0 = [], time.time()
+    runs, t0, code = [], time.time(), code_fingerprint()  # the code that runs, before anything else can change
     for track, speed, delay, lead in itertools.product(RELATIVE_TRACKS_DEG, AC2_SPEEDS_KT,
                                                        ("auto", "quick", "slow"), LEADS_S):
         sc = paper_encounter(track, speed, "all", delay=delay, t_cpa=lead, duration=lead + AFTER_CPA_S)
@@ -43,7 +43,7 @@ def main() -> int:
                "below_rho": sum(r["hmd_m"] < RHO_M for r in runs), "min_hmd_m": min(r["hmd_m"] for r in runs),
                "max_afd_m": max(r["afd_m"] for r in runs),
                "mean_afd_m": round(sum(r["afd_m"] for r in runs) / len(runs), 1)}
-    doc = {"code": code_fingerprint(), "date": time.strftime("%Y-%m-%d"), "wall_s": round(time.time() - t0, 1),
+    doc = {"code": code, "date": time.strftime("%Y-%m-%d"), "wall_s": round(time.time() - t0, 1),
            "summary": summary, "runs": runs}
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(doc, indent=1) + "\n")
