@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import logging
 import math
 import secrets
@@ -49,6 +50,7 @@ from agent.node import AgentNode
 from bus_schemas import codec, keys
 from bus_schemas import messages as msg
 from bus_schemas.security import CredentialsError, aircraft_name, secure_config
+from bus_schemas.faults import FaultSpec, FaultyBus
 from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, DEFAULT_PORT, ZenohBus
 
 log = logging.getLogger("daa.agent")
@@ -447,6 +449,9 @@ def _command(
                                           help="record this agent's decisions (commands sent, plans, neighbour "
                                                "predictions) in Rerun; join it with the world's file: daa "
                                                "merge-recordings OUT.rrd WORLD.rrd FILE.rrd ..."),
+    faults: Optional[str] = typer.Option(None, metavar="drop=P,delay=S,dup=P,seed=N", rich_help_panel=NETWORK_PANEL,
+                                         help="for tests: lose, delay (uniform on [0, 2S] s, so also reorder) and "
+                                              "duplicate what this agent publishes (bus_schemas/faults.py)"),
     verbose: bool = typer.Option(False, "--verbose", "-v", metavar=""),
     version: bool = typer.Option(False, "--version", metavar="", callback=_print_version, is_eager=True,
                                  help="print the version and exit"),
@@ -502,6 +507,11 @@ def _main(a: argparse.Namespace) -> int:
         print(f"error: --secure: {err}", file=sys.stderr)
         return 2
     try:
+        faults = None if a.faults is None else FaultSpec.parse(a.faults)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    try:
         bus = ZenohBus(mode=a.mode, connect=connect, lease_ms=a.lease_ms, open_timeout_s=a.connect_timeout,
                        extra_config=extra, config_file=a.zenoh_config)
     except ValueError as err:  # endpoints, --zenoh-config: bad input, named
@@ -510,6 +520,8 @@ def _main(a: argparse.Namespace) -> int:
     except ConnectionError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
+    if faults is not None:
+        bus = FaultyBus(bus, faults)
     recorder = None
     if a.record is not None:
         from agent.recording import AgentRecorder
@@ -553,6 +565,8 @@ def _main(a: argparse.Namespace) -> int:
         if node.autopilot is not None:
             node.autopilot.close()
         bus.close()
+    if faults is not None:  # what was lost on the way out, for the test that compares it with the world's counts
+        print(f"daa-agent[{a.id}]: faults injected: {json.dumps(bus.counts, sort_keys=True)}", file=sys.stderr, flush=True)
     w = node.intent_waits
     log.info("aircraft %d: exit (%s): %d decisions, intent waits %d (%.2f s, %d timeouts), %d percepts skipped, "
              "%d queued messages dropped, bus drops %s", a.id, node.stop_reason, node.decisions, w["n"], w["total_s"],

@@ -260,3 +260,33 @@ def test_world_and_agents_record_their_own_files_and_they_merge(procs, tmp_path)
         ti, issued = series(rec, L.command_issued(i))  # the world's view of the same commands
         np.testing.assert_allclose(sent, issued, atol=1e-12)
         assert "/" + L.plan(i) in rec  # each agent's plan, which only the agent knows
+
+
+def test_lockstep_run_completes_through_lost_delayed_and_duplicated_messages(procs, tmp_path):
+    """5 % of every message lost, 0-400 ms of delay (so also reordered) and 5 % duplicated, on every
+    key the world and both agents publish. The lock-step run completes; every command an agent
+    lost is a counted miss of the world's; duplicates and late arrivals do not break it."""
+    port, out = free_port(), tmp_path / "faulty.json"
+    faults = "drop=0.05,delay=0.2,dup=0.05,seed={}"
+    scenario = ["--track", "90", "--speed", "120", "--t-cpa", "60", "--duration", "90", "--equipage", "all"]
+    w = procs.world(port, out, scenario, run="faulty", extra=["--deadline", "1", "--faults", faults.format(0)])
+    agents = [procs.agent(i, port, run="faulty", extra=["--faults", faults.format(i), "--rejoin-timeout", "3"])
+              for i in (1, 2)]
+    assert procs.wait(w, 600) in (0, EXIT_DEGRADED), procs.logs()
+    for a in agents:
+        procs.wait(a, 60)  # 0 on the world's stop; 1 if that one message was the one lost
+    dist = json.loads(out.read_text())
+    assert dist["distributed"]["status"] == "completed"
+    published = dist["distributed"]["faults"]["published"]
+    assert published["percept"]["dropped"] > 0 and published["percept"]["duplicated"] > 0  # faults did happen
+    missed = {}
+    for e in dist["events"]:
+        if e["kind"] == "command_missed":
+            missed[e["ac_id"]] = missed.get(e["ac_id"], 0) + 1
+    assert sum(missed.values()) == dist["commands_missed"]
+    for i, a in zip((1, 2), agents):
+        line = [ln for ln in a.logfile.read_text().splitlines() if "faults injected:" in ln]
+        assert line, procs.logs()
+        lost = json.loads(line[-1].split("faults injected:", 1)[1]).get("cmd", {}).get("dropped", 0)
+        assert missed.get(i, 0) >= lost, (i, missed, lost)  # each lost command was noticed as a miss
+    assert dist["solve_time_s"]["1"]["n"] > 45 and dist["solve_time_s"]["2"]["n"] > 45  # they did decide

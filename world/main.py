@@ -69,6 +69,7 @@ from bus_schemas import codec, keys
 from bus_schemas import messages as msg
 from bus_schemas.security import WORLD as WORLD_ROLE
 from bus_schemas.security import CredentialsError, is_loopback, secure_config
+from bus_schemas.faults import FaultSpec, FaultyBus
 from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, DEFAULT_PORT, ZenohBus
 from world.engine import RunResult, World
 from world.node import FALLBACK_PREFIX, WorldNode
@@ -532,6 +533,9 @@ def _command(
                                                "agents' files with daa merge-recordings"),
     progress: float = typer.Option(0.0, metavar="SECONDS", rich_help_panel=OUTPUT_PANEL,
                                    help="print the simulated time every SECONDS simulated seconds (0: never)"),
+    faults: Optional[str] = typer.Option(None, metavar="drop=P,delay=S,dup=P,seed=N", rich_help_panel=NETWORK_PANEL,
+                                         help="for tests: lose, delay (uniform on [0, 2S] s, so also reorder) and "
+                                              "duplicate what this process publishes (bus_schemas/faults.py)"),
     verbose: bool = typer.Option(False, "--verbose", "-v", metavar="", rich_help_panel=OUTPUT_PANEL),
     version: bool = typer.Option(False, "--version", metavar="", callback=_version, is_eager=True,
                                  help="print the version and exit"),
@@ -597,6 +601,7 @@ def _main(a: argparse.Namespace) -> int:
             if getattr(a, name) not in allowed:
                 raise ValueError(f"--{name} must be {' or '.join(allowed)}, got {getattr(a, name)!r}")
         sc = build_scenario(a)
+        faults = None if a.faults is None else FaultSpec.parse(a.faults)
         if not re.fullmatch(msg.RUN_ID_PATTERN, a.run):
             raise ValueError(f"--run must match {msg.RUN_ID_PATTERN}, got {a.run!r}")
         if a.deadline <= 0 or a.speed_factor <= 0 or a.join_timeout <= 0:
@@ -619,6 +624,8 @@ def _main(a: argparse.Namespace) -> int:
         listen, extra = _network(a, sc)
         bus = ZenohBus(mode=a.mode, listen=listen, connect=a.connect, lease_ms=a.lease_ms, extra_config=extra,
                        config_file=a.zenoh_config)
+        if faults is not None:
+            bus = FaultyBus(bus, faults)
     except CredentialsError as err:
         print(f"error: --secure: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -685,6 +692,8 @@ def _main(a: argparse.Namespace) -> int:
             print(f"interrupted at t={dw.world.t:.0f} s; partial results: {a.out}", file=sys.stderr)
             return code
         summary = dw.summary(res, time.monotonic() - t_run)
+        if faults is not None:
+            summary["distributed"]["faults"] = {"spec": dataclasses.asdict(faults), "published": bus.counts}
         _write(a.out, summary)
         state["completed"] = True
         code, kind = EXIT_OK, "stop"
