@@ -68,10 +68,16 @@ class OwnFix:
 class AutopilotLink:
     """One autopilot over MAVLink; single-threaded: call ``poll()`` regularly."""
 
-    def __init__(self, url: str, origin: Origin, *, source_system: int = 255, clock=time.monotonic):
+    def __init__(self, url: str, origin: Origin, *, source_system: int = 255, clock=time.monotonic,
+                 signing_key: bytes | None = None):
+        """``signing_key``: MAVLink 2 signing (32 bytes, shared with the autopilot): everything sent is
+        signed, and anything received unsigned or signed with another key is dropped (counted in
+        ``rejected``), so a third party on the link can neither steer nor spoof the aircraft."""
         self.origin, self.clock = origin, clock
         self.link = mavutil.mavlink_connection(url, source_system=source_system, source_component=190,
                                                dialect="ardupilotmega")
+        if signing_key is not None:
+            self.link.setup_signing(signing_key, sign_outgoing=True)
         self.target: tuple[int, int] | None = None
         self.mode: int | None = None
         self.last_heartbeat: float | None = None
@@ -111,6 +117,12 @@ class AutopilotLink:
             self.fix = OwnFix(self.clock(), float(e), float(n), float(u), math.atan2(vn, ve), math.hypot(vn, ve))
         elif kind == "COMMAND_ACK":
             self.acks[int(m.command)] = int(m.result)
+
+    @property
+    def rejected(self) -> int:
+        """Messages dropped for a missing or bad signature (0 without signing)."""
+        sg = self.link.mav.signing
+        return int(sg.reject_count + sg.badsig_count) if sg.secret_key is not None else 0
 
     def link_ok(self) -> bool:
         return self.last_heartbeat is not None and self.clock() - self.last_heartbeat <= LINK_TIMEOUT_S

@@ -49,7 +49,7 @@ import typer
 from agent.node import AgentNode
 from bus_schemas import codec, keys
 from bus_schemas import messages as msg
-from bus_schemas.security import CredentialsError, aircraft_name, secure_config
+from bus_schemas.security import CredentialsError, aircraft_name, mavlink_key_name, read_mavlink_key, secure_config
 from bus_schemas.faults import FaultSpec, FaultyBus
 from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, DEFAULT_PORT, ZenohBus
 
@@ -94,11 +94,12 @@ class DistributedAgentNode(AgentNode):
     """An ``AgentNode`` that decides on a worker thread and keeps lock-step ordering (module doc)."""
 
     def __init__(self, bus: ZenohBus, run: str, ac_id: int, autopilot_url: str | None = None,
-                 rejoin_timeout_s: float = DEFAULT_REJOIN_TIMEOUT_S):
+                 rejoin_timeout_s: float = DEFAULT_REJOIN_TIMEOUT_S, mavlink_key: bytes | None = None):
         self.raw_bus = bus
         self.session = secrets.token_hex(8)  # this process, in its commands: the world keeps one agent per aircraft
         self._unconfigured_since: float | None = None
         self.autopilot_url = autopilot_url
+        self.mavlink_key = mavlink_key  # MAVLink 2 signing secret shared with the autopilot, or None
         self.autopilot = None  # agent.autopilot.AutopilotLink, once configured
         self._autopilot_up = True
         self._own_intent_key = keys.intent(run, ac_id)
@@ -300,7 +301,9 @@ class DistributedAgentNode(AgentNode):
         except KeyError:
             return "--autopilot given, but the world sent no frame origin: is this aircraft on dynamics 'sitl'?"
         try:
-            link = AutopilotLink(self.autopilot_url, origin)
+            link = AutopilotLink(self.autopilot_url, origin, signing_key=self.mavlink_key)
+            if self.mavlink_key is not None:
+                log.info("aircraft %d: MAVLink 2 signing on the autopilot link", self.ac_id)
         except Exception as err:  # a bad URL, a port in use
             return f"cannot open the autopilot link {self.autopilot_url}: {err}"
         if not link.connect(AUTOPILOT_CONNECT_S):
@@ -440,6 +443,10 @@ def _command(
     rejoin_timeout: float = typer.Option(DEFAULT_REJOIN_TIMEOUT_S, "--rejoin-timeout", rich_help_panel=NETWORK_PANEL,
                                          help="seconds to wait for a lost world (a partition) to come back "
                                               "before exiting with code 1; 0: exit at once"),
+    mavlink_key: Optional[Path] = typer.Option(None, "--mavlink-key", metavar="FILE",
+                                               help="with --autopilot: MAVLink 2 signing with this key (default "
+                                                    "with --secure DIR: DIR/mavlink-N.key); messages from the "
+                                                    "autopilot that are not signed with it are dropped"),
     autopilot: Optional[str] = typer.Option(None, metavar="URL",
                                             help="fly a MAVLink autopilot in GUIDED (pymavlink URL: udpout:HOST:PORT "
                                                  "for daa-world's hosted SITL, udpin:0.0.0.0:14550 for ArduPlane "
@@ -511,6 +518,15 @@ def _main(a: argparse.Namespace) -> int:
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    key_file = a.mavlink_key
+    if key_file is None and a.secure is not None and a.autopilot is not None \
+            and (a.secure / mavlink_key_name(a.id)).is_file():
+        key_file = a.secure / mavlink_key_name(a.id)
+    try:
+        mavlink_key = None if key_file is None else read_mavlink_key(key_file)
+    except CredentialsError as err:
+        print(f"error: --mavlink-key: {err}", file=sys.stderr)
+        return 2
     try:
         bus = ZenohBus(mode=a.mode, connect=connect, lease_ms=a.lease_ms, open_timeout_s=a.connect_timeout,
                        extra_config=extra, config_file=a.zenoh_config)
@@ -532,7 +548,8 @@ def _main(a: argparse.Namespace) -> int:
             print(f"error: --record {a.record}: {err}", file=sys.stderr)
             bus.close()
             return 2
-    node = DistributedAgentNode(bus, a.run, a.id, autopilot_url=a.autopilot, rejoin_timeout_s=a.rejoin_timeout)
+    node = DistributedAgentNode(bus, a.run, a.id, autopilot_url=a.autopilot, rejoin_timeout_s=a.rejoin_timeout,
+                                mavlink_key=mavlink_key)
     node.recorder = recorder
     signal.signal(signal.SIGTERM, lambda *_: node._finish("SIGTERM"))
     signal.signal(signal.SIGINT, lambda *_: node._finish("SIGINT"))

@@ -105,7 +105,43 @@ def make_credentials(folder: str | os.PathLike, aircraft_ids, world_hosts=DEFAUL
                                      (f"{cn}.key", key_pem(key), True)):
             _write(folder / fname, data, private)
             written.append(folder / fname)
-    return written
+    return written + write_mavlink_keys(folder, ids)
+
+
+MAVLINK_KEY_BYTES = 32  # MAVLink 2 signing: a 32-byte secret shared by the agent and its autopilot
+
+
+def mavlink_key_name(ac_id: int) -> str:
+    return f"mavlink-{ac_id}.key"
+
+
+def write_mavlink_keys(folder: str | os.PathLike, aircraft_ids) -> list[Path]:
+    """One MAVLink 2 signing secret per aircraft (hex, private): its agent and its autopilot share it."""
+    folder = Path(folder)
+    out = []
+    for i in sorted({int(i) for i in aircraft_ids}):
+        aircraft_name(i)  # the id check
+        p = folder / mavlink_key_name(i)
+        _write(p, os.urandom(MAVLINK_KEY_BYTES).hex().encode() + b"\n", True)
+        out.append(p)
+    return out
+
+
+def read_mavlink_key(path: str | os.PathLike) -> bytes:
+    """The 32-byte signing secret in ``path`` (64 hex digits); CredentialsError naming what is wrong."""
+    p = Path(path)
+    try:
+        text = p.read_text().strip()
+    except OSError as err:
+        raise CredentialsError(f"cannot read the MAVLink key {p}: {err.strerror or err}") from None
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != MAVLINK_KEY_BYTES:
+        raise CredentialsError(f"{p} is not a MAVLink signing key ({2 * MAVLINK_KEY_BYTES} hex digits; "
+                               "`daa keys` writes them)")
+    return key
 
 
 def _need(folder: Path, *names: str) -> list[str]:

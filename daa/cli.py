@@ -476,7 +476,8 @@ def keys_cmd(
         written = make_credentials(folder, ids, host)
     except ValueError as err:
         _fail(str(err))
-    typer.echo(f"wrote {len(written)} files to {folder}: ca, world, " + ", ".join(f"aircraft-{i}" for i in sorted(set(ids))))
+    typer.echo(f"wrote {len(written)} files to {folder}: ca, world, " + ", ".join(f"aircraft-{i}" for i in sorted(set(ids)))
+               + ", and a MAVLink signing key per aircraft (mavlink-N.key)")
     typer.echo(f"world:  daa-world --secure {folder} ...   agent N:  daa-agent --id N --secure DIR --connect tls/HOST:7447")
 
 

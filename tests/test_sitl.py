@@ -160,3 +160,45 @@ def test_bad_inputs_are_refused():
         assert not ap.command_turn_rate(0.01)  # no autopilot yet: nothing sent
     finally:
         ap.close()
+
+
+def _signed_rig(ep_key, ap_key):
+    r = Rig.__new__(Rig)
+    port = free_port(udp=True)
+    r.v = FixedWingSim(ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m, 0.0, 120 * KT)
+    r.ap = AutopilotLink(f"udpin:127.0.0.1:{port}", ORIGIN, clock=lambda: r.v.t, signing_key=ap_key)
+    r.ep = GuidedEndpoint(f"udpout:127.0.0.1:{port}", r.v, system_id=2, signing_key=ep_key)
+    return r
+
+
+def test_signed_link_flies_and_refuses_unsigned_or_wrongly_signed_peers(tmp_path):
+    from bus_schemas.security import CredentialsError, read_mavlink_key, write_mavlink_keys
+
+    k2, k3 = (read_mavlink_key(p) for p in write_mavlink_keys(tmp_path, [2, 3]))
+    assert len(k2) == 32 and k2 != k3 and (tmp_path / "mavlink-2.key").stat().st_mode & 0o077 == 0
+    (tmp_path / "bad.key").write_text("00ff")
+    with pytest.raises(CredentialsError, match="bad.key is not a MAVLink signing key"):
+        read_mavlink_key(tmp_path / "bad.key")
+    # both sides with aircraft 2's key: the GUIDED handshake and a turn work
+    r = _signed_rig(k2, k2)
+    try:
+        assert r.ap.connect(10, r.step) and r.ap.set_guided(3, r.step)
+        assert r.ep.mode == GUIDED and r.ap.rejected == 0
+    finally:
+        r.close()
+    # an unsigned peer can listen (signing authenticates, it does not encrypt) but not steer; a peer
+    # with another aircraft's key does not even take the vehicle's messages
+    for ap_key in (None, k3):
+        r = _signed_rig(k2, ap_key)
+        try:
+            heard = r.ap.connect(3, r.step)
+            assert heard == (ap_key is None)
+            if ap_key is not None:
+                assert r.ap.rejected > 0  # the vehicle's heartbeats, dropped for their signature
+            r.ap.target = (2, 1)
+            r.ap.link.mav.command_long_send(2, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, GUIDED, 0, 0, 0, 0, 0)
+            r.fly(3.0)
+            assert r.ep.mode == MODE_AUTO and r.ep.acks == []  # ...and its commands are dropped unanswered
+            assert r.ep.bad_packets > 0
+        finally:
+            r.close()

@@ -68,7 +68,7 @@ import typer
 from bus_schemas import codec, keys
 from bus_schemas import messages as msg
 from bus_schemas.security import WORLD as WORLD_ROLE
-from bus_schemas.security import CredentialsError, is_loopback, secure_config
+from bus_schemas.security import CredentialsError, is_loopback, mavlink_key_name, read_mavlink_key, secure_config
 from bus_schemas.faults import FaultSpec, FaultyBus
 from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, DEFAULT_PORT, ZenohBus
 from world.engine import RunResult, World
@@ -105,9 +105,10 @@ def trajectory_digest(res: RunResult) -> str:
 SITL_BASE_PORT = 14550  # aircraft N's hosted autopilot listens on udp 14550 + N by default (MAVLink's GCS port)
 
 
-def _hosted_sitl(sc: Scenario, urls: dict[int, str]) -> dict:
+def _hosted_sitl(sc: Scenario, urls: dict[int, str], keys_dir: Path | None = None) -> dict:
     """A hosted SITL aircraft per ``dynamics = "sitl"`` aircraft (their delays are set once the
-    World has drawn them)."""
+    World has drawn them). ``keys_dir`` (``--secure``): each autopilot signs its MAVLink link with
+    the folder's ``mavlink-N.key``, which its agent must use too."""
     if not any(a.dynamics == "sitl" for a in sc.aircraft):
         return {}
     from world.sitl.hosted import HostedSitl
@@ -116,7 +117,9 @@ def _hosted_sitl(sc: Scenario, urls: dict[int, str]) -> dict:
     try:
         for a in sc.aircraft:
             if a.dynamics == "sitl":
-                out[a.id] = HostedSitl(a, sc.origin, urls.get(a.id, f"udpin:127.0.0.1:{SITL_BASE_PORT + a.id}"))
+                key = None if keys_dir is None else read_mavlink_key(keys_dir / mavlink_key_name(a.id))
+                out[a.id] = HostedSitl(a, sc.origin, urls.get(a.id, f"udpin:127.0.0.1:{SITL_BASE_PORT + a.id}"),
+                                       signing_key=key)
     except Exception:
         for sim in out.values():
             sim.close()
@@ -194,7 +197,7 @@ class DistributedWorld:
 
     def __init__(self, bus: ZenohBus, scenario: Scenario, run_id: str = "dist", *, clock: str = "lockstep",
                  deadline_s: float = 10.0, speed_factor: float = 1.0, progress_every_s: float = 0.0,
-                 sitl_mavlink: dict[int, str] | None = None):
+                 sitl_mavlink: dict[int, str] | None = None, mavlink_keys: Path | None = None):
         """``sitl_mavlink``: the MAVLink address each ``dynamics = "sitl"`` aircraft's autopilot listens
         on (default ``udpin:127.0.0.1:{SITL_BASE_PORT + id}``); its agent flies it with ``--autopilot``."""
         if clock not in CLOCKS:
@@ -205,7 +208,7 @@ class DistributedWorld:
             raise ValueError("speed factor must be positive")
         self.bus, self.run_id, self.clock = bus, run_id, clock
         self.deadline_s, self.speed_factor = float(deadline_s), float(speed_factor)
-        self.sims = _hosted_sitl(scenario, sitl_mavlink or {})
+        self.sims = _hosted_sitl(scenario, sitl_mavlink or {}, mavlink_keys)
         if self.sims and clock != "lockstep":
             for sim in self.sims.values():
                 sim.close()
@@ -643,7 +646,7 @@ def _main(a: argparse.Namespace) -> int:
                 raise ValueError(f"--sitl-mavlink must be ID=URL, got {item!r}")
             urls[int(ac)] = url
         dw = DistributedWorld(bus, sc, a.run, clock=a.clock, deadline_s=a.deadline, speed_factor=a.speed_factor,
-                              progress_every_s=a.progress, sitl_mavlink=urls)
+                              progress_every_s=a.progress, sitl_mavlink=urls, mavlink_keys=a.secure)
     except (ValueError, RuntimeError, OSError) as err:  # a SITL aircraft that cannot be built or bound
         print(f"error: {err}", file=sys.stderr)
         bus.close()

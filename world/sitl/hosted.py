@@ -29,11 +29,13 @@ GUIDANCE_WAIT_S = 1.0  # wall s the world waits for a tick's guidance before ste
 
 
 class HostedSitl:
-    def __init__(self, spec, origin, url: str, delay_s: float = 0.0, model: str = DEFAULT_MODEL):
+    def __init__(self, spec, origin, url: str, delay_s: float = 0.0, model: str = DEFAULT_MODEL,
+                 signing_key: bytes | None = None):
         self.id, self.origin = spec.id, origin
         lat, lon, course = start_geodetic(spec.x_m, spec.y_m, spec.z, spec.sigma, origin)
         self.vehicle = FixedWingSim(lat, lon, spec.z, course, spec.speed, model=model)
-        self.endpoint = GuidedEndpoint(url, self.vehicle, system_id=min(255, max(1, spec.id)), delay_s=delay_s)
+        self.endpoint = GuidedEndpoint(url, self.vehicle, system_id=min(255, max(1, spec.id)), delay_s=delay_s,
+                                       signing_key=signing_key)
         self.url = url
         self.expected = 0
         self.guidance_missed = 0

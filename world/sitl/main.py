@@ -19,6 +19,8 @@ import signal
 import sys
 import threading
 import time
+from pathlib import Path
+from typing import Optional
 
 import typer
 
@@ -51,6 +53,9 @@ def _command(
     model: str = typer.Option("DHC6", help="JSBSim aircraft model (bundled with the jsbsim package)"),
     speed_factor: float = typer.Option(1.0, "--speed-factor", help="simulated seconds per wall second"),
     duration: float = typer.Option(math.inf, help="simulated seconds to fly"),
+    mavlink_key: Optional[Path] = typer.Option(None, "--mavlink-key", metavar="FILE",
+                                               help="MAVLink 2 signing: the aircraft's mavlink-N.key from `daa keys` "
+                                                    "(its agent uses the same); unsigned commands are dropped"),
     verbose: bool = typer.Option(False, "--verbose", "-v", metavar=""),
     version: bool = typer.Option(False, "--version", metavar="", callback=_print_version, is_eager=True,
                                  help="print the version and exit"),
@@ -77,7 +82,14 @@ def _main(a: argparse.Namespace) -> int:
     if not (a.speed_factor > 0 and math.isfinite(a.speed_factor)):
         print("error: --speed-factor must be a positive number", file=sys.stderr)
         return 2
+    from bus_schemas.security import CredentialsError, read_mavlink_key
     from world.sitl.mavlink_server import GuidedEndpoint
+
+    try:
+        key = None if a.mavlink_key is None else read_mavlink_key(a.mavlink_key)
+    except CredentialsError as err:
+        print(f"error: --mavlink-key: {err}", file=sys.stderr)
+        return 2
     from world.sitl.vehicle import FixedWingSim
 
     try:
@@ -88,7 +100,7 @@ def _main(a: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    ep = GuidedEndpoint(a.mavlink, vehicle, system_id=a.id)
+    ep = GuidedEndpoint(a.mavlink, vehicle, system_id=a.id, signing_key=key)
     dt = 1.0 / SERVICE_HZ
     t_wall0 = time.monotonic()
     try:

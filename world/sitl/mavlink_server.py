@@ -45,7 +45,7 @@ class GuidedEndpoint:
     """Answers one MAVLink link for one ``FixedWingSim``; call ``service(now)`` often."""
 
     def __init__(self, url: str, vehicle, *, system_id: int = 1, component_id: int = 1, mode: int = MODE_AUTO,
-                 delay_s: float = 0.0):
+                 delay_s: float = 0.0, signing_key: bytes | None = None):
         """``delay_s``: the aircraft's response delay, applied between an accepted GUIDED command
         and its effect (simulated time; 0 applies it at once). The ACK is sent at once."""
         if not (math.isfinite(delay_s) and delay_s >= 0.0):
@@ -56,6 +56,8 @@ class GuidedEndpoint:
         self.guidance = 0  # GUIDED_CHANGE_HEADING commands accepted (the world counts them per tick)
         self.link = mavutil.mavlink_connection(url, source_system=system_id, source_component=component_id,
                                                dialect="ardupilotmega", autoreconnect=True)
+        if signing_key is not None:  # MAVLink 2 signing: unsigned or wrongly signed commands are dropped
+            self.link.setup_signing(signing_key, sign_outgoing=True)
         self.mode = mode
         self.acks: list[tuple[int, int]] = []  # (command, result) sent, for logs and tests
         self.bad_packets = 0
