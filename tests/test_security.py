@@ -35,7 +35,8 @@ def test_daa_keys_writes_private_keys_for_their_owner_only(tmp_path):
     assert r.exit_code == 0, r.output
     names = sorted(p.name for p in (tmp_path / "k").iterdir())
     assert names == sorted(["ca.pem", "ca.key", "world.pem", "world.key"]
-                           + [f"aircraft-{i}.{x}" for i in (1, 2, 3) for x in ("pem", "key")])
+                           + [f"aircraft-{i}.{x}" for i in (1, 2, 3) for x in ("pem", "key")]
+                           + [f"mavlink-{i}.key" for i in (1, 2, 3)])
     for p in (tmp_path / "k").glob("*.key"):
         assert stat.S_IMODE(p.stat().st_mode) == 0o600
     assert CliRunner().invoke(app, ["keys", str(tmp_path / "k2")]).exit_code == 2  # no aircraft given
