@@ -161,3 +161,61 @@ def test_a_users_zenoh_config_is_the_base_and_our_settings_are_written_over_it(t
     p = subprocess.run([PY, "-m", "world.main", "--zenoh-config", str(bad), "--join-timeout", "1", *SHORT],
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and "bad.json5" in p.stderr
+
+
+def _rss_mb(pid: int) -> float:
+    for line in open(f"/proc/{pid}/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    raise AssertionError("no VmRSS")
+
+
+def test_a_flood_from_a_credentialed_client_is_bounded_and_counted(creds, tmp_path):
+    """10 s of what aircraft 2's credentials may publish (a stolen key, or a second agent): garbage on
+    its command, intent and event keys and well-formed 0.5 rad/s commands of another session, as fast
+    as one process can, into a secure real-time run of aircraft 1 and 2. The world completes, its
+    memory grows by less than 64 MB, the garbage is counted as rejected, and no forged command is
+    flown (it would have been clipped). Aircraft 3's credentials, outside the run, get nothing in."""
+    procs = Procs(tmp_path)
+    flood = None
+    try:
+        port, out = free_port(), tmp_path / "dist.json"
+        scen = ["--track", "90", "--speed", "120", "--t-cpa", "100", "--duration", "150", "--equipage", "partial"]
+        w = procs.start("world", [PY, "-m", "world.main", "--secure", str(creds), "--listen", f"tls/127.0.0.1:{port}",
+                                  "--run", "flood", "--out", str(out), "--clock", "realtime", "--speed-factor", "5",
+                                  *scen])
+        for i in (1, 2):
+            procs.start(f"agent{i}", [PY, "-m", "agent.main", "--id", str(i), "--secure", str(creds),
+                                      "--connect", f"tls/localhost:{port}", "--run", "flood"])
+        from tests.dist_util import wait_for_line
+
+        wait_for_line(w.logfile, "agents ready; running", 120, w)
+        rss0 = _rss_mb(w.pid)
+        flood = ZenohBus(connect=[f"tls/127.0.0.1:{port}"], extra_config=secure_config(creds, "aircraft-2"),
+                         open_timeout_s=10)
+        outsider = ZenohBus(connect=[f"tls/127.0.0.1:{port}"], extra_config=secure_config(creds, "aircraft-3"),
+                            open_timeout_s=10)
+        junk, n, t_end = b"\xc1" * 1024, 0, time.monotonic() + 10.0
+        while time.monotonic() < t_end:
+            for key in (keys.cmd("flood", 2), keys.intent("flood", 2), keys.events("flood")):
+                flood.publish(key, junk)
+            t = float(int(time.monotonic()) % 100)
+            flood.publish(keys.cmd("flood", 2), codec.encode(msg.Command("flood", 2, t, 0.5, 0.0, "ok", "attacker")))
+            outsider.publish(keys.cmd("flood", 3), junk)  # not a run's aircraft: denied by the access control
+            n += 5
+        outsider.close()
+        rss1 = _rss_mb(w.pid)
+        flood.close()
+        flood = None
+        assert procs.wait(w, 300) in (0, 4), procs.logs()
+        res = json.loads(out.read_text())
+        assert res["distributed"]["status"] == "completed"
+        assert rss1 - rss0 < 64.0, (rss0, rss1)
+        rejected = res["distributed"]["decode_rejected"]
+        assert sum(rejected.values()) > 1000, rejected  # the garbage, counted by reason
+        assert res["commands_clipped"]["2"] == 0  # 0.5 rad/s for aircraft 2 would have been clipped
+        print(f"flood: {n} messages in 10 s; world RSS {rss0:.0f} -> {rss1:.0f} MB; rejected {rejected}")
+    finally:
+        if flood is not None:
+            flood.close()
+        procs.close()
