@@ -17,6 +17,7 @@ from typing import Optional
 import typer
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  context_settings={"help_option_names": ["--help", "-h"]},
                   help="Intent-aware MPC detect-and-avoid vs ACAS Xu: encounters, Table 1, figures.")
 
 EXIT_BAD_INPUT = 2

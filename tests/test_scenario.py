@@ -155,7 +155,8 @@ def test_every_command_has_version(capsys):
     for prog, fn in (("daa-world", world_main), ("daa-agent", agent_main), ("daa-sitl", sitl_main)):
         assert fn(["--version"]) == 0 and capsys.readouterr().out.startswith(prog + " ")
         assert fn(["--no-such-option"]) == 2  # a usage error, as click (typer) reports it for `daa` too
-        capsys.readouterr()
+        assert fn(["-h"]) == 0 and "Usage: " + prog in capsys.readouterr().out
+    assert CliRunner().invoke(app, ["-h"]).exit_code == 0 and CliRunner().invoke(app, ["run", "-h"]).exit_code == 0
 
 
 def test_the_readme_scenario_example_is_a_valid_scenario(tmp_path):
