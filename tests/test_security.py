@@ -111,6 +111,26 @@ def test_world_refuses_a_command_whose_id_is_not_its_key():
     assert set(node.commands) == {2}
 
 
+def test_the_real_time_clock_binds_commands_to_their_key_and_their_agent():
+    # the real-time world used to take any valid command: for aircraft 2 on aircraft 1's key, and
+    # from a second agent's session (the flood test below found it)
+    import threading
+
+    from world.main import _DistWorldNode
+
+    bus = InMemoryBus()
+    w = World(paper_encounter(90, 120, "all", duration=5, t_cpa=3))
+    node = _DistWorldNode(bus, w, threading.Condition(), realtime=True, sims={})
+    mine = msg.Command(w.run_id, 2, 0.0, 0.01, 0.0, "ok", "agent2")
+    bus.publish(keys.cmd(w.run_id, 2), codec.encode(mine))
+    assert node.commands[2] == mine
+    bus.publish(keys.cmd(w.run_id, 1), codec.encode(msg.Command(w.run_id, 2, 0.0, 0.5, 0.0, "ok", "agent2")))
+    bus.publish(keys.cmd(w.run_id, 2), codec.encode(msg.Command(w.run_id, 2, 0.0, 0.5, 0.0, "ok", "other")))
+    assert node.commands[2] == mine  # neither the wrong key nor the other session got through
+    reasons = " ".join(node.stats.rejected)
+    assert "not the aircraft of its key" in reasons and "a second agent" in reasons
+
+
 def test_world_warns_when_it_listens_openly_without_credentials(tmp_path):
     port = free_port()
     p = subprocess.run([PY, "-m", "world.main", "--listen", f"tcp/0.0.0.0:{port}", "--join-timeout", "1", *SHORT],
@@ -174,8 +194,11 @@ def test_a_flood_from_a_credentialed_client_is_bounded_and_counted(creds, tmp_pa
     """10 s of what aircraft 2's credentials may publish (a stolen key, or a second agent): garbage on
     its command, intent and event keys and well-formed 0.5 rad/s commands of another session, as fast
     as one process can, into a secure real-time run of aircraft 1 and 2. The world completes, its
-    memory grows by less than 64 MB, the garbage is counted as rejected, and no forged command is
-    flown (it would have been clipped). Aircraft 3's credentials, outside the run, get nothing in."""
+    memory grows by less than 64 MB and the garbage is counted as rejected. Credentials are the
+    identity: if the real agent lapses under the flood, the first session to command aircraft 2
+    keeps it, so a forged command may be flown, but never beyond 2 deg/s and never unnoticed (it is
+    clipped, counted, and the run is degraded). Aircraft 3's credentials, outside the run, get
+    nothing in."""
     procs = Procs(tmp_path)
     flood = None
     try:
@@ -213,8 +236,13 @@ def test_a_flood_from_a_credentialed_client_is_bounded_and_counted(creds, tmp_pa
         assert rss1 - rss0 < 64.0, (rss0, rss1)
         rejected = res["distributed"]["decode_rejected"]
         assert sum(rejected.values()) > 1000, rejected  # the garbage, counted by reason
-        assert res["commands_clipped"]["2"] == 0  # 0.5 rad/s for aircraft 2 would have been clipped
-        print(f"flood: {n} messages in 10 s; world RSS {rss0:.0f} -> {rss1:.0f} MB; rejected {rejected}")
+        clipped = res["commands_clipped"]["2"]  # a forged 0.5 rad/s command, if flown, is clipped
+        assert clipped == 0 or ("commands_clipped" in res["degraded"] and res["status"] == "degraded")
+        if not res["absent"]:  # the real agent held aircraft 2 throughout: no forged command got in
+            assert clipped == 0, res["absent"]
+        assert res["commands_clipped"]["1"] == 0
+        print(f"flood: {n} messages in 10 s; world RSS {rss0:.0f} -> {rss1:.0f} MB; rejected {rejected}; "
+              f"forged commands flown (clipped) {clipped}; absent {res['absent']}")
     finally:
         if flood is not None:
             flood.close()

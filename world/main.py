@@ -144,11 +144,8 @@ class _DistWorldNode(WorldNode):
                 if self.stats["Command.t: not for this tick"] > n:
                     self.late += 1
             else:  # newest command since the last step, issued at any tick up to now
-                c = codec.safe_decode(payload, msg.Command, self.stats, log)
+                c = self.authentic_command(key, payload, lambda t: t <= self.world.t)
                 if c is None:
-                    return
-                if c.ac_id not in self.world.ac or c.t > self.world.t:
-                    self.stats.record("Command.t: not for this tick")
                     return
                 old = self.commands.get(c.ac_id)
                 if old is None or c.t >= old.t:

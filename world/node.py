@@ -34,20 +34,27 @@ class WorldNode:
             self.bus.publish(keys.config(self.run, i), codec.encode(self.world.agent_config(i)))
 
     def _on_cmd(self, key: str, payload: bytes) -> None:
-        c = codec.safe_decode(payload, msg.Command, self.stats, log)
+        c = self.authentic_command(key, payload, lambda t: t == self.world.t)
         if c is None:
-            return
-        if keys.parse_ac(key) != c.ac_id:  # the key is what the transport's access control proves
-            self.stats.record("Command.ac_id: not the aircraft of its key")
-            return
-        if c.ac_id not in self.world.ac or c.t != self.world.t:
-            self.stats.record("Command.t: not for this tick")
-            return
-        if not self._owned_by(c):
             return
         self.commands[c.ac_id] = c
         if self.on_command is not None:
             self.on_command(c)
+
+    def authentic_command(self, key: str, payload: bytes, tick_ok) -> msg.Command | None:
+        """The command in ``payload`` if it is valid, bound to its key, of one of the run's aircraft,
+        for a tick ``tick_ok`` accepts, and from the agent that holds the aircraft; else None
+        (counted, by reason). Every clock takes commands through here."""
+        c = codec.safe_decode(payload, msg.Command, self.stats, log)
+        if c is None:
+            return None
+        if keys.parse_ac(key) != c.ac_id:  # the key is what the transport's access control proves
+            self.stats.record("Command.ac_id: not the aircraft of its key")
+            return None
+        if c.ac_id not in self.world.ac or not tick_ok(c.t):
+            self.stats.record("Command.t: not for this tick")
+            return None
+        return c if self._owned_by(c) else None
 
     def _owned_by(self, c: msg.Command) -> bool:
         """One agent per aircraft: the first session that commands it keeps it (until its agent
