@@ -119,7 +119,6 @@ class DistributedAgentNode(AgentNode):
         self._world_seen = False
         self.rejoin_timeout_s = rejoin_timeout_s
         self._world_lost_at: float | None = None  # monotonic time the world's token went, while it is gone
-        self.world_losses = 0  # times the world was lost and came back
         self._config: msg.AgentConfig | None = None  # the config the logic was built from
         self.intent_waits = {"n": 0, "timeouts": 0, "total_s": 0.0}
         self.skipped_states = 0
@@ -199,7 +198,6 @@ class DistributedAgentNode(AgentNode):
     def _on_world_alive(self, key: str, alive: bool) -> None:
         if alive:
             if self._world_lost_at is not None:
-                self.world_losses += 1
                 log.warning("aircraft %d: the world is back after %.1f s", self.ac_id,
                             time.monotonic() - self._world_lost_at)
             self._world_lost_at = None

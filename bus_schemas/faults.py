@@ -106,15 +106,6 @@ class FaultyBus:
             except Exception:  # the bus closed under us: nothing more to send
                 return
 
-    def flush(self, timeout_s: float = 5.0) -> None:
-        """Wait until every delayed message has been sent (or ``timeout_s``)."""
-        t_end = time.monotonic() + timeout_s
-        while time.monotonic() < t_end:
-            with self._cv:
-                if not self._heap:
-                    return
-            time.sleep(0.01)
-
     def close(self) -> None:
         with self._cv:
             self._closed = True
