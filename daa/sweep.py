@@ -265,14 +265,45 @@ def _drop_half_started_clusters() -> None:
             c.close(timeout=5)
     with contextlib.suppress(Exception):
         instances.clear()
-    # a worker process still being spawned would die reading its start-up data from us, with a
-    # traceback on the terminal: stop it first (SIGTERM ends it silently)
-    import multiprocessing
+    _stop_spawning_children()
 
-    for child in multiprocessing.active_children():
-        with contextlib.suppress(Exception):
-            child.terminate()
-            child.join(2)
+
+def _stop_spawning_children(quiet_for: float = 0.3, limit: float = 5.0) -> None:
+    """Stop every child process, until none has appeared for ``quiet_for`` seconds.
+
+    A worker process still being spawned would die reading its start-up data from us (the
+    semaphores it names are gone once we exit), with a traceback on the terminal. SIGTERM ends it
+    silently. The cluster's start-up thread may spawn one more after a first sweep (CI saw it), and
+    ``multiprocessing.active_children`` misses a process whose start has not returned yet, so this
+    asks the kernel (psutil, a dependency of dask.distributed) and repeats until it stays quiet.
+    """
+    import multiprocessing
+    from multiprocessing import resource_tracker
+
+    import psutil
+
+    tracker = getattr(resource_tracker._resource_tracker, "_pid", None)  # ours: it unlinks the semaphores
+    me = psutil.Process()
+    deadline = time.monotonic() + limit
+    last_seen = time.monotonic()
+    try:
+        while time.monotonic() < deadline:
+            try:
+                kids = [k for k in me.children(recursive=True) if k.pid != tracker]
+            except psutil.Error:
+                return
+            if kids:
+                last_seen = time.monotonic()
+                for k in kids:
+                    with contextlib.suppress(psutil.Error):
+                        k.terminate()
+                psutil.wait_procs(kids, timeout=2)
+            elif time.monotonic() - last_seen >= quiet_for:
+                return
+            else:
+                time.sleep(0.02)
+    finally:
+        multiprocessing.active_children()  # reaps what was stopped (no zombies left behind)
 
 
 class _QuietWorker(_WorkerPlugin):
