@@ -73,8 +73,24 @@ def mpc_config(cfg: msg.AgentConfig) -> MpcLogicConfig:
     return MpcLogicConfig(variant=variant, policy=cfg.policy, nominal_delay_s=cfg.nominal_delay_s,
                           reference=str(prm.get("reference", "route" if sided else "intent")), mpc=mpc,
                           solver=str(prm.get("solver", default_solver(variant))),
-                          sqp=replace(SqpSettings(), max_iter=int(prm.get("sqp_max_iter", SqpSettings().max_iter)),
-                                      step_tol_deg=float(prm.get("sqp_step_tol_deg", SqpSettings().step_tol_deg))))
+                          sqp=_sqp_settings(prm))
+
+
+def _sqp_settings(prm: dict):
+    """The SQP settings among the logic parameters (sqp_max_iter, sqp_step_tol_deg,
+    sqp_block_fine, sqp_block_len); the others keep SqpSettings' defaults."""
+    from dataclasses import replace
+
+    from agent.sqp import SqpSettings
+
+    d = SqpSettings()
+    out = replace(d, max_iter=int(prm.get("sqp_max_iter", d.max_iter)),
+                  step_tol_deg=float(prm.get("sqp_step_tol_deg", d.step_tol_deg)),
+                  block_fine=int(prm.get("sqp_block_fine", d.block_fine)),
+                  block_len=int(prm.get("sqp_block_len", d.block_len)))
+    if out.block_fine < 1 or out.block_len < 1:
+        raise ValueError(f"sqp_block_fine and sqp_block_len must be integers >= 1, got {out.block_fine}, {out.block_len}")
+    return out
 
 
 def _turn_accel(deg_per_s2) -> float | None:

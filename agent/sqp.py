@@ -68,6 +68,14 @@ class SqpSettings:
     rate_screen_deg: float = 0.25  # deg/s: a rate row farther than this from its limit starts outside the QP
     rate_tol_deg: float = 1e-9  # deg/s: an omitted rate row the QP step violates by more than this joins it
     exact_hessian: bool = True  # add the convex part of the second-order term to Gauss-Newton
+    # Move blocking of the QP's step (ours; Cagienard et al. 2007, "Move blocking strategies in
+    # receding horizon control"): the first block_fine free turn rates move one by one, every later
+    # one in blocks of block_len steps that share one change per iteration. The plan itself keeps
+    # its per-step rates (the shifted warm start, the route's turns): blocking restricts the steps,
+    # not the plan. 1 = no blocking (each iteration's QP in all N free rates). DAQP's set-up is
+    # dense, O(rows x unknowns^2): 116 unknowns cost it 2-3 ms per QP on this machine.
+    block_fine: int = 20
+    block_len: int = 1
     multiplier_curvature: bool = True  # include the side rows' curvature (multiplier-weighted) in the Hessian
 
 
@@ -85,14 +93,12 @@ class SqpSolver:
         l_ = np.arange(N)[None, :]
         # d sigma_k / d u_l = dt for l < k; positions at k depend on the headings sigma_{l+1..k-1}
         self._T = dt * (k > l_).astype(float)  # (N+1, N)
-        self._mask2 = (k >= l_ + 2).astype(float)
         w = np.full(N + 1, params.q)
         w[N] = params.q_f  # (k = 0 is the measured state: a constant, kept so costs equal IPOPT's)
         self._w = w / OBJ_SCALE  # per m^2 and rad^2, scaled as in agent.mpc
         self._r = params.r / OBJ_SCALE  # per (rad/s)^2
         D = np.diff(np.eye(N), axis=0)  # (N-1, N): u_k - u_{k-1}, k = 1..N-1
         self._DtD = D.T @ D
-        self._maxlm = np.maximum(np.arange(N)[:, None], np.arange(N)[None, :])
         self._umax = params.max_turn_rate
         # the largest change of u between steps (rad/s), or None: no rate rows
         self._du = None if params.max_turn_accel is None else params.max_turn_accel * dt
@@ -168,7 +174,9 @@ class SqpSolver:
             u = _rate_feasible(u, max(nfix, 1), self._du, umax, nfix + self.p.turn_accel_steps)
         rows = self._rows(intruders, normals, offsets)
         c_ref, s_ref = np.cos(ref[:, 2]), np.sin(ref[:, 2])
-        ws = self._working_set(nfix, rows)
+        st = self._structure(nfix)
+        blocks = st["starts"], st["lens"]
+        ws = self._working_set(nfix, rows, blocks)
         self.last_rows = 0 if rows is None else int(rows[0].size)
 
         status, ok, it = STATUS_CONVERGED, True, 0
@@ -181,7 +189,7 @@ class SqpSolver:
                 break
             if predicted <= s.decrease_tol * max(1.0, abs(f)):
                 break  # the QP finds no decrease worth a step: converged
-            d = dz * DEG  # deg/s -> rad/s
+            d = np.repeat(dz, blocks[1]) * DEG  # deg/s -> rad/s, per step
             alpha, accepted = 1.0, False
             for _ in range(s.ls_steps):
                 u_try = u.copy()
@@ -201,7 +209,7 @@ class SqpSolver:
             status = STATUS_ITERATION_LIMIT  # the last iterate is a flyable plan, better than the warm start
         if not np.isfinite(f):
             ok, status = False, "non-finite objective"
-        self._active = self._shift_memory(ws, nfix, rows) if ok else None
+        self._active = self._shift_memory(ws, nfix, rows, blocks) if ok else None
         if ok:
             self._warm = u.copy()
         sig, x, y = model[0], model[1], model[2]
@@ -234,7 +242,14 @@ class SqpSolver:
         return kk, nrm[j, 0], nrm[j, 1], q[j, kk, 0], q[j, kk, 1], off[j, kk], j
 
     # -- the QP and its working set ------------------------------------------------------------
-    def _working_set(self, nfix, rows):
+    def _blocks(self, nf: int):
+        """Move blocks of ``nf`` free controls: (first index of each block, its length)."""
+        s = self.s
+        fine = nf if s.block_len <= 1 else min(s.block_fine, nf)
+        starts = np.concatenate([np.arange(fine), np.arange(fine, nf, max(s.block_len, 1))]).astype(np.intp)
+        return starts, np.diff(np.append(starts, nf))
+
+    def _working_set(self, nfix, rows, blocks=None):
         """DAQP working-set flags for the u bounds, the slack bounds (by step) and every side row,
         started from the previous step's final set moved one step earlier; and the rows in the QP."""
         N, nr = self.N, 0 if rows is None else rows[0].size
@@ -245,6 +260,9 @@ class SqpSolver:
         if self._active is not None:
             pu, pss, pr, _, pd = self._active
             su[:] = pu[nfix:]
+        if blocks is not None:  # bounds by block: a block's flag is its first step's (moved one step)
+            su = np.ascontiguousarray(su[blocks[0]])
+        if self._active is not None:
             ss[:] = pss
             if sd.size:
                 sd[:] = pd[nfix + 1:nfix + 1 + sd.size]
@@ -254,10 +272,10 @@ class SqpSolver:
         slk = np.zeros(N, dtype=bool) if self._active is None else self._active[3].copy()
         return {"u": su, "s": ss, "r": sr, "d": sd, "in": sr != 0, "slk": slk, "pos": slk.copy(), "lam_r": None}
 
-    def _shift_memory(self, ws, nfix, rows):
+    def _shift_memory(self, ws, nfix, rows, blocks=None):
         """The final working set keyed by horizon step, moved one step earlier for the next solve."""
         pu = np.zeros(self.N, dtype=np.int32)
-        pu[nfix:] = ws["u"]
+        pu[nfix:] = ws["u"] if blocks is None else np.repeat(ws["u"], blocks[1])
         pd = np.zeros(self.N, dtype=np.int32)  # rate rows by the step of their later control
         if ws["d"].size:
             pd[nfix + 1:nfix + 1 + ws["d"].size] = ws["d"]
@@ -338,7 +356,12 @@ class SqpSolver:
             g = gd - (Ap.T @ (2.0 * w2 * bp + w1)) if Ap.size else gd
             Ad, dlo, dhi, di = _rate_rows(rate, nf, ws)
             nd = di.size
-            sense = np.concatenate([ws["u"], ws["d"][di], np.where(is_soft, 0, ws["r"][idx])])
+            # warm flags, kept in the hard form (3: the row is tight); a soft step's primary is
+            # tight when its slack is 0, which is the upper bound of A_p du <= rhs_p (flag 1).
+            # Without them, sensor noise that makes touching rows violated at du = 0 (all soft)
+            # started DAQP cold: ~400 iterations, 16-20 ms per QP.
+            prev = ws["r"][idx]
+            sense = np.concatenate([ws["u"], ws["d"][di], np.where(is_prim, np.where(prev != 0, 1, 0), prev)]).astype(np.int32)
             z, _, flag, info = daqp.solve(H, g, np.vstack([Ad, A]), np.concatenate([hi, dhi, bu]),
                                           np.concatenate([lo, dlo, bl]), sense, iter_limit=s.qp_iter_limit)
             if flag not in DAQP_OK or not np.all(np.isfinite(z)):
@@ -361,8 +384,9 @@ class SqpSolver:
             pk = st[is_prim]
             lam_r[idx[is_prim]] = -(2.0 * w2 * S_step[pk] + w1) - tot[pk]
             ws["lam_r"] = lam_r
+            rf = flags[nf:]
             ws["r"][:] = 0
-            ws["r"][idx[~is_soft]] = flags[nf:][~is_soft]
+            ws["r"][idx] = np.where(is_prim, np.where(rf != 0, 3, 0), rf).astype(np.int32)
             ws["load"] = np.abs(lam_r)
             again = False
             # soft steps whose slack reached 0 (S >= 0 active) become hard
@@ -534,25 +558,35 @@ class SqpSolver:
         return ~ws["in"] & (Ar @ dz + slack_by_step[step] < rhs - self.s.row_tol_km)
 
     def _structure(self, nfix: int):
-        """What the QP's derivatives share for a given number of fixed controls (cached)."""
+        """What the QP's derivatives share for a given number of fixed controls (cached): the move
+        blocks and, per block b and step k, how many of its controls act on the position at k."""
         st = self._structures.get(nfix)
         if st is None:
             N, sl = self.N, slice(nfix, self.N)
+            starts, lens = self._blocks(N - nfix)
+            ends = starts + lens
+            k = np.arange(N + 1)[:, None]
+            # the position at step k depends on the free controls j <= k - 2 - nfix (a heading acts
+            # one step later): J is how far into each block that reaches, cnt how many it counts
+            J = np.clip(k - 1 - nfix, starts[None, :], ends[None, :])
+            M = np.arange(N)[:, None]  # the second-order term: controls l <= M (absolute index)
+            Ez = (np.clip(M - nfix + 1, starts[None, :], ends[None, :]) - starts[None, :]).astype(float)
             T = self._T[:, sl] * DEG
             # heading residuals and the control-difference term: quadratic in u, a constant Hessian
             Hc = 2.0 * (T.T @ (self._w[:, None] * T)) + (2.0 * self._r * DEG * DEG) * self._DtD[sl, sl]
-            st = {"mask": np.ascontiguousarray(self._mask2[:, sl]), "Hc": Hc,
-                  "DtD": np.ascontiguousarray(self._DtD[sl]),
-                  "maxlm": np.ascontiguousarray(self._maxlm[sl, sl]), "buf": np.empty((2 * (N + 1), N - nfix)),
-                  "D": np.diff(np.eye(N - nfix), axis=0)[:self._n_rate_rows(nfix)]}  # rate rows: du_i - du_{i-1}
+            D = np.diff(np.eye(N - nfix), axis=0)[:self._n_rate_rows(nfix)]  # rate rows: du_i - du_{i-1}
+            st = {"starts": starts, "lens": lens, "J": J, "cnt": (J - starts[None, :]).astype(float),
+                  "Ez": Ez, "Hc": _block_sum(Hc, starts), "DtD": np.ascontiguousarray(self._DtD[sl]),
+                  "D": np.add.reduceat(D, starts, axis=1) if D.size else D[:, :starts.size]}
             self._structures[nfix] = st
         return st
 
     def _qp(self, u, nfix, model, c_ref, s_ref, rows, lam_rows):
-        """One SQP iteration's QP in du (deg/s, the free controls): Hessian, gradient, bounds, and
-        every side row linearised, in km: ``Ar du + S_step >= rhs``."""
+        """One SQP iteration's QP in the blocked step dz (deg/s; du = E dz over the free controls):
+        Hessian, gradient, bounds, and every side row linearised, in km: ``Ar dz + S_step >= rhs``."""
         p, N, dt, v = self.p, self.N, self.p.dt, self.speed
         st = self._structure(nfix)
+        starts, J, cnt = st["starts"], st["J"], st["cnt"]
         sig, x, y, a, b, es = model
         sn, cs = np.sin(sig), np.cos(sig)
         CS, CC = np.cumsum(sn), np.cumsum(cs)
@@ -562,27 +596,27 @@ class SqpSolver:
         # al = v dt^2 per rad/s (here per deg/s); rotated into the reference's along/cross axes:
         #   along:  al [(s CC[k-1] - c CS[k-1]) - (s_k CC[l] - c_k CS[l])]
         #   cross:  al [(c CC[k-1] + s CS[k-1]) - (c_k CC[l] + s_k CS[l])]
+        # Summed over a block's controls l <= k - 2: the first term times their count, the second
+        # through the partial sums SP0, SP1 of CC[l], CS[l] within the block (O(N x blocks), no mask).
         al = v * dt * dt * DEG
-        P = np.stack([CC[nfix:N], CS[nfix:N]])  # (2, nf)
-        sw = np.sqrt(self._w)
-        swc = math.sqrt(p.cross_ratio) * sw
-        mask, R = st["mask"], st["buf"]
-        Ka = np.stack([s_ref, -c_ref], axis=1)
-        Kb = np.stack([c_ref, s_ref], axis=1)
-        Ra, Rb = R[:N + 1], R[N + 1:]
-        np.subtract((s_ref * CCk - c_ref * CSk)[:, None], Ka @ P, out=Ra)
-        Ra *= mask
-        Ra *= (al * sw)[:, None]
-        np.subtract((c_ref * CCk + s_ref * CSk)[:, None], Kb @ P, out=Rb)
-        Rb *= mask
-        Rb *= (al * swc)[:, None]
-        Hd = R.T @ R
+        C0 = np.concatenate(([0.0], np.cumsum(CC[nfix:N])))
+        C1 = np.concatenate(([0.0], np.cumsum(CS[nfix:N])))
+        SP0 = C0[J] - C0[starts]
+        SP1 = C1[J] - C1[starts]
+        ca = al * np.sqrt(self._w)
+        cb = math.sqrt(p.cross_ratio) * ca
+        Ra = (ca * (s_ref * CCk - c_ref * CSk))[:, None] * cnt - (ca * s_ref)[:, None] * SP0 + (ca * c_ref)[:, None] * SP1
+        Rb = (cb * (c_ref * CCk + s_ref * CSk))[:, None] * cnt - (cb * c_ref)[:, None] * SP0 - (cb * s_ref)[:, None] * SP1
+        Hd = Ra.T @ Ra
+        Hd += Rb.T @ Rb
         Hd *= 2.0
         Hd += st["Hc"]
-        # gradient: position residuals through R; heading residuals through T (suffix sums)
-        res = np.concatenate([sw * a, swc * b])
+        # gradient: position residuals through R; heading residuals through T (suffix sums); the
+        # control differences through DtD
+        sw = np.sqrt(self._w)
         wes = _suffix(self._w * es)  # sum_{k >= m} w_k es_k
-        gd = 2.0 * (R.T @ res) + (2.0 * dt * DEG) * wes[nfix + 1:N + 1] + (2.0 * self._r * DEG) * (st["DtD"] @ u)
+        g_free = (2.0 * dt * DEG) * wes[nfix + 1:N + 1] + (2.0 * self._r * DEG) * (st["DtD"] @ u)
+        gd = 2.0 * (Ra.T @ (sw * a) + Rb.T @ ((math.sqrt(p.cross_ratio) * sw) * b)) + np.add.reduceat(g_free, starts)
         if self.s.exact_hessian:
             # second-order term of the positions: sum_k dL/dx_k d2x_k/du_l du_m (+ y), with
             # d2x_k/du_l du_m = -v dt^3 sum_{i=max(l,m)+1}^{k-1} cos(sigma_i) (sin for y);
@@ -600,11 +634,12 @@ class SqpSolver:
             # of rank-one PSD matrices with weights c_M. The terms with negative weight (where the
             # objective is locally concave) are dropped: the Hessian stays positive definite and
             # is exact wherever the curvature is convex (ours; no eigen-decomposition needed).
+            # Blocked: the indicator [l <= M] becomes Ez[M, b], the count of b's controls l <= M.
             c = (-v * dt ** 3 * DEG * DEG) * (G - np.append(G[1:], 0.0))
-            Gp = _suffix(np.maximum(c, 0.0))[:N]
-            Hd += np.take(Gp, st["maxlm"])
-        lo = (-self._umax - u[nfix:]) / DEG
-        hi = (self._umax - u[nfix:]) / DEG
+            Ez = st["Ez"]
+            Hd += Ez.T @ (np.maximum(c, 0.0)[:, None] * Ez)
+        lo = np.maximum.reduceat((-self._umax - u[nfix:]) / DEG, starts)
+        hi = np.minimum.reduceat((self._umax - u[nfix:]) / DEG, starts)
         rate = None
         if self._du is not None:
             du = self._du
@@ -617,12 +652,15 @@ class SqpSolver:
             return Hd, gd, lo, hi, None, None, None, rate
         kk, nx, ny, qx, qy, h, _ = rows
         # n . d p_k / d u_l = al [(ny CC[k-1] - nx CS[k-1]) - (ny CC[l] - nx CS[l])] for k >= l + 2
-        Kr = np.stack([ny, -nx], axis=1)
-        Ar = np.subtract((ny * CCk[kk] - nx * CSk[kk])[:, None], Kr @ P)
-        Ar *= mask[kk]
+        Ar = (ny * CCk[kk] - nx * CSk[kk])[:, None] * cnt[kk] - ny[:, None] * SP0[kk] + nx[:, None] * SP1[kk]
         Ar *= al / KM
         rhs = (h - (nx * (x[kk] - qx) + ny * (y[kk] - qy))) / KM
         return Hd, gd, lo, hi, Ar, rhs, kk - 1, rate
+
+
+def _block_sum(H: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """E^T H E for the 0/1 block matrix E whose blocks start at ``starts``."""
+    return np.add.reduceat(np.add.reduceat(H, starts, axis=0), starts, axis=1)
 
 
 def _rate_rows(rate, ncols: int, ws):
