@@ -73,9 +73,13 @@ class SqpSettings:
     # one in blocks of block_len steps that share one change per iteration. The plan itself keeps
     # its per-step rates (the shifted warm start, the route's turns): blocking restricts the steps,
     # not the plan. 1 = no blocking (each iteration's QP in all N free rates). DAQP's set-up is
-    # dense, O(rows x unknowns^2): 116 unknowns cost it 2-3 ms per QP on this machine.
+    # dense, O(rows x unknowns^2): 116 unknowns cost it 2-3 ms per QP on this machine, 44 (20 fine,
+    # then 4) about 0.15 ms. In the 48 deterministic runs (the same sitting) blocking kept LDWC 0,
+    # NMAC 0 and the smallest HMD (3363.6 m), moved each row's mean AFD by -0.7 % to +0.3 %, and cut
+    # the solve time to 0.41 of the unblocked (run wall 0.55). Logic parameters sqp_block_fine /
+    # sqp_block_len.
     block_fine: int = 20
-    block_len: int = 1
+    block_len: int = 4
     multiplier_curvature: bool = True  # include the side rows' curvature (multiplier-weighted) in the Hessian
 
 

@@ -67,7 +67,7 @@ def test_the_stored_problems_cover_side_rows_slack_and_delays():
 def test_converged_sqp_is_no_worse_than_ipopt_from_the_same_start(i):
     p = PROBLEMS[i]
     x0, ref, q, n, h, fixed = _args(p)
-    fast = _sqp(p, max_iter=40, step_tol_deg=1e-3)
+    fast = _sqp(p, max_iter=40, step_tol_deg=1e-3, block_len=1)  # the full problem
     sol = fast.solve(x0, ref, q, n, h, fixed)
     assert sol.success, sol.status
     ipopt = MpcSolver(replace(p["params"], max_intruders=len(q)), p["speed"])
@@ -98,7 +98,7 @@ def test_with_a_turn_rate_change_limit_both_solvers_keep_it_and_agree(i):
     p = PROBLEMS[i]
     x0, ref, q, n, h, fixed = _args(p)
     prm = replace(p["params"], max_turn_accel=RATE_DEG * DEG)
-    fast = SqpSolver(prm, p["speed"], SqpSettings(max_iter=40, step_tol_deg=1e-3))
+    fast = SqpSolver(prm, p["speed"], SqpSettings(max_iter=40, step_tol_deg=1e-3, block_len=1))
     fast.restore_warm(np.append(p["warm_u"][0], p["warm_u"][:-1]))
     sol = fast.solve(x0, ref, q, n, h, fixed)
     assert sol.success, sol.status
@@ -242,3 +242,58 @@ def test_the_world_records_a_solver_fallback(monkeypatch):
     n = res.summary()["solver_fallbacks"]
     assert n > 0 and n == sum(1 for e in res.events if e["kind"] == "solver_fallback")
     assert not res.metrics.nmac
+
+
+def _blocking_matrix(starts: np.ndarray, nf: int) -> np.ndarray:
+    E = np.zeros((nf, starts.size))
+    for b, (s0, s1) in enumerate(zip(starts, np.append(starts[1:], nf))):
+        E[s0:s1, b] = 1.0
+    return E
+
+
+@pytest.mark.parametrize("i", [i for i, p in enumerate(PROBLEMS) if len(p["offsets"]) and np.isfinite(p["offsets"][:, 1:]).any()][:6])
+def test_the_blocked_qp_is_the_full_qp_restricted_to_the_blocks(i):
+    """Move blocking: the QP built in blocks (partial sums) equals E^T H E, E^T g, A E and the
+    blocks' tightest bounds of the QP in every free control, at the same (unblocked) iterate."""
+    p = PROBLEMS[i]
+    x0, ref, q, n, h, fixed = _args(p)
+    nfix = 0 if fixed is None else len(fixed)
+    full = SqpSolver(p["params"], p["speed"], SqpSettings(block_len=1))
+    blk = SqpSolver(p["params"], p["speed"], SqpSettings(block_len=4, block_fine=7))
+    u = np.clip(p["warm_u"] + 0.2 * DEG * np.sin(np.arange(len(p["warm_u"]))), -2 * DEG, 2 * DEG)  # not block-constant
+    rows = full._rows(q, n, h)
+    assert rows is not None
+    c, s = np.cos(ref[:, 2]), np.sin(ref[:, 2])
+    _, _, model = full._merit(x0, u, ref, c, s, rows)
+    lam = None if rows is None else -np.linspace(0.1, 1.0, rows[0].size)  # some multipliers: the curvature term
+    Hf, gf, lof, hif, Af, rf, stf, _ = full._qp(u, nfix, model, c, s, rows, lam)
+    Hb, gb, lob, hib, Ab, rb, stb, _ = blk._qp(u, nfix, model, c, s, rows, lam)
+    starts = blk._structure(nfix)["starts"]
+    assert starts.size < gf.size / 2
+    E = _blocking_matrix(starts, gf.size)
+    np.testing.assert_allclose(Hb, E.T @ Hf @ E, rtol=1e-10, atol=1e-12 * np.abs(Hf).max())
+    np.testing.assert_allclose(gb, E.T @ gf, rtol=1e-10, atol=1e-12 * np.abs(gf).max())
+    np.testing.assert_allclose(Ab, Af @ E, rtol=1e-10, atol=1e-14)
+    np.testing.assert_array_equal(rb, rf)
+    np.testing.assert_array_equal(stb, stf)
+    for b, (s0, s1) in enumerate(zip(starts, np.append(starts[1:], gf.size))):
+        assert lob[b] == lof[s0:s1].max() and hib[b] == hif[s0:s1].min()
+
+
+def test_the_blocked_converged_plan_costs_about_what_ipopts_does():
+    """One problem at a time, blocking restricts the step, so a converged blocked plan may cost more
+    than the full problem's optimum. Measured on the 32 stored problems (20 fine, then blocks of 4):
+    median 0.0 %, 90th percentile 0.3 %, largest 18 % (two problems where a new conflict needs
+    fine turns late in the horizon; the next steps re-plan them). The closed-loop check is the 48
+    deterministic runs (agent/sqp.py, SqpSettings) and the encounter test above."""
+    gaps = []
+    for p in PROBLEMS:
+        x0, ref, q, n, h, fixed = _args(p)
+        fast = _sqp(p, max_iter=40, step_tol_deg=1e-3, block_len=4, block_fine=20)
+        sol = fast.solve(x0, ref, q, n, h, fixed)
+        assert sol.success, sol.status
+        c_fast = fast.objective(x0, sol.u, ref, q, n, h)
+        c_ipopt = fast.objective(x0, p["ipopt_u"], ref, q, n, h)
+        gaps.append(c_fast / c_ipopt - 1.0 if c_ipopt > 1e-9 else 0.0)
+    gaps = np.array(gaps)
+    assert np.sum(gaps <= 0.01) >= 28 and gaps.max() <= 0.25, np.round(np.sort(gaps), 3)
