@@ -4,9 +4,10 @@ Each configuration flies the same 600 s paper encounters in this process, one af
 reports per MPC solve (steps that only follow the reference are not solves) the median, p95, p99
 and max, plus the wall time of the encounter and its HMD / AFD; then the fast path's speed-up over
 IPOPT as ratios of medians and of wall times measured in this same run (the machine is shared and
-noisy: compare ratios, not absolute figures). Configurations: sqp (the default: real-time
-iterations, 1 a step in steady flight, up to 3 in transients), sqp converged (to 0.001 deg/s, up to
-40 iterations a step), ipopt; and the fast path at N = 240 and 300. Timing only: the tests check behaviour.
+noisy: compare ratios, not absolute figures). Configurations: sqp (the default: move blocking,
+real-time iterations, 1 a step in steady flight, up to 3 in transients), sqp unblocked (every free
+turn rate an unknown of the QP), sqp converged (to 0.001 deg/s, up to 40 iterations a step), ipopt;
+and the fast path at N = 240 and 300. Timing only: the tests check behaviour.
 
 Usage: python benchmarks/bench_mpc.py [--cases 90/120/partial/auto,45/120/all/slow] [--no-horizons]
        [--out benchmarks/results/mpc.json]
@@ -26,7 +27,8 @@ from daa.runner import run_inprocess
 from world.grid import paper_encounter
 
 CONFIGS = {  # label: logic parameters
-    "sqp": {"solver": "sqp"},
+    "sqp": {"solver": "sqp"},  # the default: move blocking (20 fine, then blocks of 4), real-time iterations
+    "sqp-unblocked": {"solver": "sqp", "sqp_block_len": 1},  # every free turn rate an unknown of the QP
     "sqp-converged": {"solver": "sqp", "sqp_max_iter": 40, "sqp_step_tol_deg": 0.001},
     "ipopt": {"solver": "ipopt"},
 }
@@ -70,7 +72,7 @@ def main() -> None:
             print(f"{case:22s} {label:14s} wall {row['run_wall_s']:6.1f} s  solves {row['n_solves']:4d}  median "
                   f"{row['solve_median_ms']:7.2f}  p95 {row['solve_p95_ms']:7.2f}  p99 {row['solve_p99_ms']:7.2f}  "
                   f"max {row['solve_max_ms']:7.1f} ms   HMD {row['hmd_m']:6.0f} m  AFD {row['afd_m']:6.0f} m", flush=True)
-        for fast in ("sqp", "sqp-converged"):
+        for fast in ("sqp", "sqp-unblocked", "sqp-converged"):
             r = {"encounter": case, "fast": fast, "reference": "ipopt",
                  "median_ratio": by["ipopt"]["solve_median_ms"] / by[fast]["solve_median_ms"],
                  "p99_ratio": by["ipopt"]["solve_p99_ms"] / by[fast]["solve_p99_ms"],

@@ -240,6 +240,8 @@ def table(
     scheduler: Optional[str] = typer.Option(None, help="tcp://host:8786: run on this Dask cluster instead "
                                             "(its workers need this package and, for acasxu, the networks)"),
     encounters: Optional[str] = typer.Option(None, help="TRACK/SPEED pairs, e.g. 90/120,180/140 (default: the 8)"),
+    any_geometry: bool = typer.Option(False, "--any-geometry", metavar="",
+                                      help="accept --encounters off the paper's grid"),
     seeds: int = typer.Option(10, min=1, help="Monte Carlo runs (seeds 0..N-1) per encounter of a stochastic row"),
     t_cpa: Optional[float] = typer.Option(None, "--t-cpa", help="planned CPA time, s (default 300; shorter runs for tests)"),
     duration: Optional[float] = typer.Option(None, help="simulated time per run, s (default 600)"),
@@ -270,7 +272,7 @@ def table(
         _fail(f"--logic: unknown {bad or logic!r}; choose from {', '.join(tb.LOGICS)}")
     try:
         row_keys = tb.rows_named(rows)
-        enc = tb.encounters_named(encounters)
+        enc = tb.encounters_named(encounters, any_geometry)
     except ValueError as err:
         _fail(str(err))
     for name, v in (("--t-cpa", t_cpa), ("--duration", duration)):
@@ -392,6 +394,8 @@ def bound_cmd(
     scenario: Optional[Path] = typer.Option(None, "--scenario", "-s", help="a two-aircraft TOML scenario "
                                             "(instead of the paper grid)"),
     encounters: Optional[str] = typer.Option(None, help="TRACK/SPEED pairs, e.g. 90/120,180/140 (default: the 8)"),
+    any_geometry: bool = typer.Option(False, "--any-geometry", metavar="",
+                                      help="accept --encounters off the paper's grid"),
     equipage: str = typer.Option("partial,all", help="comma-separated: partial (AC2 manoeuvres) | all (both)"),
     out: Path = typer.Option(Path("results/bound"), help="output folder (bounds.jsonl, bounds.md)"),
     results: Optional[Path] = typer.Option(None, help="a `daa table` output folder: each logic's AFD over the "
@@ -419,7 +423,7 @@ def bound_cmd(
         if not eqs or any(e not in EQUIPAGES for e in eqs):
             _fail(f"--equipage: expected partial, all or both, got {equipage!r}")
         try:
-            enc = tb.encounters_named(encounters)
+            enc = tb.encounters_named(encounters, any_geometry)
         except ValueError as err:
             _fail(str(err))
         scs = [paper_encounter(h, v, e) for e in eqs

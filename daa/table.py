@@ -251,8 +251,11 @@ def rows_named(name: str):
     return [r for r in ROWS_ALL if row_id(r) in wanted]
 
 
-def encounters_named(text: str | None):
-    """None or '' for the paper's 8; else comma-separated TRACK/SPEED pairs, e.g. ``90/120,180/140``."""
+def encounters_named(text: str | None, any_geometry: bool = False):
+    """None or '' for the paper's 8; else comma-separated TRACK/SPEED pairs, e.g. ``90/120,180/140``,
+    each on the paper's grid unless ``any_geometry`` (as ``--track`` / ``--speed`` of ``daa run``)."""
+    from world.grid import check_on_grid
+
     if not text:
         return None
     out = []
@@ -263,6 +266,10 @@ def encounters_named(text: str | None):
             raise ValueError(f"--encounters: expected TRACK/SPEED pairs such as 90/120, got {tok!r}") from None
         if not (math.isfinite(h) and math.isfinite(v) and v > 0):
             raise ValueError(f"--encounters: track and speed must be finite, speed > 0, got {tok!r}")
+        try:
+            check_on_grid(h, v, any_geometry)
+        except ValueError as err:
+            raise ValueError(f"--encounters {tok}: {str(err).replace('--track', 'track').replace('--speed', 'speed')}") from None
         out.append((h, v))
     return out
 

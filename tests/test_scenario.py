@@ -100,6 +100,26 @@ def test_a_geometry_off_the_grid_is_refused_unless_asked_for():
         build_scenario(parse_args(["--track", "60"]))
     sc = build_scenario(parse_args(["--track", "60", "--speed", "130", "--any-geometry"]))
     assert sc.aircraft[1].track_deg == pytest.approx(60.0)
+    # the same for the encounters of a table and of the bound
+    for cmd in (["table", "--encounters", "90/120,60/120", "--out", "unused"],
+                ["bound", "--encounters", "90/130", "--out", "unused"]):
+        res = CliRunner().invoke(app, cmd)
+        assert res.exit_code == 2 and "not on the paper's grid" in res.output and "--any-geometry" in res.output, res.output
+    from daa.table import encounters_named
+
+    assert encounters_named("60/130", any_geometry=True) == [(60.0, 130.0)]
+    assert encounters_named("90/120,180/140") == [(90.0, 120.0), (180.0, 140.0)]
+
+
+def test_daa_world_refuses_grid_options_beside_a_scenario_naming_them():
+    from world.main import build_scenario, main, parse_args
+
+    p = str(Path(__file__).resolve().parents[1] / "scenarios" / "paper_90deg_120kt_partial.toml")
+    with pytest.raises(ValueError, match="--track, --delay would be ignored"):
+        build_scenario(parse_args(["--scenario", p, "--track", "45", "--delay", "slow"]))
+    assert main(["--scenario", p, "--logic", "acasxu"]) == 2
+    sc = build_scenario(parse_args(["--scenario", p, "--seed", "4", "--duration", "100"]))  # these two apply to a file
+    assert sc.seed == 4 and sc.duration_s == 100
 
 
 def test_scenario_file_with_grid_options_is_refused_naming_them(tmp_path):

@@ -436,6 +436,10 @@ def build_scenario(a: argparse.Namespace) -> Scenario:
     from world.grid import DURATION_S, T_CPA_S, check_on_grid, paper_encounter
 
     if a.scenario is not None:
+        clash = getattr(a, "grid_given", [])
+        if clash:
+            raise ValueError(f"--scenario sets the whole encounter; {', '.join('--' + n.replace('_', '-') for n in clash)} "
+                             "would be ignored: set it in the file instead")
         sc = load_scenario(a.scenario)
         if a.duration is not None:
             sc = scenario_from_dict({**to_toml_dict(sc), "duration_s": a.duration}, str(a.scenario))
@@ -474,8 +478,10 @@ CHOICES = {"equipage": ("partial", "all"), "dynamics": ("unicycle", "sitl"), "mo
 
 @app.command(help="Host one DAA run for daa-agent processes over Zenoh.")
 def _command(
+    ctx: typer.Context,
     scenario: Optional[Path] = typer.Option(None, "--scenario", "-s", rich_help_panel=SCENARIO_PANEL,
-                                            help="TOML scenario file (overrides the grid options)"),
+                                            help="TOML scenario file (the whole encounter: no grid option "
+                                                 "beside it but --seed and --duration)"),
     track: float = typer.Option(90.0, rich_help_panel=SCENARIO_PANEL,
                                 help="AC2 relative track, deg (paper grid: 45, 90, 135, 180; others with --any-geometry)"),
     speed: float = typer.Option(120.0, rich_help_panel=SCENARIO_PANEL,
@@ -541,11 +547,19 @@ def _command(
                                  help="print the version and exit"),
 ) -> None:
     options = dict(locals())
-    del options["version"]
-    raise typer.Exit(_main(_namespace(options)))
+    del options["version"], options["ctx"]
+    raise typer.Exit(_main(_namespace(options, ctx)))
 
 
-def _namespace(options: dict) -> argparse.Namespace:
+# grid options that a --scenario file overrides: given beside it, they would be ignored
+GRID_OPTIONS = ("track", "speed", "any_geometry", "delay", "equipage", "logic", "policy", "sensor_errors", "t_cpa",
+                "dynamics")
+
+
+def _namespace(options: dict, ctx: typer.Context | None = None) -> argparse.Namespace:
+    srcs = {n: ctx.get_parameter_source(n) for n in GRID_OPTIONS} if ctx is not None else {}
+    # by name: typer may vendor click
+    options["grid_given"] = [n for n, src in srcs.items() if src is not None and src.name != "DEFAULT"]
     for name in ("sitl_mavlink", "connect"):  # repeatable, none given: an empty list
         options[name] = list(options[name] or [])
     if options["listen"] is not None:
@@ -556,7 +570,7 @@ def _namespace(options: dict) -> argparse.Namespace:
 def parse_args(argv: list[str]) -> argparse.Namespace:
     """The options of a daa-world command line, parsed as the command does (for tools and tests)."""
     ctx = typer.main.get_command(app).make_context("daa-world", list(argv))
-    return _namespace(dict(ctx.params))
+    return _namespace(dict(ctx.params), ctx)
 
 
 def _network(a: argparse.Namespace, sc: Scenario) -> tuple[list[str], dict | None]:
