@@ -124,6 +124,8 @@ class AgentCore:
     def __init__(self, cfg: msg.AgentConfig):
         self.cfg = cfg
         self.logic = make_logic(cfg)
+        # only the MPC uses what its neighbours announce (their plans, routes, queued turn rates)
+        self.reads_intents = isinstance(self.logic, MpcLogic)
         self._intents: dict[int, list[msg.Intent]] = {}  # newest last, at most three kept
         self.last_decision: Decision | None = None
 

@@ -174,6 +174,8 @@ class DistributedAgentNode(AgentNode):
     def _on_intent(self, key: str, payload: bytes) -> None:
         if key == self._own_intent_key:
             return  # its own intent, echoed back: not worth a decode
+        if self.core is not None and not self.core.reads_intents:
+            return  # a route follower, ACAS Xu, an unequipped aircraft: it reads no intent
         it = self._decode(payload, msg.Intent)
         if it is None or it.ac_id == self.ac_id:
             return
@@ -346,8 +348,8 @@ class DistributedAgentNode(AgentNode):
     def decide(self, p: msg.Percept) -> None:
         if self._stopping:
             return
-        if self.clock == "lockstep":
-            self._await_intents(p)
+        if self.clock == "lockstep" and self.core is not None and self.core.reads_intents:
+            self._await_intents(p)  # the neighbours' plans of the last tick: the in-process run's decision
         with self._cv:
             items, self._pending = self._pending, []
         for it in items:

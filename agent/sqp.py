@@ -68,6 +68,7 @@ class SqpSettings:
     rate_screen_deg: float = 0.25  # deg/s: a rate row farther than this from its limit starts outside the QP
     rate_tol_deg: float = 1e-9  # deg/s: an omitted rate row the QP step violates by more than this joins it
     exact_hessian: bool = True  # add the convex part of the second-order term to Gauss-Newton
+    multiplier_curvature: bool = True  # include the side rows' curvature (multiplier-weighted) in the Hessian
     # Move blocking of the QP's step (ours; Cagienard et al. 2007, "Move blocking strategies in
     # receding horizon control"): the first block_fine free turn rates move one by one, every later
     # one in blocks of block_len steps that share one change per iteration. The plan itself keeps
@@ -80,7 +81,6 @@ class SqpSettings:
     # sqp_block_len.
     block_fine: int = 20
     block_len: int = 4
-    multiplier_curvature: bool = True  # include the side rows' curvature (multiplier-weighted) in the Hessian
 
 
 class SqpSolver:
