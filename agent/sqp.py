@@ -110,6 +110,7 @@ class SqpSolver:
         self._active = None  # the last QP's active set, by horizon step, to warm-start the next step's
         self._structures: dict[int, dict] = {}
         self.last_rows = 0  # side rows of the last problem (before screening)
+        self.full_qp_retries = 0  # steps whose blocked QP failed and were solved in full
 
     # -- warm starts (same interface as MpcSolver) ---------------------------------------------
     def reset(self) -> None:
@@ -178,7 +179,8 @@ class SqpSolver:
             u = _rate_feasible(u, max(nfix, 1), self._du, umax, nfix + self.p.turn_accel_steps)
         rows = self._rows(intruders, normals, offsets)
         c_ref, s_ref = np.cos(ref[:, 2]), np.sin(ref[:, 2])
-        st = self._structure(nfix)
+        full = False
+        st = self._structure(nfix, full)
         blocks = st["starts"], st["lens"]
         ws = self._working_set(nfix, rows, blocks)
         self.last_rows = 0 if rows is None else int(rows[0].size)
@@ -186,8 +188,19 @@ class SqpSolver:
         status, ok, it = STATUS_CONVERGED, True, 0
         f, slack, model = self._merit(x0, u, ref, c_ref, s_ref, rows)
         for it in range(1, s.max_iter + 1):
-            qp = self._qp(u, nfix, model, c_ref, s_ref, rows, ws.get("lam_r"))
+            qp = self._qp(u, nfix, model, c_ref, s_ref, rows, ws.get("lam_r"), full)
             dz, predicted, failure, _ = self._solve_qp(qp, ws, slack)
+            if dz is None and not full and blocks[0].size < N - nfix:
+                # DAQP can cycle or hit its iteration limit on the blocked QP, whose side rows are
+                # nearly parallel (120 rows in 44 unknowns): solve this step's QPs in full instead
+                # (counted; 1 step in the 848 runs of the 2026-12-17 table needed it)
+                self.full_qp_retries += 1
+                full = True
+                st = self._structure(nfix, full)
+                blocks = st["starts"], st["lens"]
+                ws = self._working_set(nfix, rows, blocks)
+                qp = self._qp(u, nfix, model, c_ref, s_ref, rows, None, full)
+                dz, predicted, failure, _ = self._solve_qp(qp, ws, slack)
             if dz is None:
                 status, ok = failure, False
                 break
@@ -246,10 +259,11 @@ class SqpSolver:
         return kk, nrm[j, 0], nrm[j, 1], q[j, kk, 0], q[j, kk, 1], off[j, kk], j
 
     # -- the QP and its working set ------------------------------------------------------------
-    def _blocks(self, nf: int):
-        """Move blocks of ``nf`` free controls: (first index of each block, its length)."""
+    def _blocks(self, nf: int, full: bool = False):
+        """Move blocks of ``nf`` free controls: (first index of each block, its length); ``full``:
+        one control a block."""
         s = self.s
-        fine = nf if s.block_len <= 1 else min(s.block_fine, nf)
+        fine = nf if s.block_len <= 1 or full else min(s.block_fine, nf)
         starts = np.concatenate([np.arange(fine), np.arange(fine, nf, max(s.block_len, 1))]).astype(np.intp)
         return starts, np.diff(np.append(starts, nf))
 
@@ -561,13 +575,13 @@ class SqpSolver:
         """Rows left out of the QP that its solution violates, against their step's slack."""
         return ~ws["in"] & (Ar @ dz + slack_by_step[step] < rhs - self.s.row_tol_km)
 
-    def _structure(self, nfix: int):
+    def _structure(self, nfix: int, full: bool = False):
         """What the QP's derivatives share for a given number of fixed controls (cached): the move
         blocks and, per block b and step k, how many of its controls act on the position at k."""
-        st = self._structures.get(nfix)
+        st = self._structures.get((nfix, full))
         if st is None:
             N, sl = self.N, slice(nfix, self.N)
-            starts, lens = self._blocks(N - nfix)
+            starts, lens = self._blocks(N - nfix, full)
             ends = starts + lens
             k = np.arange(N + 1)[:, None]
             # the position at step k depends on the free controls j <= k - 2 - nfix (a heading acts
@@ -582,14 +596,14 @@ class SqpSolver:
             st = {"starts": starts, "lens": lens, "J": J, "cnt": (J - starts[None, :]).astype(float),
                   "Ez": Ez, "Hc": _block_sum(Hc, starts), "DtD": np.ascontiguousarray(self._DtD[sl]),
                   "D": np.add.reduceat(D, starts, axis=1) if D.size else D[:, :starts.size]}
-            self._structures[nfix] = st
+            self._structures[(nfix, full)] = st
         return st
 
-    def _qp(self, u, nfix, model, c_ref, s_ref, rows, lam_rows):
+    def _qp(self, u, nfix, model, c_ref, s_ref, rows, lam_rows, full: bool = False):
         """One SQP iteration's QP in the blocked step dz (deg/s; du = E dz over the free controls):
         Hessian, gradient, bounds, and every side row linearised, in km: ``Ar dz + S_step >= rhs``."""
         p, N, dt, v = self.p, self.N, self.p.dt, self.speed
-        st = self._structure(nfix)
+        st = self._structure(nfix, full)
         starts, J, cnt = st["starts"], st["J"], st["cnt"]
         sig, x, y, a, b, es = model
         sn, cs = np.sin(sig), np.cos(sig)

@@ -230,9 +230,9 @@ def test_the_world_records_a_solver_fallback(monkeypatch):
     calls = {"n": 0}
     real = sqp_mod.daqp.solve
 
-    def flaky(*a, **k):
+    def flaky(*a, **k):  # four calls in a row fail: the blocked QP, its explicit form, and both in full
         calls["n"] += 1
-        if calls["n"] % 5 == 0:
+        if calls["n"] % 20 < 4:
             return np.zeros(a[0].shape[0]), 0.0, -1, {"lam": None}
         return real(*a, **k)
 
@@ -297,3 +297,25 @@ def test_the_blocked_converged_plan_costs_about_what_ipopts_does():
         gaps.append(c_fast / c_ipopt - 1.0 if c_ipopt > 1e-9 else 0.0)
     gaps = np.array(gaps)
     assert np.sum(gaps <= 0.01) >= 28 and gaps.max() <= 0.25, np.round(np.sort(gaps), 3)
+
+
+def test_a_failing_blocked_qp_is_solved_in_full(monkeypatch):
+    """DAQP may cycle on the blocked QP (nearly parallel side rows): that step's QPs are then solved
+    in every free control, counted, and the step succeeds."""
+    p = next(p for p in PROBLEMS if len(p["offsets"]) and np.isfinite(p["offsets"][:, 1:]).any())
+    x0, ref, q, n, h, fixed = _args(p)
+    nf = len(p["warm_u"]) - (0 if fixed is None else len(fixed))
+    real = sqp_mod.daqp.solve
+
+    def cycles_when_blocked(H, *a, **k):
+        if H.shape[0] < nf:
+            return np.zeros(H.shape[0]), 0.0, -2, {"lam": None}
+        return real(H, *a, **k)
+
+    monkeypatch.setattr(sqp_mod.daqp, "solve", cycles_when_blocked)
+    s = _sqp(p)
+    sol = s.solve(x0, ref, q, n, h, fixed)
+    assert sol.success and s.full_qp_retries == 1, sol.status
+    monkeypatch.setattr(sqp_mod.daqp, "solve", real)
+    ok = _sqp(p).solve(x0, ref, q, n, h, fixed)
+    assert s.objective(x0, sol.u, ref, q, n, h) <= s.objective(x0, ok.u, ref, q, n, h) * 1.05
