@@ -43,10 +43,11 @@ class AgentNode:
     def _on_intent(self, key: str, payload: bytes) -> None:
         # not decoded at all: our own intent, and every intent while our logic reads none (a route
         # follower, ACAS Xu, an unequipped aircraft): with 10 aircraft that is 90 decodes a tick
-        if self.core is None or not self.core.reads_intents or keys.parse_ac(key) == self.ac_id:
+        sender = keys.parse_ac(key)
+        if self.core is None or not self.core.reads_intents or sender == self.ac_id:
             return
         it = self._decode(payload, msg.Intent)
-        if it is not None and keys.parse_ac(key) != it.ac_id:  # bound to its key, as the world binds commands
+        if it is not None and sender != it.ac_id:  # bound to its key, as the world binds commands
             self.stats.record("Intent.ac_id: not the aircraft of its key")
             return
         if it is not None and self.core is not None:

@@ -267,20 +267,18 @@ class SqpSolver:
         starts = np.concatenate([np.arange(fine), np.arange(fine, nf, max(s.block_len, 1))]).astype(np.intp)
         return starts, np.diff(np.append(starts, nf))
 
-    def _working_set(self, nfix, rows, blocks=None):
-        """DAQP working-set flags for the u bounds, the slack bounds (by step) and every side row,
-        started from the previous step's final set moved one step earlier; and the rows in the QP."""
+    def _working_set(self, nfix, rows, blocks):
+        """DAQP working-set flags for the u bounds (by move block), the slack bounds (by step) and
+        every side row, started from the previous step's final set moved one step earlier; and
+        the rows in the QP."""
         N, nr = self.N, 0 if rows is None else rows[0].size
-        su = np.zeros(N - nfix, dtype=np.int32)
+        su = np.zeros(blocks[0].size, dtype=np.int32)
         ss = np.zeros(N, dtype=np.int32)
         sr = np.zeros(nr, dtype=np.int32)
         sd = np.zeros(self._n_rate_rows(nfix), dtype=np.int32)
         if self._active is not None:
             pu, pss, pr, _, pd = self._active
-            su[:] = pu[nfix:]
-        if blocks is not None:  # bounds by block: a block's flag is its first step's (moved one step)
-            su = np.ascontiguousarray(su[blocks[0]])
-        if self._active is not None:
+            su[:] = pu[nfix + blocks[0]]  # a block's flag is its first step's
             ss[:] = pss
             if sd.size:
                 sd[:] = pd[nfix + 1:nfix + 1 + sd.size]
@@ -290,10 +288,10 @@ class SqpSolver:
         slk = np.zeros(N, dtype=bool) if self._active is None else self._active[3].copy()
         return {"u": su, "s": ss, "r": sr, "d": sd, "in": sr != 0, "slk": slk, "pos": slk.copy(), "lam_r": None}
 
-    def _shift_memory(self, ws, nfix, rows, blocks=None):
+    def _shift_memory(self, ws, nfix, rows, blocks):
         """The final working set keyed by horizon step, moved one step earlier for the next solve."""
         pu = np.zeros(self.N, dtype=np.int32)
-        pu[nfix:] = ws["u"] if blocks is None else np.repeat(ws["u"], blocks[1])
+        pu[nfix:] = np.repeat(ws["u"], blocks[1])
         pd = np.zeros(self.N, dtype=np.int32)  # rate rows by the step of their later control
         if ws["d"].size:
             pd[nfix + 1:nfix + 1 + ws["d"].size] = ws["d"]
@@ -621,7 +619,8 @@ class SqpSolver:
         C1 = np.concatenate(([0.0], np.cumsum(CS[nfix:N])))
         SP0 = C0[J] - C0[starts]
         SP1 = C1[J] - C1[starts]
-        ca = al * np.sqrt(self._w)
+        sw = np.sqrt(self._w)
+        ca = al * sw
         cb = math.sqrt(p.cross_ratio) * ca
         Ra = (ca * (s_ref * CCk - c_ref * CSk))[:, None] * cnt - (ca * s_ref)[:, None] * SP0 + (ca * c_ref)[:, None] * SP1
         Rb = (cb * (c_ref * CCk + s_ref * CSk))[:, None] * cnt - (cb * c_ref)[:, None] * SP0 - (cb * s_ref)[:, None] * SP1
@@ -631,7 +630,6 @@ class SqpSolver:
         Hd += st["Hc"]
         # gradient: position residuals through R; heading residuals through T (suffix sums); the
         # control differences through DtD
-        sw = np.sqrt(self._w)
         wes = _suffix(self._w * es)  # sum_{k >= m} w_k es_k
         g_free = (2.0 * dt * DEG) * wes[nfix + 1:N + 1] + (2.0 * self._r * DEG) * (st["DtD"] @ u)
         gd = 2.0 * (Ra.T @ (sw * a) + Rb.T @ ((math.sqrt(p.cross_ratio) * sw) * b)) + np.add.reduceat(g_free, starts)
