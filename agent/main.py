@@ -8,6 +8,13 @@ world send it again), builds its logic, answers ``Event(agent_joined, "configure
 ``AgentNode``. It exits on ``RunControl`` stop/abort, on SIGTERM/SIGINT (exit code 0), or when the
 world's token ``daa/{run}/world/alive`` goes away (exit code 1).
 
+Ids handed out at join (``--id auto``). Without credentials the agent first publishes a
+``JoinRequest`` with its random session id on ``daa/{run}/join`` (again every second) until the world
+answers on ``daa/{run}/join/{session}`` with the lowest aircraft that has no agent and no recent claim
+(``world.main.DistributedWorld._on_join``); then it joins as ``--id N`` would. Every aircraft taken:
+exit code 3. With ``--secure DIR`` the id is the one aircraft certificate in DIR, since the world's
+access control admits that certificate on that aircraft's keys only.
+
 Threads. Zenoh calls the callbacks on its own threads; they only decode small messages and queue
 them. One worker thread handles configs and percepts in arrival order and runs the
 decision (the MPC solve), so Zenoh's threads -- and with them liveliness and keep-alives -- are
@@ -49,12 +56,14 @@ import typer
 from agent.node import AgentNode
 from bus_schemas import codec, keys
 from bus_schemas import messages as msg
-from bus_schemas.security import CredentialsError, aircraft_name, mavlink_key_name, read_mavlink_key, secure_config
+from bus_schemas.security import (CredentialsError, aircraft_in, aircraft_name, mavlink_key_name, read_mavlink_key,
+                                  secure_config)
 from bus_schemas.faults import FaultSpec, FaultyBus
 from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, DEFAULT_PORT, ZenohBus
 
 log = logging.getLogger("daa.agent")
 
+EXIT_NO_AIRCRAFT = 3  # --id auto: every aircraft of the run already has an agent
 CONFIG_RETRY_S = 5.0
 MAX_PENDING_INTENTS = 1000
 # Percepts (and, separately, other messages) waiting for the decision thread before the oldest is
@@ -65,6 +74,50 @@ DEFAULT_INTENT_WAIT_S = 5.0
 DEFAULT_REJOIN_TIMEOUT_S = 60.0  # s an agent waits for a lost world to come back before it exits (ours)
 DUPLICATE_AFTER_S = 3.0  # s of percepts without a config before an agent concludes another has its aircraft
 AUTOPILOT_CONNECT_S = 20.0  # s to wait for the autopilot's heartbeat and first fix
+
+
+def new_session() -> str:
+    """A random id for this agent process (its commands carry it; the world answers a join by it)."""
+    return secrets.token_hex(8)
+
+
+JOIN_ASK_EVERY_S = 1.0  # s between JoinRequests while the world has not answered (ours)
+
+
+def ask_for_aircraft(bus, run: str, session: str, timeout_s: float) -> msg.Assignment | None:
+    """``--id auto`` without credentials: ask the world which aircraft to fly. Returns its answer
+    (``ac_id`` None: every aircraft has an agent), or None if the world did not answer in time."""
+    got: list[msg.Assignment] = []
+    answered = threading.Event()
+    stats = codec.DecodeStats()
+
+    def on_answer(key: str, payload: bytes) -> None:
+        a = codec.safe_decode(payload, msg.Assignment, stats, log, key=key)
+        if a is not None and a.session == session and a.run == run and not answered.is_set():
+            got.append(a)
+            answered.set()
+
+    sub = bus.subscribe(keys.assignment(run, session), on_answer)
+    try:
+        t_end = time.monotonic() + timeout_s
+        request = codec.encode(msg.JoinRequest(run, session))
+        while not answered.is_set() and time.monotonic() < t_end:
+            bus.publish(keys.join(run), request)
+            answered.wait(min(JOIN_ASK_EVERY_S, max(0.0, t_end - time.monotonic())))
+    finally:
+        sub.undeclare()
+    return got[0] if got else None
+
+
+def _id_from_credentials(folder: Path) -> int:
+    """``--id auto --secure DIR``: the one aircraft whose certificate is in DIR (the world's access
+    control binds the aircraft to that certificate, so it is the only one this agent can fly)."""
+    ids = aircraft_in(folder)
+    if len(ids) != 1:
+        raise CredentialsError(f"--id auto takes the aircraft from the one aircraft-N.pem in {folder}, found "
+                               + (", ".join(f"aircraft-{i}.pem" for i in ids) if ids else "none")
+                               + ": give --id N")
+    return ids[0]
 
 
 class _Dispatch:
@@ -94,9 +147,11 @@ class DistributedAgentNode(AgentNode):
     """An ``AgentNode`` that decides on a worker thread and keeps lock-step ordering (module doc)."""
 
     def __init__(self, bus: ZenohBus, run: str, ac_id: int, autopilot_url: str | None = None,
-                 rejoin_timeout_s: float = DEFAULT_REJOIN_TIMEOUT_S, mavlink_key: bytes | None = None):
+                 rejoin_timeout_s: float = DEFAULT_REJOIN_TIMEOUT_S, mavlink_key: bytes | None = None,
+                 session: str | None = None):
         self.raw_bus = bus
-        self.session = secrets.token_hex(8)  # this process, in its commands: the world keeps one agent per aircraft
+        # this process, in its commands: the world keeps one agent per aircraft
+        self.session = session or new_session()
         self._unconfigured_since: float | None = None
         self.autopilot_url = autopilot_url
         self.mavlink_key = mavlink_key  # MAVLink 2 signing secret shared with the autopilot, or None
@@ -423,7 +478,9 @@ def _print_version(value: bool) -> None:
 
 @app.command(help="One aircraft's DAA agent, connected to daa-world over Zenoh.")
 def _command(
-    id: int = typer.Option(..., "--id", help="aircraft id (as in the scenario)"),
+    id: str = typer.Option(..., "--id", metavar="N|auto",
+                           help="aircraft id (as in the scenario), or auto: the world hands one out at join "
+                                "(with --secure: the aircraft of the one certificate in DIR)"),
     connect: Optional[List[str]] = typer.Option(None, metavar="ENDPOINT", rich_help_panel=NETWORK_PANEL,
                                                 help=f"world's zenoh endpoint, repeatable (default "
                                                      f"tcp/127.0.0.1:{DEFAULT_PORT}, tls/... with --secure)"),
@@ -498,7 +555,24 @@ def _main(a: argparse.Namespace) -> int:
     if not (math.isfinite(a.rejoin_timeout) and a.rejoin_timeout >= 0):
         print(f"error: --rejoin-timeout must be a finite number of seconds >= 0, got {a.rejoin_timeout}", file=sys.stderr)
         return 2
-    if not (0 <= a.id <= msg.AC_ID_MAX) or not re.fullmatch(msg.RUN_ID_PATTERN, a.run):
+    auto = a.id.strip().lower() == "auto"
+    if not auto:
+        try:
+            a.id = int(a.id)
+        except ValueError:
+            print(f"error: --id must be an aircraft id or auto, got {a.id!r}", file=sys.stderr)
+            return 2
+    elif a.autopilot is not None:
+        print("error: --autopilot flies one aircraft's autopilot: give that aircraft's --id N", file=sys.stderr)
+        return 2
+    elif a.secure is not None:
+        try:
+            a.id = _id_from_credentials(a.secure)
+        except CredentialsError as err:
+            print(f"error: --secure: {err}", file=sys.stderr)
+            return 2
+        auto = False
+    if (not auto and not (0 <= a.id <= msg.AC_ID_MAX)) or not re.fullmatch(msg.RUN_ID_PATTERN, a.run):
         print(f"error: --id must be in 0..{msg.AC_ID_MAX} and --run must match {msg.RUN_ID_PATTERN}", file=sys.stderr)
         return 2
     connect = a.connect or [f"{'tls' if a.secure else 'tcp'}/127.0.0.1:{DEFAULT_PORT}"]
@@ -536,6 +610,19 @@ def _main(a: argparse.Namespace) -> int:
     except ConnectionError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
+    session = new_session()
+    if auto:  # the world hands out an aircraft that has no agent yet
+        answer = ask_for_aircraft(bus, a.run, session, a.connect_timeout)
+        if answer is None or answer.ac_id is None:
+            print("error: --id auto: " + (f"the world of run {a.run!r} did not answer within {a.connect_timeout:g} s"
+                                          if answer is None else f"no aircraft left to fly: {answer.detail}"),
+                  file=sys.stderr)
+            bus.close()
+            return 1 if answer is None else EXIT_NO_AIRCRAFT
+        a.id = answer.ac_id
+        for h in logging.getLogger().handlers:
+            h.setFormatter(logging.Formatter(f"%(asctime)s daa-agent[{a.id}] %(levelname)s %(message)s"))
+        print(f"daa-agent: the world handed out aircraft {a.id}", file=sys.stderr, flush=True)
     if faults is not None:
         bus = FaultyBus(bus, faults)
     recorder = None
@@ -549,7 +636,7 @@ def _main(a: argparse.Namespace) -> int:
             bus.close()
             return 2
     node = DistributedAgentNode(bus, a.run, a.id, autopilot_url=a.autopilot, rejoin_timeout_s=a.rejoin_timeout,
-                                mavlink_key=mavlink_key)
+                                mavlink_key=mavlink_key, session=session)
     node.recorder = recorder
     signal.signal(signal.SIGTERM, lambda *_: node._finish("SIGTERM"))
     signal.signal(signal.SIGINT, lambda *_: node._finish("SIGINT"))

@@ -12,6 +12,8 @@ Layout (``run`` matches messages.RUN_ID_PATTERN, ``ac`` is an ac_id 0..65535)::
     daa/{run}/tick              Tick            world -> everyone
     daa/{run}/control           RunControl      world -> everyone
     daa/{run}/events            Event           anyone -> loggers
+    daa/{run}/join              JoinRequest     an agent without an id -> world
+    daa/{run}/join/{session}    Assignment      world -> that agent (the aircraft it is to fly)
 
 Arguments are validated, so a bad run id can never inject '/' or wildcards into a key.
 """
@@ -19,7 +21,7 @@ from __future__ import annotations
 
 import re
 
-from .messages import AC_ID_MAX, RUN_ID_PATTERN
+from .messages import AC_ID_MAX, RUN_ID_PATTERN, SESSION_PATTERN
 
 __all__ = [
     "ROOT",
@@ -36,6 +38,8 @@ __all__ = [
     "alive_all",
     "world_alive",
     "run_all",
+    "join",
+    "assignment",
     "parse_ac",
 ]
 
@@ -113,6 +117,18 @@ def alive_all(run: str) -> str:
 def world_alive(run: str) -> str:
     """Liveliness token key of the world hosting the run."""
     return f"{ROOT}/{_run(run)}/world/alive"
+
+
+def join(run: str) -> str:
+    """Where agents started with ``--id auto`` ask the world for an aircraft."""
+    return f"{ROOT}/{_run(run)}/join"
+
+
+def assignment(run: str, session: str) -> str:
+    """Where the world answers the agent process ``session``."""
+    if not isinstance(session, str) or re.fullmatch(SESSION_PATTERN, session) is None:
+        raise ValueError(f"invalid session {session!r}: must match {SESSION_PATTERN}")
+    return f"{ROOT}/{_run(run)}/join/{session}"
 
 
 def run_all(run: str) -> str:

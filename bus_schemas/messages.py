@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Mapping
 
-SCHEMA_VERSION = 2  # 2: one Percept (state + observations) per aircraft and tick, not one message each
+SCHEMA_VERSION = 3  # 2: one Percept per aircraft and tick; 3: JoinRequest / Assignment (ids handed out at join)
 
 # --- limits ------------------------------------------------------------------------------------
 AC_ID_MAX = 65535  # ac_id is in 0..AC_ID_MAX
@@ -38,6 +38,7 @@ MAX_OBS_SPEED = 1000.0  # m/s per velocity component of an observation (noise in
 SEED_MAX = 2**64 - 1
 AUTOPILOT_LOST = "autopilot_lost"  # Command.status prefix: the agent could not pass it to its autopilot
 SEQ_MAX = 2**63 - 1
+SESSION_PATTERN = r"[A-Za-z0-9_-]{1,32}"  # an agent process's random session id; also safe in key expressions
 
 RUN_CONTROL_KINDS = frozenset({"start", "stop", "abort"})
 EVENT_KINDS = frozenset(
@@ -207,6 +208,26 @@ class Event:
     detail: str
 
 
+@dataclass(frozen=True, slots=True)
+class JoinRequest:
+    """An agent started without an id (``daa-agent --id auto``) asks the world for an aircraft;
+    ``session`` is the agent process's random id, which the answer is addressed to."""
+
+    run: str
+    session: str
+
+
+@dataclass(frozen=True, slots=True)
+class Assignment:
+    """The world's answer to a JoinRequest: the aircraft ``ac_id`` the session is to fly, or None
+    when every aircraft already has an agent (``detail`` says why)."""
+
+    run: str
+    session: str
+    ac_id: int | None
+    detail: str
+
+
 MESSAGE_TYPES: tuple[type, ...] = (
     Waypoint,
     Plan,
@@ -219,6 +240,8 @@ MESSAGE_TYPES: tuple[type, ...] = (
     AgentConfig,
     RunControl,
     Event,
+    JoinRequest,
+    Assignment,
 )
 
 
@@ -291,6 +314,9 @@ RULES: Mapping[str, Rule] = {
     "RunControl.seed": Rule(lo=0, hi=SEED_MAX),
     "Event.kind": Rule(choices=EVENT_KINDS),
     "Event.detail": Rule(max_len=MAX_STR_LEN),
+    "JoinRequest.session": Rule(pattern=SESSION_PATTERN),
+    "Assignment.session": Rule(pattern=SESSION_PATTERN),
+    "Assignment.detail": Rule(max_len=MAX_STR_LEN),
 }
 
 # Cross-field checks, run after every field has passed: (field named in the reason, problem,

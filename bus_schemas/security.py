@@ -144,6 +144,21 @@ def read_mavlink_key(path: str | os.PathLike) -> bytes:
     return key
 
 
+def aircraft_in(folder: str | os.PathLike) -> list[int]:
+    """The aircraft whose certificate (``aircraft-N.pem``) is in ``folder``, sorted."""
+    import re
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise CredentialsError(f"credentials folder {folder} does not exist (make it with `daa keys {folder}`)")
+    ids = []
+    for p in folder.glob("aircraft-*.pem"):
+        m = re.fullmatch(r"aircraft-(0|[1-9]\d{0,4})\.pem", p.name)
+        if m and int(m.group(1)) <= AC_ID_MAX:
+            ids.append(int(m.group(1)))
+    return sorted(ids)
+
+
 def _need(folder: Path, *names: str) -> list[str]:
     out = []
     for n in names:

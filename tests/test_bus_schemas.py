@@ -27,9 +27,11 @@ from bus_schemas.messages import (
     SCHEMA_VERSION,
     AgentConfig,
     AircraftState,
+    Assignment,
     Command,
     Event,
     Intent,
+    JoinRequest,
     Observation,
     Percept,
     Plan,
@@ -68,6 +70,9 @@ def examples() -> list:
         Percept("r", 4, 2.0, AircraftState("r", 4, 2.0, 1.0, 2.0, 3.0, 0.5, 60.0, 0.01),
                 [Observation("r", 4, j, 2.0, 1.0 / 3.0, -0.0, 10.0, 5e-324, -60.0) for j in (1, 2, 65535)]),
         Percept("r", 1, 0.0, AircraftState("r", 1, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0), []),
+        JoinRequest("compose", "0f3a9c2e11d4b7a8"),
+        Assignment("compose", "0f3a9c2e11d4b7a8", 3, ""),
+        Assignment("compose", "x", None, "every aircraft of the run already has an agent (2 to hand out)"),
     ]
 
 

@@ -42,9 +42,11 @@ from bus_schemas.messages import (
     RUN_CONTROL_KINDS,
     AgentConfig,
     AircraftState,
+    Assignment,
     Command,
     Event,
     Intent,
+    JoinRequest,
     SCHEMA_VERSION as V,
     Observation,
     Percept,
@@ -155,6 +157,9 @@ def build_corpus(per_type: int = 30, seed: int = 20240601) -> list:
     def run():
         return "".join(rng.choice(RUN_CHARS) for _ in range(64 if rng.random() < 0.1 else rng.randint(1, 10)))
 
+    def session():
+        return "".join(rng.choice(RUN_CHARS) for _ in range(32 if rng.random() < 0.1 else rng.randint(1, 16)))
+
     def ac():
         return rng.choice([0, 65535, rng.randint(0, 65535), rng.randint(0, 20)])
 
@@ -226,6 +231,8 @@ def build_corpus(per_type: int = 30, seed: int = 20240601) -> list:
         RunControl: lambda: RunControl(run(), rng.choice(sorted(RUN_CONTROL_KINDS)), t(),
                                        num(0.0, 1e3, open_lo=True), rng.choice([0, 2**64 - 1, rng.getrandbits(64)])),
         Event: lambda: Event(run(), t(), rng.choice(sorted(EVENT_KINDS)), rng.choice([None, ac()]), text()),
+        JoinRequest: lambda: JoinRequest(run(), session()),
+        Assignment: lambda: Assignment(run(), session(), rng.choice([None, ac()]), text()),
     }
     assert set(makers) == set(MESSAGE_TYPES)
     return [makers[cls]() for cls in MESSAGE_TYPES for _ in range(per_type)]

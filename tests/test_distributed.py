@@ -117,6 +117,30 @@ def test_restarted_agent_rejoins(procs, tmp_path):
     assert procs.wait(again, 30) == 0 and procs.wait(agents[1], 30) == 0
 
 
+def test_ids_handed_out_at_join_fly_every_aircraft_once(procs, tmp_path):
+    """Three `--id auto` agents for two aircraft: each aircraft gets one, the run is the in-process
+    run bit for bit, and the third agent is told there is no aircraft left (exit 3)."""
+    port, out, ref = free_port(), tmp_path / "dist.json", tmp_path / "ref.json"
+    scen = [*SHORT, "--equipage", "all"]
+    r = procs.reference(ref, scen)
+    w = procs.world(port, out, scen, run="auto")
+    agents = [procs.agent("auto", port, run="auto", name=f"auto{k}") for k in range(3)]
+    assert procs.wait(w, 900) == 0, procs.logs()
+    assert procs.wait(r, 900) == 0, procs.logs()
+    dist, inproc = json.loads(out.read_text()), json.loads(ref.read_text())
+    assert dist["distributed"]["joins"] == {"1": 1, "2": 1}
+    assert dist["distributed"]["trajectory_sha256"] == inproc["trajectory_sha256"]
+    handed = sorted(e["ac_id"] for e in dist["events"] if e["kind"] == "info" and "handed out" in e["detail"])
+    assert handed == [1, 2]
+    codes = sorted(procs.wait(a, 60) for a in agents)
+    assert codes == [0, 0, 3], procs.logs()
+    surplus = next(a for a in agents if a.returncode == 3)
+    assert "no aircraft left to fly" in surplus.logfile.read_text()
+    flown = sorted(int(a.logfile.read_text().split("handed out aircraft ")[1].split()[0])
+                   for a in agents if a.returncode == 0)
+    assert flown == [1, 2]
+
+
 @pytest.mark.parametrize("clock", ["lockstep", "realtime"])
 def test_six_aircraft_circle(procs, tmp_path, clock):
     """scenarios/circle6.toml, every aircraft constrained against its five neighbours, 30 s of it."""

@@ -149,8 +149,12 @@ def test_secure_distributed_run_equals_the_inprocess_run(creds, tmp_path):
         r = procs.reference(ref, scen)
         w = procs.start("world", [PY, "-m", "world.main", "--secure", str(creds), "--listen",
                                   f"tls/127.0.0.1:{port}", "--run", "sec", "--out", str(out), *scen])
-        for i in (1, 2):
-            procs.start(f"agent{i}", [PY, "-m", "agent.main", "--id", str(i), "--secure", str(creds),
+        own = tmp_path / "aircraft-2-only"  # what an agent host is given: ca.pem and its own pair
+        own.mkdir()
+        for name in ("ca.pem", "aircraft-2.pem", "aircraft-2.key"):
+            (own / name).write_bytes((creds / name).read_bytes())
+        for i, ident, folder in ((1, "1", creds), (2, "auto", own)):  # auto: the id of its certificate
+            procs.start(f"agent{i}", [PY, "-m", "agent.main", "--id", ident, "--secure", str(folder),
                                       "--connect", f"tls/localhost:{port}", "--run", "sec"])
         assert procs.wait(w, 600) == 0, procs.logs()
         assert procs.wait(r, 600) == 0, procs.logs()
@@ -160,6 +164,13 @@ def test_secure_distributed_run_equals_the_inprocess_run(creds, tmp_path):
         assert dist["status"] == "ok"
     finally:
         procs.close()
+
+
+def test_id_auto_with_credentials_of_several_aircraft_is_refused_by_name(creds):
+    r = subprocess.run([PY, "-m", "agent.main", "--id", "auto", "--secure", str(creds), "--connect",
+                        f"tls/localhost:{free_port()}"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert "aircraft-1.pem, aircraft-2.pem, aircraft-3.pem" in r.stderr and "--id N" in r.stderr, r.stderr
 
 
 def test_a_users_zenoh_config_is_the_base_and_our_settings_are_written_over_it(tmp_path):

@@ -102,6 +102,9 @@ def trajectory_digest(res: RunResult) -> str:
     return h.hexdigest()
 
 
+# s an aircraft handed out at join stays reserved for its session while that agent's token has not
+# appeared (ours: an agent configures itself in well under this; then its token holds the aircraft)
+CLAIM_HOLD_S = 15.0
 SITL_BASE_PORT = 14550  # aircraft N's hosted autopilot listens on udp 14550 + N by default (MAVLink's GCS port)
 
 
@@ -228,6 +231,36 @@ class DistributedWorld:
         self._token = bus.declare_token(keys.world_alive(run_id))
         self._ev_sub = bus.subscribe(keys.events(run_id), self._on_event)
         self._live_sub = bus.subscribe_liveliness(keys.alive_all(run_id), self._on_liveliness, history=True)
+        self.claims: dict[int, tuple[str, float]] = {}  # aircraft -> (session, monotonic s) handed out at join
+        self._join_sub = bus.subscribe(keys.join(run_id), self._on_join)
+
+    # -- ids handed out at join (`daa-agent --id auto`; Zenoh threads) -----------------------------
+    def assignable(self) -> list[int]:
+        """Aircraft an agent without an id may be given: not flown on a hosted SITL autopilot (its
+        agent needs that autopilot's address, so it is started with its id)."""
+        return [i for i in sorted(self.world.ac) if i not in self.sims]
+
+    def _on_join(self, key: str, payload: bytes) -> None:
+        req = codec.safe_decode(payload, msg.JoinRequest, self.stats, log, key=key)
+        if req is None or req.run != self.run_id:
+            return
+        now = time.monotonic()
+        with self.cond:
+            mine = [i for i, (s, _) in self.claims.items() if s == req.session]
+            if mine:  # asked again (the answer was lost, or it is still connecting): the same aircraft
+                ac = mine[0]
+            else:  # the lowest id with no agent and no recent claim by another session
+                free = [i for i in self.assignable() if i not in self.alive and
+                        (i not in self.claims or now - self.claims[i][1] > CLAIM_HOLD_S)]
+                ac = free[0] if free else None
+                if ac is not None:
+                    self.claims[ac] = (req.session, now)
+                    self.world.event("info", ac, f"aircraft {ac} handed out at join to session {req.session}")
+                    log.info("aircraft %d: handed out to session %s", ac, req.session)
+            detail = "" if ac is not None else (
+                f"every aircraft of the run already has an agent ({len(self.assignable())} to hand out)")
+        self.bus.publish(keys.assignment(self.run_id, req.session),
+                         codec.encode(msg.Assignment(self.run_id, req.session, ac, detail)))
 
     # -- agents coming and going (Zenoh threads) -------------------------------------------------
     def _on_liveliness(self, key: str, alive: bool) -> None:
@@ -408,7 +441,7 @@ class DistributedWorld:
 
     def close(self, kind: str = "stop") -> None:
         """Tell the agents the run is over and release the bus entities of the run."""
-        for h in (self._live_sub, self._ev_sub):
+        for h in (self._live_sub, self._ev_sub, self._join_sub):
             h.undeclare()
         self._control(kind)
         self.node.close()
