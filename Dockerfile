@@ -15,7 +15,6 @@ COPY bus_schemas /app/bus_schemas
 COPY agent /app/agent
 COPY world /app/world
 COPY daa /app/daa
-COPY scenarios /app/scenarios
 RUN /opt/venv/bin/pip install -q ${PIP_INSTALL_ARGS} --no-deps /app && rm -rf /wheels
 ENV PATH=/opt/venv/bin:$PATH
 WORKDIR /app

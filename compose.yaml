@@ -1,7 +1,15 @@
-# A distributed run: the world (Zenoh router, lock-step clock) and one agent container per aircraft,
-# on an internal network. `docker compose up --build --abort-on-container-exit --exit-code-from world`
-# returns the world's exit code (0: the run completed); the results are written to ./out/result.json.
-#   DAA_SCENARIO=scenarios/circle6.toml docker compose --profile circle6 up --build ...   (6 aircraft)
+# A distributed run: the world (Zenoh router, lock-step clock, scoring) and agent containers that
+# take their aircraft at join (`daa-agent --id auto`), on an internal network.
+#   docker compose up --build                          # the paper's 90 deg / 120 kt partial encounter, 2 agents
+#   DAA_SCENARIO=circle6.toml DAA_AGENTS=6 docker compose up --build
+#   docker compose up --build -d && docker compose wait world   # the world's exit code (0 completed, 4 degraded)
+# DAA_SCENARIO names a file in DAA_SCENARIOS (default ./scenarios, mounted read-only); DAA_AGENTS is
+# how many agent containers to start (one per aircraft; a surplus one exits 3 "no aircraft left").
+# The ACAS Xu networks are mounted read-only from DAA_ACASXU_DIR (default ../shared/acasxu).
+# The world alone decides when the run ends: an agent container that stops (or is killed) leaves
+# its aircraft on its last plan, the world finishes and scores the run (`degraded`), and the other
+# agents exit when it says stop. Results: ${DAA_OUT:-./out}/result.json.
+# Agents on other hosts: compose.remote.yaml (mTLS, a published port).
 name: daa
 
 x-image: &image
@@ -10,42 +18,29 @@ x-image: &image
     context: .
     args:
       BASE: ${DAA_BASE:-python:3.11-slim}
+  environment:
+    DAA_ACASXU_DIR: /acasxu
   networks: [sim]
-
-x-agent: &agent
-  <<: *image
-  depends_on: [world]
-  stop_grace_period: 5s
 
 services:
   world:
     <<: *image
-    command: [daa-world, --listen, "tcp/0.0.0.0:7447", --run, compose, --join-timeout, "300",
-              --scenario, "${DAA_SCENARIO:-scenarios/paper_90deg_120kt_partial.toml}", --out, /out/result.json]
-    volumes: ["./out:/out"]
+    command: [daa-world, --listen, "tcp/0.0.0.0:7447", --run, compose, --join-timeout, "300", --progress, "10",
+              --scenario, "/scenarios/${DAA_SCENARIO:-paper_90deg_120kt_partial.toml}", --out, /out/result.json]
+    volumes:
+      - "${DAA_SCENARIOS:-./scenarios}:/scenarios:ro"
+      - "${DAA_ACASXU_DIR:-../shared/acasxu}:/acasxu:ro"
+      - "${DAA_OUT:-./out}:/out"
     stop_grace_period: 10s
-  agent1:
-    <<: *agent
-    command: [daa-agent, --id, "1", --connect, "tcp/world:7447", --run, compose]
-  agent2:
-    <<: *agent
-    command: [daa-agent, --id, "2", --connect, "tcp/world:7447", --run, compose]
-  agent3:
-    <<: *agent
-    profiles: [circle6]
-    command: [daa-agent, --id, "3", --connect, "tcp/world:7447", --run, compose]
-  agent4:
-    <<: *agent
-    profiles: [circle6]
-    command: [daa-agent, --id, "4", --connect, "tcp/world:7447", --run, compose]
-  agent5:
-    <<: *agent
-    profiles: [circle6]
-    command: [daa-agent, --id, "5", --connect, "tcp/world:7447", --run, compose]
-  agent6:
-    <<: *agent
-    profiles: [circle6]
-    command: [daa-agent, --id, "6", --connect, "tcp/world:7447", --run, compose]
+  agent:
+    <<: *image
+    command: [daa-agent, --id, auto, --connect, "tcp/world:7447", --run, compose]
+    volumes:
+      - "${DAA_ACASXU_DIR:-../shared/acasxu}:/acasxu:ro"
+    deploy:
+      replicas: ${DAA_AGENTS:-2}
+    depends_on: [world]
+    stop_grace_period: 5s
 
 networks:
   sim:

@@ -4,9 +4,15 @@
 # Debian's docker.io + debootstrap; dockerd started here on a private socket and data root, stopped
 # by its PID at the end; the compose v2 plugin from PyPI (compose-go); the base image debootstrapped
 # from the mirror apt already uses; the wheels downloaded on the host and installed offline in the
-# build. Then `docker compose up --build --abort-on-container-exit --exit-code-from world` with a
-# short encounter (.ci/compose.ci.yaml), and checks: the world's exit code is 0, its result file
-# says the run completed, and its metrics and trajectories equal the in-process run's.
+# build (.ci/compose.ci.yaml). Then two runs, started as users start them (`docker compose up -d`,
+# `docker compose wait world`, the world's exit code from `docker compose ps -a`):
+#  1. eight aircraft on a circle, aircraft 8 on ACAS Xu (networks mounted read-only), the scenario
+#     mounted from a folder, eight agent containers that take their ids at join; one agent
+#     container is killed mid-run: the world still completes and scores all 28 pairs, `degraded`
+#     (exit 4) with that aircraft's absent interval, and every other agent exits 0;
+#  2. compose.remote.yaml: the world in its container with mTLS on a published port, the two agents
+#     as processes on the host (as on another host), each with only its own certificate
+#     (`--id auto --secure DIR`): completed, and bit for bit the in-process run.
 # Nothing is cached across runs: everything lives in a temporary folder removed at the end.
 #
 # Usage: .ci/compose_test.sh [PYTHON]   (PYTHON: the project's interpreter, default .venv/bin/python)
@@ -18,13 +24,14 @@ WORK="$(mktemp -d /tmp/daa-compose.XXXXXX)"
 export DOCKER_HOST="unix://$WORK/docker.sock" DOCKER_CONFIG="$WORK/docker-config"
 export COMPOSE_PROJECT_NAME="daaci$$"
 COMPOSE=(docker compose --ansi never -f compose.yaml -f .ci/compose.ci.yaml)
+COMPOSE_ALL=("${COMPOSE[@]}" -f compose.remote.yaml)  # every service and network of both runs, for the clean-up
 DOCKERD_PID=""
 step() { echo "compose_test: $* ($(( $(date +%s) - T0 )) s)"; }
 
 cleanup() {
   set +e
   if [ -n "$DOCKERD_PID" ] && kill -0 "$DOCKERD_PID" 2>/dev/null; then
-    "${COMPOSE[@]}" down --remove-orphans -t 5 >/dev/null 2>&1  # containers, network and its rules
+    "${COMPOSE_ALL[@]}" down --remove-orphans -t 5 >/dev/null 2>&1  # containers, networks and their rules
     kill "$DOCKERD_PID"
     for _ in $(seq 50); do kill -0 "$DOCKERD_PID" 2>/dev/null || break; sleep 0.2; done
     kill -9 "$DOCKERD_PID" 2>/dev/null
@@ -54,7 +61,7 @@ DOCKERD_PID=$!
 for _ in $(seq 100); do docker info >/dev/null 2>&1 && break; sleep 0.2; done
 docker info >/dev/null || { tail -n 30 "$WORK/dockerd.log"; exit 1; }
 docker compose version
-"${COMPOSE[@]}" config -q
+"${COMPOSE[@]}" config -q && "${COMPOSE_ALL[@]}" config -q
 
 step "debootstrapping the base image"
 MIRROR="$(sed -n 's/^URIs: *\([^ ]*\).*/\1/p' /etc/apt/sources.list.d/*.sources 2>/dev/null | grep -v security | head -n1)"
@@ -68,18 +75,90 @@ step "downloading wheels on the host"
   --platform manylinux2014_x86_64 --platform manylinux_2_28_x86_64 --platform manylinux_2_34_x86_64 \
   -r docker/requirements.txt "setuptools>=68" wheel -d docker/wheels
 
-step "docker compose up"
-mkdir -p out && rm -f out/result.json
-set +e
-"${COMPOSE[@]}" up --build --abort-on-container-exit --exit-code-from world >"$WORK/compose.log" 2>&1
-RC=$?
-set -e
-tail -n 25 "$WORK/compose.log"
-[ "$RC" -eq 0 ] || { echo "compose_test: world exited with $RC"; exit 1; }
+step "scenarios and credentials"
+mkdir -p "$WORK/scenarios" out && rm -f out/result.json
+"$PY" - "$WORK/scenarios" <<'PYEOF'
+import sys
+from pathlib import Path
+from world.grid import circle_encounter, paper_encounter
+from world.scenario import dump_toml, scenario_from_dict, to_toml_dict
+d = Path(sys.argv[1])
+c = to_toml_dict(circle_encounter(8, radius_m=8000.0, duration=240.0, name="ci-circle8"))
+c["aircraft"][7]["logic"] = "acasxu"
+(d / "circle8.toml").write_text(dump_toml(scenario_from_dict(c, "circle8")))
+(d / "short.toml").write_text(dump_toml(paper_encounter(90.0, 120.0, "partial", t_cpa=150.0, duration=200.0)))
+PYEOF
+"$PY" -m daa.cli keys "$WORK/keys" --aircraft 1,2 --host localhost --host 127.0.0.1 >/dev/null
+for i in 1 2; do  # what the host of aircraft i is given: the CA's certificate and its own pair
+  mkdir "$WORK/ac$i" && cp "$WORK/keys/ca.pem" "$WORK/keys/aircraft-$i.pem" "$WORK/keys/aircraft-$i.key" "$WORK/ac$i/"
+done
+export DAA_SCENARIOS="$WORK/scenarios" DAA_KEYS="$WORK/keys"
 
-step "checking the result file"
-"$PY" -m tests.dist_util "$WORK/ref.json" -- --track 90 --speed 120 --equipage partial --t-cpa 150 --duration 200
-"$PY" - "$WORK/ref.json" <<'EOF'
+step "docker compose build"
+"${COMPOSE[@]}" build >"$WORK/build.log" 2>&1 || { tail -n 40 "$WORK/build.log"; exit 1; }
+
+step "run 1: 8 aircraft (one on ACAS Xu), ids at join, one agent container killed mid-run"
+export DAA_SCENARIO=circle8.toml DAA_AGENTS=8
+"${COMPOSE[@]}" up -d >"$WORK/up1.log" 2>&1 || { cat "$WORK/up1.log"; exit 1; }
+for _ in $(seq 1500); do "${COMPOSE[@]}" logs world 2>/dev/null | grep -q "t=10 s" && break; sleep 0.2; done
+VICTIM="" VICTIM_AC=""
+for c in $("${COMPOSE[@]}" ps -q agent); do
+  ac="$(docker logs "$c" 2>&1 | sed -n 's/.*handed out aircraft \([0-9]*\).*/\1/p' | head -n1)"
+  if [ -n "$ac" ] && [ "$ac" != 8 ]; then VICTIM="$c" VICTIM_AC="$ac"; break; fi
+done
+[ -n "$VICTIM" ] || { "${COMPOSE[@]}" logs >"$WORK/run1.log" 2>&1; tail -n 40 "$WORK/run1.log"; echo "compose_test: no agent to kill"; exit 1; }
+docker kill "$VICTIM" >/dev/null
+step "killed the agent container of aircraft $VICTIM_AC"
+"${COMPOSE[@]}" wait world >/dev/null 2>&1 || true  # its message, not its exit code, carries the world's
+RC="$("${COMPOSE[@]}" ps -a world --format '{{.ExitCode}}')"
+"${COMPOSE[@]}" logs >"$WORK/run1.log" 2>&1
+"${COMPOSE[@]}" ps -a --format '{{.Service}} {{.ExitCode}}' >"$WORK/exits1.txt"
+grep '^world' "$WORK/run1.log" | tail -n 6
+[ "$RC" = 4 ] || { tail -n 60 "$WORK/run1.log"; echo "compose_test: world exited with '$RC', expected 4 (degraded)"; exit 1; }
+"$PY" - "$VICTIM_AC" "$WORK/exits1.txt" <<'PYEOF'
+import json, sys
+victim, exits = int(sys.argv[1]), open(sys.argv[2]).read().splitlines()
+res = json.load(open("out/result.json"))
+d = res["distributed"]
+assert d["status"] == "completed" and d["steps"] == 240, d
+assert res["status"] == "degraded" and "commands_missed" in res["degraded"], (res["status"], res["degraded"])
+assert d["joins"] == {str(i): 1 for i in range(1, 9)}, d["joins"]
+assert list(res["absent"]) == [str(victim)], res["absent"]
+(gap,) = res["absent"][str(victim)]
+assert 10.0 <= gap[0] < 240.0 and gap[1] == 240.0, gap  # killed mid-run, never back
+assert len(res["hmd_by_pair"]) == 28 and res["hmd_m"] > 0, res["hmd_by_pair"]
+assert res["settings"]["aircraft"][7]["logic"] == "acasxu", res["settings"]["aircraft"][7]
+assert res["solve_time_s"]["8"]["n"] == 240, res["solve_time_s"]["8"]  # the ACAS Xu agent decided every tick
+codes = sorted(line.split()[1] for line in exits if line.startswith("agent "))
+assert codes == ["0"] * 7 + ["137"], codes  # the killed one; the others exit when the world says stop
+print(f"compose_test: run 1 ok: aircraft {victim} absent from t={gap[0]:.0f} s, 28 pairs scored, "
+      f"HMD {res['hmd_m']:.0f} m, ACAS Xu aircraft 8 decided 240 ticks, the other agents exited 0")
+PYEOF
+"${COMPOSE[@]}" down --remove-orphans -t 5 >/dev/null 2>&1
+rm -f out/result.json
+
+step "run 2: secure world on a published port, agents on the host with only their own certificates"
+PORT="$("$PY" -c 'from tests.dist_util import free_port; print(free_port())')"
+REMOTE=("${COMPOSE[@]}" -f compose.remote.yaml)
+"$PY" -m tests.dist_util "$WORK/ref.json" -- --scenario "$WORK/scenarios/short.toml" >"$WORK/ref.log" 2>&1 &
+REF_PID=$!
+export DAA_SCENARIO=short.toml DAA_PORT="$PORT"
+unset DAA_AGENTS
+"${REMOTE[@]}" up -d >"$WORK/up2.log" 2>&1 || { cat "$WORK/up2.log"; exit 1; }
+AGENT_PIDS=()
+for i in 1 2; do
+  "$PY" -m agent.main --id auto --secure "$WORK/ac$i" --connect "tls/localhost:$PORT" --run compose \
+    >"$WORK/host-agent$i.log" 2>&1 &
+  AGENT_PIDS+=($!)
+done
+"${REMOTE[@]}" wait world >/dev/null 2>&1 || true
+RC="$("${REMOTE[@]}" ps -a world --format '{{.ExitCode}}')"
+"${REMOTE[@]}" logs world >"$WORK/run2.log" 2>&1
+tail -n 4 "$WORK/run2.log"
+for p in "${AGENT_PIDS[@]}"; do wait "$p" || { cat "$WORK"/host-agent*.log; echo "compose_test: a host agent failed"; exit 1; }; done
+wait "$REF_PID" || { cat "$WORK/ref.log"; exit 1; }
+[ "$RC" = 0 ] || { tail -n 40 "$WORK/run2.log"; cat "$WORK"/host-agent*.log; echo "compose_test: world exited with '$RC'"; exit 1; }
+"$PY" - "$WORK/ref.json" <<'PYEOF'
 import json, sys
 from tests.dist_util import metrics_of
 res, ref = json.load(open("out/result.json")), json.load(open(sys.argv[1]))
@@ -87,6 +166,6 @@ d = res["distributed"]
 assert d["status"] == "completed" and d["steps"] == 200 and d["commands_missed_live"] == 0, d
 assert metrics_of(res) == metrics_of(ref), (metrics_of(res), metrics_of(ref))
 assert d["trajectory_sha256"] == ref["trajectory_sha256"]
-print(f"compose_test: result ok: HMD {res['hmd_m']:.0f} m, AFD {res['afd_m']:.0f} m, equal to the in-process run")
-EOF
+print(f"compose_test: run 2 ok: HMD {res['hmd_m']:.0f} m, AFD {res['afd_m']:.0f} m, bit for bit the in-process run")
+PYEOF
 step "passed"

@@ -752,8 +752,11 @@ def _main(a: argparse.Namespace) -> int:
         if a.out is not None:
             print(f"results: {a.out}", flush=True)
         if summary["degraded"]:  # the run's own reasons and the distributed ones (e.g. guidance_missed)
-            print(f"warning: degraded run ({', '.join(summary['degraded'])}): clipped {summary['commands_clipped']}, "
-                  f"refused {summary['commands_refused']}, solver fallbacks {summary['solver_fallbacks']}, "
+            def nonzero(counts) -> str:  # per aircraft, only those it happened to
+                return ", ".join(f"{k}: {v}" for k, v in counts.items() if v) if isinstance(counts, dict) \
+                    else str(counts or "none")
+            print(f"warning: degraded run ({', '.join(summary['degraded'])}): clipped {nonzero(summary['commands_clipped']) or 'none'}, "
+                  f"refused {nonzero(summary['commands_refused']) or 'none'}, solver fallbacks {summary['solver_fallbacks']}, "
                   f"absent {summary['absent'] or 'none'}", file=sys.stderr)
             code = EXIT_DEGRADED
         return code
