@@ -23,9 +23,21 @@ class AgentNode:
         self.core: AgentCore | None = AgentCore(config) if config is not None else None
         self._subs = [
             bus.subscribe(keys.config(run, ac_id), self._on_config),
-            bus.subscribe(keys.intent_all(run), self._on_intent),
             bus.subscribe(keys.percept(run, ac_id), self._on_percept),
         ]
+        self._intent_sub = bus.subscribe(keys.intent_all(run), self._on_intent)
+        if self.core is not None:
+            self._read_intents(self.core.reads_intents)
+
+    def _read_intents(self, wanted: bool) -> None:
+        """Subscribe to the neighbours' intents only while the logic reads them: a route follower,
+        ACAS Xu or an unequipped aircraft is not sent them at all (with 10 aircraft, 100 fewer
+        deliveries a tick through the router and into Python)."""
+        if wanted and self._intent_sub is None:
+            self._intent_sub = self.bus.subscribe(keys.intent_all(self.run), self._on_intent)
+        elif not wanted and self._intent_sub is not None:
+            self._intent_sub.undeclare()
+            self._intent_sub = None
 
     def _decode(self, payload: bytes, kind: type):
         return codec.safe_decode(payload, kind, self.stats, log)
@@ -35,6 +47,7 @@ class AgentNode:
         if cfg is not None and cfg.ac_id == self.ac_id:
             try:
                 self.core = AgentCore(cfg)
+                self._read_intents(self.core.reads_intents)
             except Exception as err:  # the aircraft cannot decide: never fly it on as if unequipped
                 self.core = None
                 self.failure = f"aircraft {self.ac_id}: its {cfg.logic} logic cannot be built: {err}"
@@ -87,3 +100,4 @@ class AgentNode:
     def close(self) -> None:
         for s in self._subs:
             s.undeclare()
+        self._read_intents(False)
