@@ -31,7 +31,7 @@ from typing import Any, TypeVar
 import msgpack
 import numpy as np
 
-from .fastpath import Unfit, compile_struct
+from .fastpath import Unfit, compile_encoder, compile_struct
 from .messages import CHECKS, MAX_STR_LEN, MESSAGE_TYPES, RULES, SCHEMA_VERSION, Rule
 
 __all__ = [
@@ -494,31 +494,40 @@ def _build_struct(cls: type) -> _Struct:
 for _cls in MESSAGE_TYPES:
     _build_struct(_cls)
 _FAST = {cls: compile_struct(node) for cls, node in _STRUCTS.items()}  # after every struct is built
+_FAST_ENC = {cls: compile_encoder(node) for cls, node in _STRUCTS.items()}
 
 TYPES_BY_NAME: dict[str, type] = {cls.__name__: cls for cls in MESSAGE_TYPES}
 
 
 # --- encode / decode -----------------------------------------------------------------------------
-def encode(msg: Any, *, validate: bool = True) -> bytes:
+def encode(msg: Any, *, validate: bool = True, fast: bool = True) -> bytes:
     """Encode a message to msgpack bytes.
 
     numpy scalars and arrays are converted to plain Python values, ints in float fields to
     floats, tuples to lists. With ``validate`` (the default) the message is checked against the
     same spec ``decode`` uses; a violation raises ``EncodeError`` with the same ``reason``.
-    ``validate=False`` exists for tests that need to put invalid messages on the wire.
+    ``validate=False`` exists for tests that need to put invalid messages on the wire;
+    ``fast=False`` skips the compiled encoder (``bus_schemas.fastpath``; the tests compare the two).
     """
     spec = _STRUCTS.get(type(msg))
     if spec is None:
         raise TypeError(f"not a bus message: {type(msg).__name__}")
-    wire = spec.to_wire(msg)
-    if validate:
+    wire = None
+    if validate and fast:  # plain values within their rules: checked and put on the wire in one pass
         try:
-            _FAST[spec.cls](wire)
-        except Unfit:  # the tree walk rejects it with the reason (or accepts it: fast path too strict)
+            wire = _FAST_ENC[spec.cls](msg)
+        except Unfit:
+            pass
+    if wire is None:
+        wire = spec.to_wire(msg)
+        if validate:
             try:
-                spec.check(wire, spec.name)
-            except DecodeError as e:
-                raise EncodeError(e.reason, e.detail) from None
+                _FAST[spec.cls](wire)
+            except Unfit:  # the tree walk rejects it with the reason (or accepts it: fast path too strict)
+                try:
+                    spec.check(wire, spec.name)
+                except DecodeError as e:
+                    raise EncodeError(e.reason, e.detail) from None
     out = {"v": SCHEMA_VERSION, "type": spec.name}
     out.update(wire)
     try:

@@ -19,6 +19,13 @@ from typing import Any, Callable
 INF = math.inf
 
 
+try:  # numpy float64 values, converted exactly (optional: bus_schemas needs numpy only for this)
+    from numpy import float64 as _F64
+except ImportError:  # pragma: no cover
+    class _F64:  # matches nothing
+        pass
+
+
 class Unfit(Exception):
     """The fast path cannot accept this value: let the tree walk decide (and explain)."""
 
@@ -152,4 +159,91 @@ def compile_struct(node) -> Callable[..., Any]:
         except Exception:
             raise Unfit from None
     node._fast = guarded
+    return guarded
+
+
+# --- encoding ------------------------------------------------------------------------------------
+def compile_encoder_node(node) -> Callable[[Any], Any]:
+    """A function field value -> wire value for a value the tree would put on the wire unchanged
+    (plain Python types, exactly the field's), with the decode checks inline; Unfit otherwise."""
+    kind = node.kind
+    if kind == "struct":
+        return compile_encoder(node)
+    ns: dict = {"Unfit": Unfit, "INF": INF, "F64": _F64}
+    test = _scalar_test(node, "v", ns, "0")
+    if test is not None:
+        conv = "    if type(v) is F64:\n        v = float(v)\n" if kind == "float" else ""
+        exec(f"def f(v):\n{conv}    if {test}:\n        return v\n    raise Unfit\n", ns)
+        return ns["f"]
+    if kind == "optional":
+        inner = compile_encoder_node(node.inner)
+        return lambda v: None if v is None else inner(v)
+    if kind == "list":
+        lo, hi = node.rule.min_len, node.rule.max_len
+        if node._rows:  # e.g. Plan.xy: tuples of floats, on the wire lists; checked in bulk
+            def rows(v):
+                if type(v) is not list or not lo <= len(v) <= hi:
+                    raise Unfit
+                w = list(map(list, v))
+                if w and node._check_rows(w) is None:
+                    raise Unfit
+                return w
+            return rows
+        elem = compile_encoder_node(node.elem)
+
+        def items(v):
+            if type(v) is not list or not lo <= len(v) <= hi:
+                raise Unfit
+            return [elem(x) for x in v]
+        return items
+
+    def tree(v):  # tuples, maps, scalar unions (AgentConfig.params): rare messages, left to the tree
+        raise Unfit
+    return tree
+
+
+def compile_encoder(node) -> Callable[[Any], dict]:
+    """``e(msg)``: the wire map of a message of exactly ``node.cls`` (header not included), checked
+    as ``compile_struct`` checks a decoded one, without building the message again; Unfit for
+    anything else (a subclass, a numpy value, an int in a float field, a value out of its rules),
+    and the caller takes the tree's path, which converts or rejects with the reason."""
+    cached = getattr(node, "_fast_enc", None)
+    if cached is not None:
+        return cached
+    ns: dict = {"Unfit": Unfit, "INF": INF, "CLS": node.cls, "F64": _F64}
+    names = list(node.fields)
+    lines = ["def e(m):", "    if type(m) is not CLS:", "        raise Unfit"]
+    for i, (name, sub) in enumerate(node.fields.items()):
+        v = f"x{i}"
+        lines.append(f"    {v} = m.{name}")
+        if sub.kind == "float":  # numpy's float64 (the world's arithmetic) goes on the wire as a float
+            lines += [f"    if type({v}) is F64:", f"        {v} = float({v})"]
+        test = _scalar_test(sub, v, ns, str(i))
+        if test is not None:
+            lines += [f"    if not {test}:", "        raise Unfit"]
+            lines.append(f"    w{i} = {v}")
+        elif sub.kind == "optional" and _scalar_test(sub.inner, v, ns, str(i)) is not None:
+            lines += [f"    if {v} is not None and not {_scalar_test(sub.inner, v, ns, str(i))}:",
+                      "        raise Unfit"]
+            lines.append(f"    w{i} = {v}")
+        else:
+            ns[f"F{i}"] = compile_encoder_node(sub)
+            lines.append(f"    w{i} = F{i}({v})")
+    if node.checks:  # the cross-field checks see the message's own values, as after a decode
+        ns["CHECKS"] = [ok for _, _, ok in node.checks]
+        fields = ", ".join(f"{n!r}: x{i}" for i, n in enumerate(names))
+        lines += [f"    vals = {{{fields}}}", "    for ok in CHECKS:", "        if not ok(vals):",
+                  "            raise Unfit"]
+    lines.append("    return {" + ", ".join(f"{n!r}: w{i}" for i, n in enumerate(names)) + "}")
+    exec("\n".join(lines) + "\n", ns)
+    e = ns["e"]
+
+    def guarded(m, _e=e):
+        try:
+            return _e(m)
+        except Unfit:
+            raise
+        except Exception:
+            raise Unfit from None
+    node._fast_enc = guarded
     return guarded

@@ -35,7 +35,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bus_schemas import codec as codec_module
-from bus_schemas.codec import DecodeError, decode, encode
+from bus_schemas.codec import DecodeError, EncodeError, decode, encode
 from bus_schemas.messages import (
     EVENT_KINDS,
     MESSAGE_TYPES,
@@ -63,8 +63,9 @@ EXAMPLES = {
     "byte_mutations": 2500,
     "structural_mutations": 2500,
     "round_trip": 300,  # valid messages; not counted in the 10,000
+    "encode_mutations": 1500,  # messages with one odd field value, encoded both ways; not counted either
 }
-FUZZ_TOTAL = sum(v for k, v in EXAMPLES.items() if k != "round_trip")
+FUZZ_TOTAL = sum(v for k, v in EXAMPLES.items() if k not in ("round_trip", "encode_mutations"))
 assert FUZZ_TOTAL >= 10_000
 
 
@@ -250,6 +251,72 @@ def test_corpus_round_trips_bit_exact():
         back = decode(data, type(msg))
         assert back == msg and bits(back) == bits(msg)
         assert encode(back) == data
+
+
+# --- the compiled encoder against the tree ------------------------------------------------------------
+def encode_outcome(msg, fast: bool):
+    try:
+        return ("bytes", encode(msg, fast=fast))
+    except EncodeError as e:
+        return ("refused", e.reason)
+
+
+def with_numpy_floats(msg):
+    """The same message with every float field a numpy float64 (as the world's arithmetic gives)."""
+    import numpy as np
+
+    if not dataclasses.is_dataclass(msg):
+        return msg
+    changes = {}
+    for f in dataclasses.fields(msg):
+        v = getattr(msg, f.name)
+        if type(v) is float:
+            changes[f.name] = np.float64(v)
+        elif dataclasses.is_dataclass(v):
+            changes[f.name] = with_numpy_floats(v)
+        elif type(v) is list and v and dataclasses.is_dataclass(v[0]):
+            changes[f.name] = [with_numpy_floats(x) for x in v]
+    return dataclasses.replace(msg, **changes)
+
+
+def test_the_compiled_encoder_gives_the_trees_bytes_for_every_valid_message():
+    for msg, data in zip(CORPUS, CORPUS_BYTES):
+        assert encode(msg, fast=False) == data
+        assert encode(with_numpy_floats(msg)) == data  # numpy floats go on the wire as the same floats
+
+
+def _odd_values():
+    import numpy as np
+
+    class SubFloat(float):
+        pass
+
+    return [math.nan, math.inf, -math.inf, 1e30, -1e30, 0.0, -0.0, 5e-324, 1, 0, -1, 2**70, True, False, None,
+            "", "x" * 300, "ok", [], [1.0], (1.0, 2.0), {}, np.float64(0.5), np.float64(math.nan), np.int64(3),
+            np.float32(0.25), SubFloat(0.5), b"bytes"]
+
+
+@fuzz_settings(EXAMPLES["encode_mutations"])
+@given(st.sampled_from(CORPUS), st.data())
+def test_the_compiled_encoder_refuses_or_accepts_exactly_as_the_tree(msg, data):
+    """One field (or a field of the first nested message) set to an odd value: the compiled
+    encoder and the tree give the same bytes, or refuse it with the same reason."""
+    target = msg
+    nested = [f.name for f in dataclasses.fields(msg)
+              if dataclasses.is_dataclass(getattr(msg, f.name)) or
+              (type(getattr(msg, f.name)) is list and getattr(msg, f.name)
+               and dataclasses.is_dataclass(getattr(msg, f.name)[0]))]
+    path = data.draw(st.sampled_from([None, *nested]))
+    if path is not None:
+        inner = getattr(msg, path)
+        target = inner[0] if type(inner) is list else inner
+    field = data.draw(st.sampled_from([f.name for f in dataclasses.fields(target)]))
+    odd = data.draw(st.sampled_from(_odd_values()))
+    changed = dataclasses.replace(target, **{field: odd})
+    if path is not None:
+        inner = getattr(msg, path)
+        changed = dataclasses.replace(msg, **{path: [changed, *inner[1:]] if type(inner) is list else changed})
+    assert encode_outcome(changed, fast=True) == encode_outcome(changed, fast=False)
 
 
 # --- hypothesis-generated valid messages ---------------------------------------------------------------
