@@ -166,6 +166,66 @@ def test_secure_distributed_run_equals_the_inprocess_run(creds, tmp_path):
         procs.close()
 
 
+def test_forged_stop_abort_config_and_ticks_cannot_end_or_change_a_secure_run(creds, tmp_path):
+    """A client with aircraft 2's credentials (a stolen key) publishes, from before the agents join
+    to the end, an abort, a stop, aircraft 1's config turned into an unequipped route elsewhere and
+    ticks, 100 times a second: the access control drops them all, the run completes and is the
+    in-process run bit for bit."""
+    import threading
+
+    procs = Procs(tmp_path)
+    forger, stop = None, threading.Event()
+    try:
+        port, out, ref = free_port(), tmp_path / "dist.json", tmp_path / "ref.json"
+        scen = [*SHORT, "--equipage", "all"]
+        r = procs.reference(ref, scen)
+        w = procs.start("world", [PY, "-m", "world.main", "--secure", str(creds), "--listen",
+                                  f"tls/127.0.0.1:{port}", "--run", "forge", "--out", str(out), *scen])
+        forger = ZenohBus(connect=[f"tls/127.0.0.1:{port}"], extra_config=secure_config(creds, "aircraft-2"),
+                          open_timeout_s=30)
+        wp = msg.Waypoint(0.0, 0.0, 0.0)
+        forged = [(keys.control("forge"), codec.encode(msg.RunControl("forge", kind, 90.0, 1.0, 0)))
+                  for kind in ("abort", "stop")]
+        forged.append((keys.config("forge", 1), codec.encode(msg.AgentConfig(
+            "forge", 1, 60.0, 2438.4, wp, [msg.Waypoint(9e4, 9e4, 0.0)], False, "none", "common", 1.0, 0.03, {}))))
+        sent = [0]
+
+        def forge():
+            t = 0
+            while not stop.is_set():
+                for key, payload in forged:
+                    forger.publish(key, payload)
+                forger.publish(keys.tick("forge"), codec.encode(msg.Tick("forge", float(t), t)))
+                sent[0] += 4
+                t += 1
+                stop.wait(0.01)
+
+        th = threading.Thread(target=forge, daemon=True)
+        th.start()
+        time.sleep(0.5)
+        for i in (1, 2):
+            procs.start(f"agent{i}", [PY, "-m", "agent.main", "--id", str(i), "--secure", str(creds),
+                                      "--connect", f"tls/localhost:{port}", "--run", "forge"])
+        assert procs.wait(w, 600) == 0, procs.logs()
+        stop.set()
+        th.join(5)
+        assert procs.wait(r, 600) == 0, procs.logs()
+        dist, inproc = json.loads(out.read_text()), json.loads(ref.read_text())
+        d = dist["distributed"]
+        assert d["status"] == "completed" and d["steps"] == 90 and d["commands_missed_live"] == 0, d
+        assert d["joins"] == {"1": 1, "2": 1}
+        assert d["trajectory_sha256"] == inproc["trajectory_sha256"]
+        assert sent[0] > 40, sent
+        for p in procs.procs:
+            if p.name.startswith("agent"):
+                assert procs.wait(p, 30) == 0, procs.logs()  # they stopped on the world's stop, at the end
+    finally:
+        stop.set()
+        if forger is not None:
+            forger.close()
+        procs.close()
+
+
 def test_id_auto_with_credentials_of_several_aircraft_is_refused_by_name(creds):
     r = subprocess.run([PY, "-m", "agent.main", "--id", "auto", "--secure", str(creds), "--connect",
                         f"tls/localhost:{free_port()}"], capture_output=True, text=True, timeout=60)
