@@ -53,6 +53,8 @@ from typing import List, Optional
 
 import typer
 
+from bus_schemas.cli_app import App
+
 from agent.node import AgentNode
 from bus_schemas import codec, keys
 from bus_schemas import messages as msg
@@ -467,7 +469,7 @@ def _version() -> str:
 
 
 NETWORK_PANEL = "Network"
-app = typer.Typer(add_completion=False, context_settings={"help_option_names": ["--help", "-h"]})
+app = App()
 
 
 def _print_version(value: bool) -> None:

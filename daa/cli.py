@@ -16,9 +16,10 @@ from typing import Optional
 
 import typer
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
-                  context_settings={"help_option_names": ["--help", "-h"]},
-                  help="Intent-aware MPC detect-and-avoid vs ACAS Xu: encounters, Table 1, figures.")
+from bus_schemas.cli_app import App
+
+app = App(no_args_is_help=True,
+          help="Intent-aware MPC detect-and-avoid vs ACAS Xu: encounters, Table 1, figures.")
 
 EXIT_BAD_INPUT = 2
 EXIT_DEGRADED = 3

@@ -179,6 +179,21 @@ def test_every_command_has_version(capsys):
     assert CliRunner().invoke(app, ["-h"]).exit_code == 0 and CliRunner().invoke(app, ["run", "-h"]).exit_code == 0
 
 
+def test_no_help_lists_a_value_for_an_on_off_flag(capsys):
+    """Every command's help, the help flag included: flags are listed without click's <bool>."""
+    from agent.main import main as agent_main
+    from world.main import main as world_main
+    from world.sitl.main import main as sitl_main
+
+    helps = [CliRunner().invoke(app, [*cmd, "--help"], terminal_width=200).output
+             for cmd in ([], ["run"], ["table"], ["figures"], ["bound"], ["keys"], ["review"], ["merge-recordings"])]
+    for fn in (world_main, agent_main, sitl_main):
+        assert fn(["--help"]) == 0
+        helps.append(capsys.readouterr().out)
+    assert all("--help" in h for h in helps)
+    assert [h for h in helps if "<bool>" in h] == []
+
+
 def test_the_readme_scenario_example_is_a_valid_scenario(tmp_path):
     import re
     from pathlib import Path

@@ -65,6 +65,8 @@ from typing import List, Optional
 import numpy as np
 import typer
 
+from bus_schemas.cli_app import App
+
 from bus_schemas import codec, keys
 from bus_schemas import messages as msg
 from bus_schemas.security import WORLD as WORLD_ROLE
@@ -496,7 +498,7 @@ def build_scenario(a: argparse.Namespace) -> Scenario:
 
 SCENARIO_PANEL = "Scenario (a file, or the paper grid options of `daa run`)"
 NETWORK_PANEL, CLOCK_PANEL, OUTPUT_PANEL = "Network", "Clock", "Output"
-app = typer.Typer(add_completion=False, context_settings={"help_option_names": ["--help", "-h"]})
+app = App()
 
 
 def _version(value: bool) -> None:

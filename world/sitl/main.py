@@ -24,13 +24,15 @@ from typing import Optional
 
 import typer
 
+from bus_schemas.cli_app import App
+
 from bus_schemas.units import FT, KT
 
 log = logging.getLogger("daa.sitl")
 SERVICE_HZ = 50.0  # wall-clock loop rate: the FDM advances 1/SERVICE_HZ of simulated time per pass
 
 
-app = typer.Typer(add_completion=False, context_settings={"help_option_names": ["--help", "-h"]})
+app = App()
 
 
 def _print_version(value: bool) -> None:
