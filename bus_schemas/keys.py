@@ -14,6 +14,10 @@ Layout (``run`` matches messages.RUN_ID_PATTERN, ``ac`` is an ac_id 0..65535)::
     daa/{run}/events            Event           anyone -> loggers
     daa/{run}/join              JoinRequest     an agent without an id -> world
     daa/{run}/join/{session}    Assignment      world -> that agent (the aircraft it is to fly)
+    daa/{run}/sitl/{ac}/config  SitlConfig      world -> aircraft ac's daa-sitl process
+    daa/{run}/sitl/{ac}/step    SitlStep        world -> that process (its clock)
+    daa/{run}/sitl/{ac}/state   SitlState       that process -> world only (the aircraft's truth)
+    daa/{run}/sitl/{ac}/alive   (liveliness token of aircraft ac's daa-sitl process)
 
 Arguments are validated, so a bad run id can never inject '/' or wildcards into a key.
 """
@@ -40,12 +44,19 @@ __all__ = [
     "run_all",
     "join",
     "assignment",
+    "sitl_config",
+    "sitl_step",
+    "sitl_state",
+    "sitl_alive",
+    "sitl_alive_all",
+    "parse_sitl",
     "parse_ac",
 ]
 
 ROOT = "daa"
 _RUN = re.compile(RUN_ID_PATTERN)
 _AC_KEY = re.compile(rf"{ROOT}/({RUN_ID_PATTERN})/ac/(0|[1-9]\d{{0,4}})/[A-Za-z_]+")
+_SITL_KEY = re.compile(rf"{ROOT}/({RUN_ID_PATTERN})/sitl/(0|[1-9]\d{{0,4}})/[A-Za-z_]+")
 
 
 def _run(run: str) -> str:
@@ -129,6 +140,40 @@ def assignment(run: str, session: str) -> str:
     if not isinstance(session, str) or re.fullmatch(SESSION_PATTERN, session) is None:
         raise ValueError(f"invalid session {session!r}: must match {SESSION_PATTERN}")
     return f"{ROOT}/{_run(run)}/join/{session}"
+
+
+def _sitl(run: str, ac: int, leaf: str) -> str:
+    return f"{ROOT}/{_run(run)}/sitl/{_ac(ac)}/{leaf}"
+
+
+def sitl_config(run: str, ac: int) -> str:
+    return _sitl(run, ac, "config")
+
+
+def sitl_step(run: str, ac: int) -> str:
+    return _sitl(run, ac, "step")
+
+
+def sitl_state(run: str, ac: int) -> str:
+    return _sitl(run, ac, "state")
+
+
+def sitl_alive(run: str, ac: int) -> str:
+    """Liveliness token key of aircraft ``ac``'s ``daa-sitl`` process."""
+    return _sitl(run, ac, "alive")
+
+
+def sitl_alive_all(run: str) -> str:
+    return f"{ROOT}/{_run(run)}/sitl/*/alive"
+
+
+def parse_sitl(key: str) -> int | None:
+    """The ac_id in a per-SITL key (e.g. one matched by ``sitl_alive_all``), else None."""
+    m = _SITL_KEY.fullmatch(key)
+    if m is None:
+        return None
+    ac = int(m.group(2))
+    return ac if ac <= AC_ID_MAX else None
 
 
 def run_all(run: str) -> str:

@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Mapping
 
-SCHEMA_VERSION = 3  # 2: one Percept per aircraft and tick; 3: JoinRequest / Assignment (ids handed out at join)
+SCHEMA_VERSION = 3  # 2: one Percept per aircraft and tick; 3: JoinRequest / Assignment, SitlConfig / SitlStep / SitlState
 
 # --- limits ------------------------------------------------------------------------------------
 AC_ID_MAX = 65535  # ac_id is in 0..AC_ID_MAX
@@ -228,6 +228,56 @@ class Assignment:
     detail: str
 
 
+@dataclass(frozen=True, slots=True)
+class SitlConfig:
+    """The world to aircraft ``ac_id``'s ``daa-sitl`` process: where its vehicle starts (ENU at the
+    origin, SI), the frame's geodetic origin, the response delay between its autopilot's accepted
+    guidance and its effect (s), and the JSBSim model."""
+
+    run: str
+    ac_id: int
+    x: float
+    y: float
+    z: float
+    sigma: float
+    speed: float
+    origin_lat_deg: float
+    origin_lon_deg: float
+    origin_alt_m: float
+    delay_s: float
+    model: str
+
+
+@dataclass(frozen=True, slots=True)
+class SitlStep:
+    """The world's clock for a ``daa-sitl`` process: fly from t to t + dt, once the autopilot has
+    accepted ``expected_guidance`` guidance commands in all (those of every tick its agent commanded)."""
+
+    run: str
+    ac_id: int
+    t: float
+    dt: float
+    expected_guidance: int
+
+
+@dataclass(frozen=True, slots=True)
+class SitlState:
+    """A ``daa-sitl`` process's truth of its aircraft at t (ENU at the origin, SI; sigma the course),
+    for the world only, with its autopilot's counts so far."""
+
+    run: str
+    ac_id: int
+    t: float
+    x: float
+    y: float
+    z: float
+    sigma: float
+    speed: float
+    guidance_received: int
+    guidance_missed: int
+    acks: int
+
+
 MESSAGE_TYPES: tuple[type, ...] = (
     Waypoint,
     Plan,
@@ -242,6 +292,9 @@ MESSAGE_TYPES: tuple[type, ...] = (
     Event,
     JoinRequest,
     Assignment,
+    SitlConfig,
+    SitlStep,
+    SitlState,
 )
 
 
@@ -317,6 +370,15 @@ RULES: Mapping[str, Rule] = {
     "JoinRequest.session": Rule(pattern=SESSION_PATTERN),
     "Assignment.session": Rule(pattern=SESSION_PATTERN),
     "Assignment.detail": Rule(max_len=MAX_STR_LEN),
+    "SitlConfig.origin_lat_deg": Rule(lo=-89.0, hi=89.0),  # as the scenario's origin (world.scenario)
+    "SitlConfig.origin_lon_deg": Rule(lo=-180.0, hi=180.0),
+    "SitlConfig.origin_alt_m": Rule(lo=-1000.0, hi=20000.0),
+    "SitlConfig.delay_s": Rule(lo=0.0),
+    "SitlConfig.model": Rule(pattern=r"[A-Za-z0-9_.-]{1,64}"),
+    "SitlStep.expected_guidance": Rule(lo=0, hi=SEQ_MAX),
+    "SitlState.guidance_received": Rule(lo=0, hi=SEQ_MAX),
+    "SitlState.guidance_missed": Rule(lo=0, hi=SEQ_MAX),
+    "SitlState.acks": Rule(lo=0, hi=SEQ_MAX),
 }
 
 # Cross-field checks, run after every field has passed: (field named in the reason, problem,

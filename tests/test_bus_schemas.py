@@ -29,6 +29,9 @@ from bus_schemas.messages import (
     AircraftState,
     Assignment,
     Command,
+    SitlConfig,
+    SitlState,
+    SitlStep,
     Event,
     Intent,
     JoinRequest,
@@ -73,6 +76,9 @@ def examples() -> list:
         JoinRequest("compose", "0f3a9c2e11d4b7a8"),
         Assignment("compose", "0f3a9c2e11d4b7a8", 3, ""),
         Assignment("compose", "x", None, "every aircraft of the run already has an agent (2 to hand out)"),
+        SitlConfig("r", 2, 18520.0, -0.0, 2438.4, math.pi / 2, 61.73333333333333, 47.0, 8.0, 400.0, 1.0, "DHC6"),
+        SitlStep("r", 2, 599.0, 1.0, 600),
+        SitlState("r", 2, 600.0, 0.1, -1.0 / 3.0, 2438.4, -math.pi, 61.7, 600, 0, 1203),
     ]
 
 

@@ -44,6 +44,9 @@ from bus_schemas.messages import (
     AircraftState,
     Assignment,
     Command,
+    SitlConfig,
+    SitlState,
+    SitlStep,
     Event,
     Intent,
     JoinRequest,
@@ -234,6 +237,12 @@ def build_corpus(per_type: int = 30, seed: int = 20240601) -> list:
         Event: lambda: Event(run(), t(), rng.choice(sorted(EVENT_KINDS)), rng.choice([None, ac()]), text()),
         JoinRequest: lambda: JoinRequest(run(), session()),
         Assignment: lambda: Assignment(run(), session(), rng.choice([None, ac()]), text()),
+        SitlConfig: lambda: SitlConfig(run(), ac(), xy(), xy(), z(), sigma(), speed(), num(-89.0, 89.0),
+                                       num(-180.0, 180.0), num(-1000.0, 20000.0), num(0.0, 60.0),
+                                       rng.choice(["DHC6", "c172x", "a-b_c.d"])),
+        SitlStep: lambda: SitlStep(run(), ac(), t(), num(0.0, 1e3, open_lo=True), rng.choice([0, 2**63 - 1, rng.randint(0, 10**6)])),
+        SitlState: lambda: SitlState(run(), ac(), t(), xy(), xy(), z(), sigma(), speed(),
+                                     *(rng.choice([0, 2**63 - 1, rng.randint(0, 10**6)]) for _ in range(3))),
     }
     assert set(makers) == set(MESSAGE_TYPES)
     return [makers[cls]() for cls in MESSAGE_TYPES for _ in range(per_type)]

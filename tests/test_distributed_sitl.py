@@ -80,3 +80,63 @@ def test_secure_run_signs_the_mavlink_link_with_the_aircrafts_key(procs, tmp_pat
     assert procs.wait(bad, 120) == 1, procs.logs()
     assert "no heartbeat from the autopilot" in bad.logfile.read_text()
     w.kill()
+
+
+SHORT_SITL = ["--track", "90", "--speed", "120", "--equipage", "partial", "--dynamics", "sitl", "--t-cpa", "100",
+              "--duration", "150"]
+
+
+def _sitl_process(procs, port, mav_port, run, name="sitl2"):
+    import sys
+
+    return procs.start(name, [sys.executable, "-m", "world.sitl.main", "--id", "2", "--world", f"tcp/127.0.0.1:{port}",
+                              "--run", run, "--mavlink", f"udpin:127.0.0.1:{mav_port}", "-v"])
+
+
+def test_a_daa_sitl_process_is_the_truth_of_its_aircraft_and_flies_as_the_hosted_one(procs, tmp_path):
+    """`daa-world --sitl process`: AC2's JSBSim vehicle and autopilot run in their own `daa-sitl --world`
+    process, stepped by the world; the run is the hosted-SITL run, trajectories bit for bit."""
+    runs = {}
+    for mode in ("process", "hosted"):
+        port, mav_port, out = free_port(), free_port(udp=True), tmp_path / f"{mode}.json"
+        extra = ["--sitl", mode, "--progress", "50"] + ([] if mode == "process" else
+                                                       ["--sitl-mavlink", f"2=udpin:127.0.0.1:{mav_port}"])
+        w = procs.world(port, out, SHORT_SITL, run=f"sitl{mode}", extra=extra, name=f"world-{mode}")
+        sim = _sitl_process(procs, port, mav_port, f"sitl{mode}") if mode == "process" else None
+        procs.agent(1, port, run=f"sitl{mode}", name=f"agent1-{mode}")
+        a2 = procs.agent(2, port, run=f"sitl{mode}", name=f"agent2-{mode}",
+                         extra=["--autopilot", f"udpout:127.0.0.1:{mav_port}", "-v"])
+        assert procs.wait(w, 900) == 0, procs.logs()
+        assert procs.wait(a2, 30) == 0 and "in GUIDED" in a2.logfile.read_text()
+        if sim is not None:
+            assert procs.wait(sim, 30) == 0, procs.logs()  # it stops on the world's stop
+            assert "run stop after 150 steps" in sim.logfile.read_text()
+        runs[mode] = json.loads(out.read_text())
+    p, h = runs["process"], runs["hosted"]
+    assert p["status"] == "ok" and p["distributed"]["status"] == "completed" and p["distributed"]["steps"] == 150
+    assert not p["ldwc"] and not p["nmac"]
+    assert p["sitl"]["2"]["process"] and p["sitl"]["2"]["guidance_received"] == 150
+    assert p["sitl"]["2"]["guidance_missed"] == 0
+    assert p["distributed"]["trajectory_sha256"] == h["distributed"]["trajectory_sha256"]
+    assert (p["hmd_m"], p["afd_m"]) == (h["hmd_m"], h["afd_m"])
+
+
+def test_a_daa_sitl_process_that_dies_fails_the_run_and_keeps_the_steps_flown(procs, tmp_path):
+    import signal
+
+    from tests.dist_util import wait_for_line
+
+    port, mav_port, out = free_port(), free_port(udp=True), tmp_path / "dist.json"
+    w = procs.world(port, out, SHORT_SITL, run="sitldies", extra=["--sitl", "process", "--progress", "10",
+                                                                  "--deadline", "30"])
+    sim = _sitl_process(procs, port, mav_port, "sitldies")
+    procs.agent(1, port, run="sitldies")
+    procs.agent(2, port, run="sitldies", extra=["--autopilot", f"udpout:127.0.0.1:{mav_port}"])
+    wait_for_line(w.logfile, "t=20 s", 300, w)
+    sim.send_signal(signal.SIGKILL)
+    assert procs.wait(w, 120) == 1, procs.logs()  # the truth of AC2 is gone: no result may look whole
+    res = json.loads(out.read_text())
+    assert res["status"] == "failed" and res["distributed"]["status"] == "failed"
+    assert "did not answer the step" in res["error"]
+    assert 20 <= res["distributed"]["steps"] < 150
+    assert "the run failed at t=" in w.logfile.read_text()

@@ -41,7 +41,7 @@ The result file (``--out``) is what ``daa run --out`` writes (``RunResult.summar
 events, plus ``settings``), plus a ``distributed`` section: clock, agents, timings, late and missed
 commands, decode statistics and a SHA-256 of the true trajectories (for bit-for-bit comparisons).
 
-Exit codes: 0 the run completed, 1 a failure, 2 bad input, 3 the agents did not join in time,
+Exit codes: 0 the run completed, 1 a failure (the steps flown are written, ``status: failed``), 2 bad input, 3 the agents did not join in time,
 4 completed but degraded (commands clipped, refused or missed, solver fallbacks, SITL guidance
 missed; results written),
 130 interrupted (partial results written).
@@ -108,6 +108,14 @@ def trajectory_digest(res: RunResult) -> str:
 # appeared (ours: an agent configures itself in well under this; then its token holds the aircraft)
 CLAIM_HOLD_S = 15.0
 SITL_BASE_PORT = 14550  # aircraft N's hosted autopilot listens on udp 14550 + N by default (MAVLink's GCS port)
+
+
+def _process_sitl(bus, run_id: str, sc: Scenario) -> dict:
+    """A handle on a ``daa-sitl --world`` process per ``dynamics = "sitl"`` aircraft (world/sitl/remote.py)."""
+    from world.sitl.remote import RemoteSitl
+    from world.sitl.vehicle import DEFAULT_MODEL
+
+    return {a.id: RemoteSitl(bus, run_id, a, sc.origin, DEFAULT_MODEL) for a in sc.aircraft if a.dynamics == "sitl"}
 
 
 def _hosted_sitl(sc: Scenario, urls: dict[int, str], keys_dir: Path | None = None) -> dict:
@@ -199,9 +207,12 @@ class DistributedWorld:
 
     def __init__(self, bus: ZenohBus, scenario: Scenario, run_id: str = "dist", *, clock: str = "lockstep",
                  deadline_s: float = 10.0, speed_factor: float = 1.0, progress_every_s: float = 0.0,
-                 sitl_mavlink: dict[int, str] | None = None, mavlink_keys: Path | None = None):
+                 sitl_mavlink: dict[int, str] | None = None, mavlink_keys: Path | None = None,
+                 sitl_processes: bool = False):
         """``sitl_mavlink``: the MAVLink address each ``dynamics = "sitl"`` aircraft's autopilot listens
-        on (default ``udpin:127.0.0.1:{SITL_BASE_PORT + id}``); its agent flies it with ``--autopilot``."""
+        on (default ``udpin:127.0.0.1:{SITL_BASE_PORT + id}``); its agent flies it with ``--autopilot``.
+        ``sitl_processes``: those aircraft are flown by ``daa-sitl --world`` processes instead, which
+        join like agents (world/sitl/remote.py); their MAVLink address is theirs."""
         if clock not in CLOCKS:
             raise ValueError(f"clock must be one of {CLOCKS}, got {clock!r}")
         if not (deadline_s > 0 and math.isfinite(deadline_s)):
@@ -210,14 +221,20 @@ class DistributedWorld:
             raise ValueError("speed factor must be positive")
         self.bus, self.run_id, self.clock = bus, run_id, clock
         self.deadline_s, self.speed_factor = float(deadline_s), float(speed_factor)
-        self.sims = _hosted_sitl(scenario, sitl_mavlink or {}, mavlink_keys)
+        if sitl_processes and (sitl_mavlink or mavlink_keys is not None):
+            raise ValueError("SITL processes own their MAVLink endpoints (daa-sitl --mavlink) and have no "
+                             "credentials yet: --sitl-mavlink and --secure go with the hosted SITL only")
+        self.sims = _process_sitl(bus, run_id, scenario) if sitl_processes else \
+            _hosted_sitl(scenario, sitl_mavlink or {}, mavlink_keys)
         if self.sims and clock != "lockstep":
             for sim in self.sims.values():
                 sim.close()
             raise ValueError("aircraft on dynamics 'sitl' fly in lock-step only (the world steps their JSBSim)")
         self.world = World(scenario, run_id, self.sims)
         for i, sim in self.sims.items():  # the delay the world drew, in its steps, as for the unicycle
-            sim.endpoint.delay_s = self.world.ac[i].delay_steps * self.world.dt
+            sim.delay_s = self.world.ac[i].delay_steps * self.world.dt
+        self.sitl_processes = bool(sitl_processes)
+        self._config_deferred: set[int] = set()  # agents waiting for their aircraft's daa-sitl to be ready
         self.cond = threading.Condition()
         self.alive: set[int] = set()
         self.ready: set[int] = set()
@@ -235,6 +252,33 @@ class DistributedWorld:
         self._live_sub = bus.subscribe_liveliness(keys.alive_all(run_id), self._on_liveliness, history=True)
         self.claims: dict[int, tuple[str, float]] = {}  # aircraft -> (session, monotonic s) handed out at join
         self._join_sub = bus.subscribe(keys.join(run_id), self._on_join)
+        self._sitl_sub = (bus.subscribe_liveliness(keys.sitl_alive_all(run_id), self._on_sitl_liveliness, history=True)
+                          if self.sitl_processes else None)
+        for sim in self.sims.values():
+            if self.sitl_processes:
+                sim.on_ready = self._sitl_ready
+
+    # -- daa-sitl processes coming and going (Zenoh threads) ---------------------------------------
+    def _on_sitl_liveliness(self, key: str, alive: bool) -> None:
+        ac = keys.parse_sitl(key)
+        if ac is None or ac not in self.sims:
+            return
+        if alive:
+            self.world.event("info", ac, "daa-sitl process joined; SITL config sent")
+            log.info("aircraft %d: daa-sitl process joined", ac)
+            self.sims[ac].send_config()
+        else:
+            self.world.event("warning", ac, "daa-sitl process left")
+            log.warning("aircraft %d: daa-sitl process left at t=%.1f", ac, self.world.t)
+
+    def _sitl_ready(self, ac: int) -> None:
+        """Aircraft ``ac``'s vehicle is up: an agent that joined meanwhile gets its config now."""
+        with self.cond:
+            send = ac in self._config_deferred and ac in self.alive
+            self._config_deferred.discard(ac)
+            self.cond.notify_all()
+        if send:
+            self.bus.publish(keys.config(self.run_id, ac), codec.encode(self.agent_config(ac)))
 
     # -- ids handed out at join (`daa-agent --id auto`; Zenoh threads) -----------------------------
     def assignable(self) -> list[int]:
@@ -274,9 +318,14 @@ class DistributedWorld:
                 self.alive.add(ac)
                 self.ready.discard(ac)
                 self.joins[ac] += 1
-                self.world.event("agent_joined", ac, f"liveliness token; config sent (join {self.joins[ac]})")
+                sim = self.sims.get(ac)
+                wait = self.sitl_processes and sim is not None and not sim.ready.is_set()
+                self.world.event("agent_joined", ac, f"liveliness token; config {'deferred until its daa-sitl is ready' if wait else 'sent'} (join {self.joins[ac]})")
                 log.info("aircraft %d: agent joined (join %d) at t=%.1f", ac, self.joins[ac], self.world.t)
-                self.bus.publish(keys.config(self.run_id, ac), codec.encode(self.agent_config(ac)))
+                if wait:  # its adapter needs the autopilot's heartbeat to configure
+                    self._config_deferred.add(ac)
+                else:
+                    self.bus.publish(keys.config(self.run_id, ac), codec.encode(self.agent_config(ac)))
             elif ac in self.alive:
                 self.alive.discard(ac)
                 self.ready.discard(ac)
@@ -317,7 +366,7 @@ class DistributedWorld:
         t_end = time.monotonic() + timeout_s
         want = set(self.world.ac)
         with self.cond:
-            while not want <= self.ready:
+            while not (want <= self.ready and all(s.ready.is_set() for s in self.sims.values() if self.sitl_processes)):
                 left = t_end - time.monotonic()
                 if left <= 0 or (stop is not None and stop.is_set()):
                     return False
@@ -333,6 +382,10 @@ class DistributedWorld:
     def missing_agents(self) -> list[int]:
         with self.cond:
             return sorted(set(self.world.ac) - self.ready)
+
+    def missing_sitl(self) -> list[int]:
+        """Aircraft whose ``daa-sitl`` process has not reported ready."""
+        return sorted(i for i, s in self.sims.items() if self.sitl_processes and not s.ready.is_set())
 
     def _control(self, kind: str) -> None:
         s = self.world.scenario
@@ -416,9 +469,7 @@ class DistributedWorld:
         }
         out["absent"] = self.absent_intervals()
         if self.sims:  # aircraft flown on hosted daa-sitl by their agents' MAVLink adapters
-            out["sitl"] = {str(i): {"mavlink": sim.url, "guidance_received": sim.endpoint.guidance,
-                                    "guidance_missed": sim.guidance_missed, "acks": len(sim.endpoint.acks)}
-                           for i, sim in self.sims.items()}
+            out["sitl"] = {str(i): sim.report() for i, sim in self.sims.items()}
             if any(sim.guidance_missed for sim in self.sims.values()):
                 out["status"] = "degraded"
                 out["degraded"] = out["degraded"] + ["guidance_missed"]
@@ -443,7 +494,9 @@ class DistributedWorld:
 
     def close(self, kind: str = "stop") -> None:
         """Tell the agents the run is over and release the bus entities of the run."""
-        for h in (self._live_sub, self._ev_sub, self._join_sub):
+        for h in (self._live_sub, self._ev_sub, self._join_sub, self._sitl_sub):
+            if h is None:
+                continue
             h.undeclare()
         self._control(kind)
         self.node.close()
@@ -508,7 +561,7 @@ def _version(value: bool) -> None:
 
 
 CHOICES = {"equipage": ("partial", "all"), "dynamics": ("unicycle", "sitl"), "mode": ("router", "peer"),
-           "clock": CLOCKS}
+           "clock": CLOCKS, "sitl": ("hosted", "process")}
 
 
 @app.command(help="Host one DAA run for daa-agent processes over Zenoh.")
@@ -543,6 +596,9 @@ def _command(
                                                      rich_help_panel=SCENARIO_PANEL,
                                                      help="where aircraft ID's hosted autopilot listens, repeatable "
                                                           f"(default udpin:127.0.0.1:{SITL_BASE_PORT}+ID)"),
+    sitl: str = typer.Option("hosted", rich_help_panel=SCENARIO_PANEL,
+                             help="hosted | process: SITL aircraft flown here, or each by its own `daa-sitl --id N "
+                                  "--world ENDPOINT` process, which joins like an agent (lock-step, no --secure yet)"),
     run: str = typer.Option("dist", rich_help_panel=NETWORK_PANEL, help="run id: the agents must use the same"),
     listen: Optional[List[str]] = typer.Option(None, metavar="ENDPOINT", rich_help_panel=NETWORK_PANEL,
                                                help=f"zenoh endpoint to listen on, repeatable (default "
@@ -692,7 +748,8 @@ def _main(a: argparse.Namespace) -> int:
                 raise ValueError(f"--sitl-mavlink must be ID=URL, got {item!r}")
             urls[int(ac)] = url
         dw = DistributedWorld(bus, sc, a.run, clock=a.clock, deadline_s=a.deadline, speed_factor=a.speed_factor,
-                              progress_every_s=a.progress, sitl_mavlink=urls, mavlink_keys=a.secure)
+                              progress_every_s=a.progress, sitl_mavlink=urls, mavlink_keys=a.secure,
+                              sitl_processes=(a.sitl == "process"))
     except (ValueError, RuntimeError, OSError) as err:  # a SITL aircraft that cannot be built or bound
         print(f"error: {err}", file=sys.stderr)
         bus.close()
@@ -719,7 +776,9 @@ def _main(a: argparse.Namespace) -> int:
             if stop.is_set():
                 code = EXIT_INTERRUPTED
                 return code
-            print(f"error: no agent for aircraft {dw.missing_agents()} after {a.join_timeout:g} s", file=sys.stderr)
+            no_sitl = dw.missing_sitl()
+            print(f"error: no agent for aircraft {dw.missing_agents()} after {a.join_timeout:g} s"
+                  + (f"; no daa-sitl process ready for aircraft {no_sitl}" if no_sitl else ""), file=sys.stderr)
             code = EXIT_NO_AGENTS
             return code
         print(f"daa-world: all {len(dw.world.ac)} agents ready; running", flush=True)
@@ -762,8 +821,19 @@ def _main(a: argparse.Namespace) -> int:
                   f"absent {summary['absent'] or 'none'}", file=sys.stderr)
             code = EXIT_DEGRADED
         return code
-    except Exception:
+    except Exception as err:  # a simulator or the bus failed mid-run: the steps flown are kept, marked failed
         log.exception("run failed")
+        dw.status = "failed"
+        dw.world.event("run_aborted", None, f"failed: {type(err).__name__}: {err}"[:200])
+        try:
+            partial = dw.summary(dw.world.result(), time.monotonic() - t0)
+            partial["status"], partial["error"] = "failed", f"{type(err).__name__}: {err}"
+        except Exception:  # too few steps to score
+            partial = {"scenario": sc.name, "settings": to_toml_dict(sc), "events": dw.world.events, "status": "failed",
+                       "error": f"{type(err).__name__}: {err}", "distributed": {"status": "failed", "steps": dw.world.k}}
+        _write(a.out, partial)
+        print(f"error: the run failed at t={dw.world.t:.0f} s: {err}" + (f"; partial results: {a.out}" if a.out else ""),
+              file=sys.stderr)
         return EXIT_FAILED
     finally:
         try:

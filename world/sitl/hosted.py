@@ -41,6 +41,20 @@ class HostedSitl:
         self.guidance_missed = 0
         self._idle_tel = 0.0
 
+    @property
+    def delay_s(self) -> float:
+        """The response delay between an accepted guidance command and its effect (s)."""
+        return self.endpoint.delay_s
+
+    @delay_s.setter
+    def delay_s(self, value: float) -> None:
+        self.endpoint.delay_s = value
+
+    def report(self) -> dict:
+        """What the run's results say of this autopilot."""
+        return {"mavlink": self.url, "guidance_received": self.endpoint.guidance,
+                "guidance_missed": self.guidance_missed, "acks": len(self.endpoint.acks)}
+
     def idle(self) -> None:
         now = time.monotonic()
         self.endpoint.service(self.vehicle.t, wall=now)

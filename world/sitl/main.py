@@ -6,9 +6,16 @@
 It flies in real time (times ``--speed-factor``), starts in AUTO holding its initial course, sends
 heartbeats and telemetry to the MAVLink address, and obeys the GUIDED commands of
 ``world.sitl.mavlink_server``. The agent's side is ``daa-agent --autopilot URL`` (``agent.autopilot``).
-Not done yet (issue 13): stepping in lock-step with ``daa-world`` and publishing its truth to it.
 
-Exit codes: 0 done (duration reached or SIGINT/SIGTERM), 2 bad arguments, 1 a failure.
+    daa-sitl --id 2 --world tcp/HOST:7447 --run RUN --mavlink udpin:0.0.0.0:14552
+
+With ``--world`` it is instead the truth of aircraft N in a ``daa-world --sitl process`` run: the
+world tells it where the aircraft starts, steps it in lock-step and takes its state as the
+aircraft's (world/sitl/remote.py); ``--lat``/``--lon``/``--heading-deg``/``--speed-kt`` are the
+world's then.
+
+Exit codes: 0 done (duration reached, the world's stop, or SIGINT/SIGTERM), 2 bad arguments, 1 a
+failure (also: the world went away).
 """
 from __future__ import annotations
 
@@ -47,8 +54,12 @@ def _print_version(value: bool) -> None:
 def _command(
     id: int = typer.Option(..., "--id", help="aircraft id (the MAVLink system id is the same, 1..255)"),
     mavlink: str = typer.Option("udpout:127.0.0.1:14550", help="MAVLink address (pymavlink URL)"),
-    lat: float = typer.Option(..., help="initial latitude, deg"),
-    lon: float = typer.Option(..., help="initial longitude, deg"),
+    world: Optional[str] = typer.Option(None, metavar="ENDPOINT",
+                                        help="fly in a daa-world --sitl process run, stepped by the world at this "
+                                             "zenoh endpoint (tcp/HOST:7447); the start is the world's"),
+    run: str = typer.Option("dist", help="with --world: the run id, as given to daa-world"),
+    lat: Optional[float] = typer.Option(None, help="initial latitude, deg (required without --world)"),
+    lon: Optional[float] = typer.Option(None, help="initial longitude, deg (required without --world)"),
     alt_ft: float = typer.Option(8000.0, "--alt-ft", help="initial altitude, ft above mean sea level"),
     heading_deg: float = typer.Option(0.0, "--heading-deg", help="initial course, deg true"),
     speed_kt: float = typer.Option(120.0, "--speed-kt", help="initial (and held) airspeed, kt"),
@@ -92,6 +103,12 @@ def _main(a: argparse.Namespace) -> int:
     except CredentialsError as err:
         print(f"error: --mavlink-key: {err}", file=sys.stderr)
         return 2
+    if a.world is not None:
+        return _world_stepped(a, key)
+    if a.lat is None or a.lon is None:
+        print("error: --lat and --lon are required (or --world: the world says where the aircraft starts)",
+              file=sys.stderr)
+        return 2
     from world.sitl.vehicle import FixedWingSim
 
     try:
@@ -119,6 +136,40 @@ def _main(a: argparse.Namespace) -> int:
         ep.close()
     log.info("daa-sitl %d: stopped at t=%.1f s; %d commands answered", a.id, vehicle.t, len(ep.acks))
     return 0
+
+
+def _world_stepped(a: argparse.Namespace, key: bytes | None) -> int:
+    """``--world``: the truth of aircraft ``a.id`` on the world's clock (world/sitl/remote.py)."""
+    import re
+
+    from bus_schemas import messages as msg
+    from bus_schemas.zenoh_bus import ZenohBus
+    from world.sitl.remote import serve
+
+    if not re.fullmatch(msg.RUN_ID_PATTERN, a.run):
+        print(f"error: --run must match {msg.RUN_ID_PATTERN}", file=sys.stderr)
+        return 2
+    try:
+        bus = ZenohBus(mode="client", connect=[a.world], open_timeout_s=60.0)
+    except ValueError as err:
+        print(f"error: --world: {err}", file=sys.stderr)
+        return 2
+    except ConnectionError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        code = serve(bus, a.run, a.id, a.mavlink, stop, signing_key=key)
+    except Exception as err:  # the FDM stopped, a socket failed: say so, non-zero
+        print(f"error: daa-sitl {a.id} failed: {type(err).__name__}: {err}", file=sys.stderr)
+        return 1
+    finally:
+        bus.close()
+    if code:
+        print(f"error: daa-sitl {a.id}: the world of run {a.run!r} went away", file=sys.stderr)
+    return code
 
 
 def cli() -> None:
