@@ -9,6 +9,10 @@
 # The world alone decides when the run ends: an agent container that stops (or is killed) leaves
 # its aircraft on its last plan, the world finishes and scores the run (`degraded`), and the other
 # agents exit when it says stop. Results: ${DAA_OUT:-./out}/result.json.
+# A SITL aircraft (JSBSim behind ArduPlane's GUIDED MAVLink subset) in its own container, flown by
+# its agent over MAVLink: --profile sitl, with a scenario that has one aircraft on dynamics = "sitl"
+# (DAA_SITL_ID, default 2), and DAA_AGENTS for the others:
+#   DAA_SCENARIO=paper_90deg_120kt_partial_sitl.toml DAA_AGENTS=1 docker compose --profile sitl up --build
 # Agents on other hosts: compose.remote.yaml (mTLS, a published port).
 name: daa
 
@@ -26,7 +30,8 @@ services:
   world:
     <<: *image
     command: [daa-world, --listen, "tcp/0.0.0.0:7447", --run, compose, --join-timeout, "300", --progress, "10",
-              --scenario, "/scenarios/${DAA_SCENARIO:-paper_90deg_120kt_partial.toml}", --out, /out/result.json]
+              --sitl, process, --scenario, "/scenarios/${DAA_SCENARIO:-paper_90deg_120kt_partial.toml}",
+              --out, /out/result.json]
     volumes:
       - "${DAA_SCENARIOS:-./scenarios}:/scenarios:ro"
       - "${DAA_ACASXU_DIR:-../shared/acasxu}:/acasxu:ro"
@@ -40,6 +45,22 @@ services:
     deploy:
       replicas: ${DAA_AGENTS:-2}
     depends_on: [world]
+    stop_grace_period: 5s
+  sitl:  # the truth of aircraft DAA_SITL_ID, stepped by the world (daa-world --sitl process)
+    <<: *image
+    profiles: [sitl]
+    command: [daa-sitl, --id, "${DAA_SITL_ID:-2}", --world, "tcp/world:7447", --run, compose,
+              --mavlink, "udpin:0.0.0.0:14550"]
+    depends_on: [world]
+    stop_grace_period: 5s
+  sitl-agent:  # its agent, flying it over MAVLink in GUIDED
+    <<: *image
+    profiles: [sitl]
+    command: [daa-agent, --id, "${DAA_SITL_ID:-2}", --connect, "tcp/world:7447", --run, compose,
+              --autopilot, "udpout:sitl:14550"]
+    volumes:
+      - "${DAA_ACASXU_DIR:-../shared/acasxu}:/acasxu:ro"
+    depends_on: [sitl]
     stop_grace_period: 5s
 
 networks:

@@ -11,3 +11,7 @@ services:
     <<: *ci-build
   agent:
     <<: *ci-build
+  sitl:
+    <<: *ci-build
+  sitl-agent:
+    <<: *ci-build

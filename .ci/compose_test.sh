@@ -12,7 +12,10 @@
 #     (exit 4) with that aircraft's absent interval, and every other agent exits 0;
 #  2. compose.remote.yaml: the world in its container with mTLS on a published port, the two agents
 #     as processes on the host (as on another host), each with only its own certificate
-#     (`--id auto --secure DIR`): completed, and bit for bit the in-process run.
+#     (`--id auto --secure DIR`): completed, and bit for bit the in-process run;
+#  3. --profile sitl: AC2 on a JSBSim autopilot in its own daa-sitl container, stepped by the world,
+#     flown over MAVLink by its agent container; AC1's agent takes its id at join: completed, every
+#     tick's guidance received, no loss of well clear, every container exits 0.
 # Nothing is cached across runs: everything lives in a temporary folder removed at the end.
 #
 # Usage: .ci/compose_test.sh [PYTHON]   (PYTHON: the project's interpreter, default .venv/bin/python)
@@ -24,7 +27,7 @@ WORK="$(mktemp -d /tmp/daa-compose.XXXXXX)"
 export DOCKER_HOST="unix://$WORK/docker.sock" DOCKER_CONFIG="$WORK/docker-config"
 export COMPOSE_PROJECT_NAME="daaci$$"
 COMPOSE=(docker compose --ansi never -f compose.yaml -f .ci/compose.ci.yaml)
-COMPOSE_ALL=("${COMPOSE[@]}" -f compose.remote.yaml)  # every service and network of both runs, for the clean-up
+COMPOSE_ALL=("${COMPOSE[@]}" -f compose.remote.yaml --profile sitl)  # every service and network, for the clean-up
 DOCKERD_PID=""
 step() { echo "compose_test: $* ($(( $(date +%s) - T0 )) s)"; }
 
@@ -87,6 +90,8 @@ c = to_toml_dict(circle_encounter(8, radius_m=8000.0, duration=240.0, name="ci-c
 c["aircraft"][7]["logic"] = "acasxu"
 (d / "circle8.toml").write_text(dump_toml(scenario_from_dict(c, "circle8")))
 (d / "short.toml").write_text(dump_toml(paper_encounter(90.0, 120.0, "partial", t_cpa=150.0, duration=200.0)))
+(d / "short_sitl.toml").write_text(dump_toml(paper_encounter(90.0, 120.0, "partial", t_cpa=100.0, duration=150.0,
+                                                             dynamics="sitl")))
 PYEOF
 "$PY" -m daa.cli keys "$WORK/keys" --aircraft 1,2 --host localhost --host 127.0.0.1 >/dev/null
 for i in 1 2; do  # what the host of aircraft i is given: the CA's certificate and its own pair
@@ -167,5 +172,35 @@ assert d["status"] == "completed" and d["steps"] == 200 and d["commands_missed_l
 assert metrics_of(res) == metrics_of(ref), (metrics_of(res), metrics_of(ref))
 assert d["trajectory_sha256"] == ref["trajectory_sha256"]
 print(f"compose_test: run 2 ok: HMD {res['hmd_m']:.0f} m, AFD {res['afd_m']:.0f} m, bit for bit the in-process run")
+PYEOF
+"${REMOTE[@]}" down --remove-orphans -t 5 >/dev/null 2>&1
+rm -f out/result.json
+unset DAA_PORT
+
+step "run 3: --profile sitl: AC2 on its own daa-sitl container, flown over MAVLink by its agent"
+SITL=("${COMPOSE[@]}" --profile sitl)
+export DAA_SCENARIO=short_sitl.toml DAA_AGENTS=1
+"${SITL[@]}" up -d >"$WORK/up3.log" 2>&1 || { cat "$WORK/up3.log"; exit 1; }
+"${SITL[@]}" wait world >/dev/null 2>&1 || true
+RC="$("${SITL[@]}" ps -a world --format '{{.ExitCode}}')"
+"${SITL[@]}" logs >"$WORK/run3.log" 2>&1
+"${SITL[@]}" ps -a --format '{{.Service}} {{.ExitCode}}' >"$WORK/exits3.txt"
+grep '^world' "$WORK/run3.log" | tail -n 3
+[ "$RC" = 0 ] || { tail -n 60 "$WORK/run3.log"; echo "compose_test: world exited with '$RC'"; exit 1; }
+for _ in $(seq 50); do  # the agents and the SITL process leave on the world's stop
+  [ -z "$("${SITL[@]}" ps -q --status running)" ] && break; sleep 0.2
+done
+"${SITL[@]}" ps -a --format '{{.Service}} {{.ExitCode}}' >"$WORK/exits3.txt"
+"$PY" - "$WORK/exits3.txt" <<'PYEOF'
+import json, sys
+exits = dict(line.split() for line in open(sys.argv[1]).read().splitlines() if line.strip())
+res = json.load(open("out/result.json"))
+d, s = res["distributed"], res["sitl"]["2"]
+assert res["status"] == "ok" and d["status"] == "completed" and d["steps"] == 150, (res["status"], d)
+assert s["process"] and s["guidance_received"] == 150 and s["guidance_missed"] == 0, s
+assert not res["ldwc"] and not res["nmac"], (res["hmd_m"], res["ldwc"])
+assert exits == {"world": "0", "agent": "0", "sitl": "0", "sitl-agent": "0"}, exits
+print(f"compose_test: run 3 ok: HMD {res['hmd_m']:.0f} m, AFD {res['afd_m']:.0f} m, AC2's guidance "
+      f"{s['guidance_received']} of 150 ticks, turn-rate tracking rms {res['turn_rate_tracking']['2']['rms_deg_s']:.2f} deg/s")
 PYEOF
 step "passed"

@@ -140,3 +140,19 @@ def test_a_daa_sitl_process_that_dies_fails_the_run_and_keeps_the_steps_flown(pr
     assert "did not answer the step" in res["error"]
     assert 20 <= res["distributed"]["steps"] < 150
     assert "the run failed at t=" in w.logfile.read_text()
+
+
+def test_sitl_processes_refuse_what_they_cannot_do_yet(tmp_path):
+    """No credentials and no real-time clock for daa-sitl --world yet: refused up front, named."""
+    import subprocess
+    import sys
+
+    from bus_schemas.security import make_credentials
+
+    make_credentials(tmp_path / "creds", [1, 2])
+    base = [sys.executable, "-m", "world.main", "--track", "90", "--equipage", "partial", "--dynamics", "sitl",
+            "--sitl", "process", "--join-timeout", "5"]
+    for extra, says in ((["--secure", str(tmp_path / "creds"), "--listen", f"tls/127.0.0.1:{free_port()}"], "--secure"),
+                        (["--clock", "realtime", "--listen", f"tcp/127.0.0.1:{free_port()}"], "lock-step")):
+        r = subprocess.run(base + extra, capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2 and says in r.stderr, r.stderr
