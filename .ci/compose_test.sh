@@ -105,7 +105,11 @@ step "docker compose build"
 step "run 1: 8 aircraft (one on ACAS Xu), ids at join, one agent container killed mid-run"
 export DAA_SCENARIO=circle8.toml DAA_AGENTS=8
 "${COMPOSE[@]}" up -d >"$WORK/up1.log" 2>&1 || { cat "$WORK/up1.log"; exit 1; }
-for _ in $(seq 1500); do "${COMPOSE[@]}" logs world 2>/dev/null | grep -q "t=10 s" && break; sleep 0.2; done
+for _ in $(seq 1500); do
+  "${COMPOSE[@]}" logs world 2>/dev/null | grep -q "t=10 s" && break
+  [ -n "$("${COMPOSE[@]}" ps -q --status running world)" ] || break  # the world ended early: reported below
+  sleep 0.2
+done
 VICTIM="" VICTIM_AC=""
 for c in $("${COMPOSE[@]}" ps -q agent); do
   ac="$(docker logs "$c" 2>&1 | sed -n 's/.*handed out aircraft \([0-9]*\).*/\1/p' | head -n1)"

@@ -112,6 +112,8 @@ SITL_BASE_PORT = 14550  # aircraft N's hosted autopilot listens on udp 14550 + N
 
 def _process_sitl(bus, run_id: str, sc: Scenario) -> dict:
     """A handle on a ``daa-sitl --world`` process per ``dynamics = "sitl"`` aircraft (world/sitl/remote.py)."""
+    if not any(a.dynamics == "sitl" for a in sc.aircraft):
+        return {}
     from world.sitl.remote import RemoteSitl
     from world.sitl.vehicle import DEFAULT_MODEL
 
