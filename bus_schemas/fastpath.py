@@ -61,6 +61,15 @@ def _scalar_test(node, v: str, ns: dict, uid: str) -> str | None:
     return None
 
 
+def _list_of(elem: Callable[[Any], Any], lo: int, hi: int) -> Callable[[Any], list]:
+    """A list of lo..hi elements, each through ``elem`` (decoding or encoding)."""
+    def items(v):
+        if type(v) is not list or not lo <= len(v) <= hi:
+            raise Unfit
+        return [elem(x) for x in v]
+    return items
+
+
 def compile_node(node) -> Callable[[Any], Any]:
     """A function value -> decoded value, or raise Unfit (any exception means Unfit)."""
     kind = node.kind
@@ -87,13 +96,7 @@ def compile_node(node) -> Callable[[Any], Any]:
                     raise Unfit
                 return out
             return rows
-        elem = compile_node(node.elem)
-
-        def items(v):
-            if type(v) is not list or not lo <= len(v) <= hi:
-                raise Unfit
-            return [elem(x) for x in v]
-        return items
+        return _list_of(compile_node(node.elem), lo, hi)
     if kind == "tuple":
         fns = [compile_node(n) for n in node.items]
         n = len(fns)
@@ -189,13 +192,7 @@ def compile_encoder_node(node) -> Callable[[Any], Any]:
                     raise Unfit
                 return w
             return rows
-        elem = compile_encoder_node(node.elem)
-
-        def items(v):
-            if type(v) is not list or not lo <= len(v) <= hi:
-                raise Unfit
-            return [elem(x) for x in v]
-        return items
+        return _list_of(compile_encoder_node(node.elem), lo, hi)
 
     def tree(v):  # tuples, maps, scalar unions (AgentConfig.params): rare messages, left to the tree
         raise Unfit

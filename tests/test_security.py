@@ -141,14 +141,18 @@ def test_world_warns_when_it_listens_openly_without_credentials(tmp_path):
     assert p.returncode == 2 and "missing credential file" in p.stderr
 
 
+def _secure_world(procs, creds, port, run, out, scen):
+    return procs.start("world", [PY, "-m", "world.main", "--secure", str(creds), "--listen",
+                                 f"tls/127.0.0.1:{port}", "--run", run, "--out", str(out), *scen])
+
+
 def test_secure_distributed_run_equals_the_inprocess_run(creds, tmp_path):
     procs = Procs(tmp_path)
     try:
         port, out, ref = free_port(), tmp_path / "dist.json", tmp_path / "ref.json"
         scen = [*SHORT, "--equipage", "partial"]
         r = procs.reference(ref, scen)
-        w = procs.start("world", [PY, "-m", "world.main", "--secure", str(creds), "--listen",
-                                  f"tls/127.0.0.1:{port}", "--run", "sec", "--out", str(out), *scen])
+        w = _secure_world(procs, creds, port, "sec", out, scen)
         own = tmp_path / "aircraft-2-only"  # what an agent host is given: ca.pem and its own pair
         own.mkdir()
         for name in ("ca.pem", "aircraft-2.pem", "aircraft-2.key"):
@@ -179,8 +183,7 @@ def test_forged_stop_abort_config_and_ticks_cannot_end_or_change_a_secure_run(cr
         port, out, ref = free_port(), tmp_path / "dist.json", tmp_path / "ref.json"
         scen = [*SHORT, "--equipage", "all"]
         r = procs.reference(ref, scen)
-        w = procs.start("world", [PY, "-m", "world.main", "--secure", str(creds), "--listen",
-                                  f"tls/127.0.0.1:{port}", "--run", "forge", "--out", str(out), *scen])
+        w = _secure_world(procs, creds, port, "forge", out, scen)
         forger = ZenohBus(connect=[f"tls/127.0.0.1:{port}"], extra_config=secure_config(creds, "aircraft-2"),
                           open_timeout_s=30)
         wp = msg.Waypoint(0.0, 0.0, 0.0)
