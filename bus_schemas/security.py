@@ -3,7 +3,9 @@
 Zenoh's own mechanisms (zenoh 1.x), nothing home-made:
 - **Transport**: TLS with mutual authentication (mTLS). The world (the router) and every agent hold
   a certificate signed by the run's CA; a process without one cannot open a link at all.
-- **Identity**: the certificate's common name, ``world`` or ``aircraft-N``.
+- **Identity**: the certificate's common name, ``world``, ``aircraft-N`` or ``sitl-N`` (the
+  ``daa-sitl --world`` process that is the truth of aircraft N: it may publish only that aircraft's
+  SITL state and token, and receive only its SITL config and steps and the run's control).
 - **Access control** on the router (``access_control``, default deny): aircraft N may publish only
   its own intent and command and its own liveliness token, and may receive only its own percept
   (state and observations) and config, the others' intents, and the run's tick, control and event
@@ -35,6 +37,11 @@ class CredentialsError(ValueError):
     """Missing or unusable credentials; the message names the file."""
 
 
+def sitl_name(ac_id: int) -> str:
+    """The identity of aircraft ``ac_id``'s ``daa-sitl --world`` process."""
+    return "sitl-" + aircraft_name(ac_id).split("-", 1)[1]
+
+
 def aircraft_name(ac_id: int) -> str:
     if isinstance(ac_id, bool) or not isinstance(ac_id, int) or not 0 <= ac_id <= AC_ID_MAX:
         raise ValueError(f"aircraft id must be an int in 0..{AC_ID_MAX}, got {ac_id!r}")
@@ -47,10 +54,11 @@ def _write(path: Path, data: bytes, private: bool) -> None:
         f.write(data)
 
 
-def make_credentials(folder: str | os.PathLike, aircraft_ids, world_hosts=DEFAULT_HOSTS) -> list[Path]:
-    """A CA and one key pair + certificate for the world and for each aircraft, in ``folder``.
-    ``world_hosts``: the DNS names and IP addresses agents use to reach the world (its certificate
-    is checked against them). Returns the files written."""
+def make_credentials(folder: str | os.PathLike, aircraft_ids, world_hosts=DEFAULT_HOSTS, sitl_ids=()) -> list[Path]:
+    """A CA and one key pair + certificate for the world and for each aircraft, in ``folder``, and
+    one for the ``daa-sitl`` process of each of ``sitl_ids``. ``world_hosts``: the DNS names and IP
+    addresses agents use to reach the world (its certificate is checked against them). Returns the
+    files written."""
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
@@ -91,7 +99,9 @@ def make_credentials(folder: str | os.PathLike, aircraft_ids, world_hosts=DEFAUL
         except ValueError:
             sans.append(x509.DNSName(h))
     ids = sorted({int(i) for i in aircraft_ids})
-    for cn, alt in [(WORLD, sans)] + [(aircraft_name(i), [x509.DNSName(aircraft_name(i))]) for i in ids]:
+    sitl = sorted({int(i) for i in sitl_ids})
+    for cn, alt in [(WORLD, sans)] + [(n, [x509.DNSName(n)]) for n in
+                                      [aircraft_name(i) for i in ids] + [sitl_name(i) for i in sitl]]:
         key = ec.generate_private_key(ec.SECP256R1())
         cert = (x509.CertificateBuilder().subject_name(name(cn)).issuer_name(ca_cert.subject)
                 .public_key(key.public_key()).serial_number(x509.random_serial_number())
@@ -169,8 +179,31 @@ def _need(folder: Path, *names: str) -> list[str]:
     return out
 
 
-def acl_rules(aircraft_ids) -> dict:
-    """The router's ``access_control`` section: default deny; per aircraft, its own keys only."""
+def _sitl_rules(i: int, any_run: str) -> list[dict]:
+    """What aircraft ``i``'s ``daa-sitl --world`` process may do: report its truth, follow the
+    world's steps and control, see the world; nothing of any agent's."""
+    me, rid = f"{any_run}/sitl/{i}", sitl_name(i)
+    return [
+        {"id": f"{rid} sends", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
+         "key_exprs": [f"{me}/state"]},
+        {"id": f"{rid} token", "permission": "allow", "flows": ["ingress"], "messages": ["liveliness_token"],
+         "key_exprs": [f"{me}/alive"]},
+        {"id": f"{rid} subscribes", "permission": "allow", "flows": ["ingress"], "messages": ["declare_subscriber"],
+         "key_exprs": [f"{me}/config", f"{me}/step", f"{any_run}/control"]},
+        {"id": f"{rid} watches", "permission": "allow", "flows": ["ingress"],
+         "messages": ["declare_liveliness_subscriber", "liveliness_query"], "key_exprs": [f"{any_run}/world/alive"]},
+        {"id": f"{rid} learns its readers", "permission": "allow", "flows": ["egress"],
+         "messages": ["declare_subscriber"], "key_exprs": [f"{me}/state"]},
+        {"id": f"{rid} receives", "permission": "allow", "flows": ["egress"], "messages": ["put"],
+         "key_exprs": [f"{me}/config", f"{me}/step", f"{any_run}/control"]},
+        {"id": f"{rid} sees the world", "permission": "allow", "flows": ["egress"], "messages": ["liveliness_token"],
+         "key_exprs": [f"{any_run}/world/alive"]},
+    ]
+
+
+def acl_rules(aircraft_ids, sitl_ids=()) -> dict:
+    """The router's ``access_control`` section: default deny; per aircraft, its own keys only, and
+    per ``daa-sitl`` process of ``sitl_ids``, its aircraft's SITL keys only."""
     any_run = f"{ROOT}/*"
     rules, subjects, policies = [], [], []
     for i in sorted({int(x) for x in aircraft_ids}):
@@ -204,13 +237,20 @@ def acl_rules(aircraft_ids) -> dict:
         subjects.append({"id": cn, "cert_common_names": [cn]})
         policies.append({"id": f"{cn} policy", "subjects": [cn],
                          "rules": [r["id"] for r in rules if r["id"].startswith(rid + " ")]})
+    for i in sorted({int(x) for x in sitl_ids}):
+        cn = sitl_name(i)
+        mine = _sitl_rules(i, any_run)
+        rules += mine
+        subjects.append({"id": cn, "cert_common_names": [cn]})
+        policies.append({"id": f"{cn} policy", "subjects": [cn], "rules": [r["id"] for r in mine]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
 
 
-def secure_config(folder: str | os.PathLike, role: str, aircraft_ids=()) -> dict:
-    """The Zenoh settings of ``role`` (``"world"`` or ``aircraft-N``) from the credentials in
-    ``folder``: mTLS with the run's CA, and on the world the access-control rules of ``aircraft_ids``."""
+def secure_config(folder: str | os.PathLike, role: str, aircraft_ids=(), sitl_ids=()) -> dict:
+    """The Zenoh settings of ``role`` (``"world"``, ``aircraft-N`` or ``sitl-N``) from the credentials
+    in ``folder``: mTLS with the run's CA, and on the world the access-control rules of
+    ``aircraft_ids`` and of the ``daa-sitl`` processes of ``sitl_ids``."""
     folder = Path(folder)
     ca, = _need(folder, f"{CA}.pem")
     cert, key = _need(folder, f"{role}.pem", f"{role}.key")
@@ -219,7 +259,7 @@ def secure_config(folder: str | os.PathLike, role: str, aircraft_ids=()) -> dict
            "connect_certificate": cert, "connect_private_key": key}
     out: dict = {"transport": {"link": {"tls": tls}}}
     if role == WORLD:
-        out["access_control"] = acl_rules(aircraft_ids)
+        out["access_control"] = acl_rules(aircraft_ids, sitl_ids)
     return out
 
 

@@ -456,6 +456,8 @@ def keys_cmd(
     scenario: Optional[Path] = typer.Option(None, "--scenario", "-s", help="take the aircraft ids from this file"),
     host: list[str] = typer.Option(["localhost", "127.0.0.1"], "--host",
                                    help="name or address agents use to reach the world, repeatable"),
+    sitl: Optional[str] = typer.Option(None, help="aircraft whose daa-sitl --world process needs credentials "
+                                                  "(sitl-N), e.g. 2 (default: the SITL aircraft of --scenario)"),
 ) -> None:
     """Create a run's credentials for `daa-world --secure DIR` / `daa-agent --secure DIR`: a CA, and a
     key and certificate for the world and for each aircraft (mTLS; the world's access control admits
@@ -463,26 +465,38 @@ def keys_cmd(
     from bus_schemas.security import make_credentials
 
     ids: list[int] = []
+    sitl_ids: list[int] = []
     if scenario is not None:
         from world.scenario import ScenarioError, load_scenario
 
         try:
-            ids += [a.id for a in load_scenario(scenario).aircraft]
+            sc = load_scenario(scenario)
         except ScenarioError as err:
             _fail(str(err))
-    for tok in (t.strip() for t in (aircraft or "").split(",") if t.strip()):
-        try:
-            lo, _, hi = tok.partition("-")
-            ids += list(range(int(lo), int(hi or lo) + 1))
-        except ValueError:
-            _fail(f"--aircraft: expected ids such as 1,2 or 1-6, got {tok!r}")
+        ids += [a.id for a in sc.aircraft]
+        if sitl is None:
+            sitl_ids += [a.id for a in sc.aircraft if a.dynamics == "sitl"]
+
+    def id_list(option: str, text: str | None) -> list[int]:
+        out = []
+        for tok in (t.strip() for t in (text or "").split(",") if t.strip()):
+            try:
+                lo, _, hi = tok.partition("-")
+                out += list(range(int(lo), int(hi or lo) + 1))
+            except ValueError:
+                _fail(f"{option}: expected ids such as 1,2 or 1-6, got {tok!r}")
+        return out
+
+    ids += id_list("--aircraft", aircraft)
+    sitl_ids += id_list("--sitl", sitl)
     if not ids:
         _fail("give the aircraft: --aircraft 1,2 or --scenario FILE")
     try:
-        written = make_credentials(folder, ids, host)
+        written = make_credentials(folder, ids, host, sitl_ids)
     except ValueError as err:
         _fail(str(err))
     typer.echo(f"wrote {len(written)} files to {folder}: ca, world, " + ", ".join(f"aircraft-{i}" for i in sorted(set(ids)))
+               + "".join(f", sitl-{i}" for i in sorted(set(sitl_ids)))
                + ", and a MAVLink signing key per aircraft (mavlink-N.key)")
     typer.echo(f"world:  daa-world --secure {folder} ...   agent N:  daa-agent --id N --secure DIR --connect tls/HOST:7447")
 

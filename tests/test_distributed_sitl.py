@@ -143,16 +143,78 @@ def test_a_daa_sitl_process_that_dies_fails_the_run_and_keeps_the_steps_flown(pr
 
 
 def test_sitl_processes_refuse_what_they_cannot_do_yet(tmp_path):
-    """No credentials and no real-time clock for daa-sitl --world yet: refused up front, named."""
+    """No real-time clock for daa-sitl --world yet, and its MAVLink address is its own: refused up
+    front, named."""
     import subprocess
     import sys
 
-    from bus_schemas.security import make_credentials
-
-    make_credentials(tmp_path / "creds", [1, 2])
     base = [sys.executable, "-m", "world.main", "--track", "90", "--equipage", "partial", "--dynamics", "sitl",
-            "--sitl", "process", "--join-timeout", "5"]
-    for extra, says in ((["--secure", str(tmp_path / "creds"), "--listen", f"tls/127.0.0.1:{free_port()}"], "--secure"),
-                        (["--clock", "realtime", "--listen", f"tcp/127.0.0.1:{free_port()}"], "lock-step")):
+            "--sitl", "process", "--join-timeout", "5", "--listen", f"tcp/127.0.0.1:{free_port()}"]
+    for extra, says in ((["--clock", "realtime"], "lock-step"), (["--sitl-mavlink", "2=udpin:127.0.0.1:1"], "--sitl-mavlink")):
         r = subprocess.run(base + extra, capture_output=True, text=True, timeout=120)
         assert r.returncode == 2 and says in r.stderr, r.stderr
+
+
+def test_a_secure_daa_sitl_process_flies_and_no_agent_can_forge_its_truth(procs, tmp_path):
+    """--secure everywhere: the daa-sitl process joins as sitl-2 (`daa keys --sitl 2`), signs its
+    MAVLink link with mavlink-2.key, and the world admits it on aircraft 2's SITL keys only. A client
+    with aircraft 2's credentials publishes forged SITL states (its aircraft elsewhere) 100 times a
+    second: the access control drops them, and the run is the insecure one bit for bit."""
+    import sys
+    import threading
+    import time
+
+    from bus_schemas import codec, keys
+    from bus_schemas import messages as msg
+    from bus_schemas.security import make_credentials, secure_config
+    from bus_schemas.zenoh_bus import ZenohBus
+
+    creds = tmp_path / "creds"
+    make_credentials(creds, [1, 2], sitl_ids=[2])
+    sitl_dir = tmp_path / "sitl-2-only"  # what the SITL host is given
+    sitl_dir.mkdir()
+    for name in ("ca.pem", "sitl-2.pem", "sitl-2.key", "mavlink-2.key"):
+        (sitl_dir / name).write_bytes((creds / name).read_bytes())
+    runs, forged = {}, [0]
+    for mode in ("insecure", "secure"):
+        port, mav_port, out = free_port(), free_port(udp=True), tmp_path / f"{mode}.json"
+        sec = mode == "secure"
+        proto = "tls" if sec else "tcp"
+        run = f"sitl{mode}"
+        w = procs.start(f"world-{mode}", [sys.executable, "-m", "world.main", "--listen", f"{proto}/127.0.0.1:{port}",
+                                          "--run", run, "--out", str(out), *SHORT_SITL, "--sitl", "process",
+                                          *(["--secure", str(creds)] if sec else [])])
+        ep = f"{proto}/{'localhost' if sec else '127.0.0.1'}:{port}"
+        procs.start(f"sitl2-{mode}", [sys.executable, "-m", "world.sitl.main", "--id", "2", "--world", ep, "--run", run,
+                                      "--mavlink", f"udpin:127.0.0.1:{mav_port}", "-v",
+                                      *(["--secure", str(sitl_dir)] if sec else [])])
+        stop, forger = threading.Event(), None
+        if sec:
+            forger = ZenohBus(connect=[f"tls/127.0.0.1:{port}"], extra_config=secure_config(creds, "aircraft-2"),
+                              open_timeout_s=30)
+            lie = codec.encode(msg.SitlState(run, 2, 1e6, 0.0, 0.0, 2438.4, 0.0, 60.0, 10**6, 0, 10**6))
+
+            def forge():
+                while not stop.is_set():
+                    forger.publish(keys.sitl_state(run, 2), lie)
+                    forged[0] += 1
+                    stop.wait(0.01)
+            threading.Thread(target=forge, daemon=True).start()
+        for i in (1, 2):
+            procs.start(f"agent{i}-{mode}", [sys.executable, "-m", "agent.main", "--id", str(i), "--connect", ep,
+                                             "--run", run, "-v", *(["--secure", str(creds)] if sec else []),
+                                             *(["--autopilot", f"udpout:127.0.0.1:{mav_port}"] if i == 2 else [])])
+        try:
+            assert procs.wait(w, 900) == 0, procs.logs()
+        finally:
+            stop.set()
+            if forger is not None:
+                time.sleep(0.1)
+                forger.close()
+        runs[mode] = json.loads(out.read_text())
+    s, i = runs["secure"], runs["insecure"]
+    assert s["status"] == "ok" and s["sitl"]["2"]["guidance_received"] == 150 and s["sitl"]["2"]["guidance_missed"] == 0
+    assert s["distributed"]["trajectory_sha256"] == i["distributed"]["trajectory_sha256"]
+    assert forged[0] > 50
+    log2 = next(p for p in procs.procs if p.name == "agent2-secure").logfile.read_text()
+    assert "MAVLink 2 signing" in log2  # found mavlink-2.key in its folder, as the SITL process did

@@ -223,9 +223,9 @@ class DistributedWorld:
             raise ValueError("speed factor must be positive")
         self.bus, self.run_id, self.clock = bus, run_id, clock
         self.deadline_s, self.speed_factor = float(deadline_s), float(speed_factor)
-        if sitl_processes and (sitl_mavlink or mavlink_keys is not None):
-            raise ValueError("SITL processes own their MAVLink endpoints (daa-sitl --mavlink) and have no "
-                             "credentials yet: --sitl-mavlink and --secure go with the hosted SITL only")
+        if sitl_processes and sitl_mavlink:
+            raise ValueError("SITL processes own their MAVLink endpoints (daa-sitl --mavlink): --sitl-mavlink "
+                             "goes with the hosted SITL only")
         self.sims = _process_sitl(bus, run_id, scenario) if sitl_processes else \
             _hosted_sitl(scenario, sitl_mavlink or {}, mavlink_keys)
         if self.sims and clock != "lockstep":
@@ -600,7 +600,8 @@ def _command(
                                                           f"(default udpin:127.0.0.1:{SITL_BASE_PORT}+ID)"),
     sitl: str = typer.Option("hosted", rich_help_panel=SCENARIO_PANEL,
                              help="hosted | process: SITL aircraft flown here, or each by its own `daa-sitl --id N "
-                                  "--world ENDPOINT` process, which joins like an agent (lock-step, no --secure yet)"),
+                                  "--world ENDPOINT` process, which joins like an agent (lock-step; with --secure, "
+                                  "as sitl-N of `daa keys --sitl`)"),
     run: str = typer.Option("dist", rich_help_panel=NETWORK_PANEL, help="run id: the agents must use the same"),
     listen: Optional[List[str]] = typer.Option(None, metavar="ENDPOINT", rich_help_panel=NETWORK_PANEL,
                                                help=f"zenoh endpoint to listen on, repeatable (default "
@@ -679,7 +680,8 @@ def _network(a: argparse.Namespace, sc: Scenario) -> tuple[list[str], dict | Non
     plain = [ep for ep in listen + list(a.connect) if not ep.startswith("tls/")]
     if plain:
         raise ValueError(f"--secure needs tls/ endpoints, got {', '.join(plain)}")
-    return listen, secure_config(a.secure, WORLD_ROLE, [ac.id for ac in sc.aircraft])
+    sitl = [ac.id for ac in sc.aircraft if ac.dynamics == "sitl"] if a.sitl == "process" else []
+    return listen, secure_config(a.secure, WORLD_ROLE, [ac.id for ac in sc.aircraft], sitl)
 
 
 def _write(out: Path | None, summary: dict) -> None:

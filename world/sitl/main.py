@@ -58,6 +58,11 @@ def _command(
                                         help="fly in a daa-world --sitl process run, stepped by the world at this "
                                              "zenoh endpoint (tcp/HOST:7447); the start is the world's"),
     run: str = typer.Option("dist", help="with --world: the run id, as given to daa-world"),
+    secure: Optional[Path] = typer.Option(None, metavar="DIR",
+                                          help="with --world: credentials folder made by `daa keys --sitl N` (ca.pem, "
+                                               "sitl-N.pem/.key; mavlink-N.key signs the MAVLink link unless "
+                                               "--mavlink-key names another): mTLS to the world, which admits it "
+                                               "only on aircraft N's SITL keys"),
     lat: Optional[float] = typer.Option(None, help="initial latitude, deg (required without --world)"),
     lon: Optional[float] = typer.Option(None, help="initial longitude, deg (required without --world)"),
     alt_ft: float = typer.Option(8000.0, "--alt-ft", help="initial altitude, ft above mean sea level"),
@@ -98,10 +103,18 @@ def _main(a: argparse.Namespace) -> int:
     from bus_schemas.security import CredentialsError, read_mavlink_key
     from world.sitl.mavlink_server import GuidedEndpoint
 
+    from bus_schemas.security import mavlink_key_name
+
+    key_file = a.mavlink_key
+    if key_file is None and a.secure is not None and (a.secure / mavlink_key_name(a.id)).is_file():
+        key_file = a.secure / mavlink_key_name(a.id)
     try:
-        key = None if a.mavlink_key is None else read_mavlink_key(a.mavlink_key)
+        key = None if key_file is None else read_mavlink_key(key_file)
     except CredentialsError as err:
         print(f"error: --mavlink-key: {err}", file=sys.stderr)
+        return 2
+    if a.secure is not None and a.world is None:
+        print("error: --secure goes with --world (the credentials are for the world's bus)", file=sys.stderr)
         return 2
     if a.world is not None:
         return _world_stepped(a, key)
@@ -143,14 +156,25 @@ def _world_stepped(a: argparse.Namespace, key: bytes | None) -> int:
     import re
 
     from bus_schemas import messages as msg
+    from bus_schemas.security import CredentialsError, secure_config, sitl_name
     from bus_schemas.zenoh_bus import ZenohBus
     from world.sitl.remote import serve
 
     if not re.fullmatch(msg.RUN_ID_PATTERN, a.run):
         print(f"error: --run must match {msg.RUN_ID_PATTERN}", file=sys.stderr)
         return 2
+    extra = None
+    if a.secure is not None:
+        if not a.world.startswith("tls/"):
+            print(f"error: --secure needs a tls/ --world endpoint, got {a.world}", file=sys.stderr)
+            return 2
+        try:
+            extra = secure_config(a.secure, sitl_name(a.id))
+        except CredentialsError as err:
+            print(f"error: --secure: {err}", file=sys.stderr)
+            return 2
     try:
-        bus = ZenohBus(mode="client", connect=[a.world], open_timeout_s=60.0)
+        bus = ZenohBus(mode="client", connect=[a.world], open_timeout_s=60.0, extra_config=extra)
     except ValueError as err:
         print(f"error: --world: {err}", file=sys.stderr)
         return 2
