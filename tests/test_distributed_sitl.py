@@ -153,6 +153,10 @@ def test_sitl_processes_refuse_what_they_cannot_do_yet(tmp_path):
     for extra, says in ((["--clock", "realtime"], "lock-step"), (["--sitl-mavlink", "2=udpin:127.0.0.1:1"], "--sitl-mavlink")):
         r = subprocess.run(base + extra, capture_output=True, text=True, timeout=120)
         assert r.returncode == 2 and says in r.stderr, r.stderr
+    # the world sets a stepped vehicle's start, model and clock: standalone options beside --world are refused
+    r = subprocess.run([sys.executable, "-m", "world.sitl.main", "--id", "2", "--world", "tcp/127.0.0.1:1",
+                        "--model", "c172x", "--lat", "3"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--lat, --model would be ignored" in r.stderr, r.stderr
 
 
 def test_a_secure_daa_sitl_process_flies_and_no_agent_can_forge_its_truth(procs, tmp_path):

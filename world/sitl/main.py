@@ -52,6 +52,7 @@ def _print_version(value: bool) -> None:
 
 @app.command(help=__doc__.splitlines()[0])
 def _command(
+    ctx: typer.Context,
     id: int = typer.Option(..., "--id", help="aircraft id (the MAVLink system id is the same, 1..255)"),
     mavlink: str = typer.Option("udpout:127.0.0.1:14550", help="MAVLink address (pymavlink URL)"),
     world: Optional[str] = typer.Option(None, metavar="ENDPOINT",
@@ -79,8 +80,14 @@ def _command(
                                  help="print the version and exit"),
 ) -> None:
     options = dict(locals())
-    del options["version"]
+    del options["version"], options["ctx"]
+    # given beside --world, these would be ignored: the world says where and how the aircraft flies
+    options["standalone_given"] = [n for n in STANDALONE_OPTIONS
+                                   if getattr(ctx.get_parameter_source(n), "name", "DEFAULT") != "DEFAULT"]
     raise typer.Exit(_main(argparse.Namespace(**options)))
+
+
+STANDALONE_OPTIONS = ("lat", "lon", "alt_ft", "heading_deg", "speed_kt", "model", "speed_factor", "duration")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -117,6 +124,11 @@ def _main(a: argparse.Namespace) -> int:
         print("error: --secure goes with --world (the credentials are for the world's bus)", file=sys.stderr)
         return 2
     if a.world is not None:
+        given = getattr(a, "standalone_given", [])
+        if given:
+            print(f"error: with --world the world sets the start, the model and the clock; "
+                  f"{', '.join('--' + n.replace('_', '-') for n in given)} would be ignored", file=sys.stderr)
+            return 2
         return _world_stepped(a, key)
     if a.lat is None or a.lon is None:
         print("error: --lat and --lon are required (or --world: the world says where the aircraft starts)",
