@@ -257,8 +257,7 @@ class DistributedWorld:
         self._sitl_sub = (bus.subscribe_liveliness(keys.sitl_alive_all(run_id), self._on_sitl_liveliness, history=True)
                           if self.sitl_processes else None)
         for sim in self.sims.values():
-            if self.sitl_processes:
-                sim.on_ready = self._sitl_ready
+            sim.on_ready = self._sitl_ready  # a daa-sitl process's first state (a hosted vehicle is ready at once)
 
     # -- daa-sitl processes coming and going (Zenoh threads) ---------------------------------------
     def _on_sitl_liveliness(self, key: str, alive: bool) -> None:
@@ -321,7 +320,7 @@ class DistributedWorld:
                 self.ready.discard(ac)
                 self.joins[ac] += 1
                 sim = self.sims.get(ac)
-                wait = self.sitl_processes and sim is not None and not sim.ready.is_set()
+                wait = sim is not None and not sim.ready.is_set()
                 self.world.event("agent_joined", ac, f"liveliness token; config {'deferred until its daa-sitl is ready' if wait else 'sent'} (join {self.joins[ac]})")
                 log.info("aircraft %d: agent joined (join %d) at t=%.1f", ac, self.joins[ac], self.world.t)
                 if wait:  # its adapter needs the autopilot's heartbeat to configure
@@ -368,7 +367,7 @@ class DistributedWorld:
         t_end = time.monotonic() + timeout_s
         want = set(self.world.ac)
         with self.cond:
-            while not (want <= self.ready and all(s.ready.is_set() for s in self.sims.values() if self.sitl_processes)):
+            while not (want <= self.ready and all(s.ready.is_set() for s in self.sims.values())):
                 left = t_end - time.monotonic()
                 if left <= 0 or (stop is not None and stop.is_set()):
                     return False
@@ -387,7 +386,7 @@ class DistributedWorld:
 
     def missing_sitl(self) -> list[int]:
         """Aircraft whose ``daa-sitl`` process has not reported ready."""
-        return sorted(i for i, s in self.sims.items() if self.sitl_processes and not s.ready.is_set())
+        return sorted(i for i, s in self.sims.items() if not s.ready.is_set())
 
     def _control(self, kind: str) -> None:
         s = self.world.scenario

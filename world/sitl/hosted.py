@@ -17,6 +17,7 @@ heartbeats on the wall clock.
 """
 from __future__ import annotations
 
+import threading
 import time
 
 from world.sitl.frame import enu_truth, start_geodetic
@@ -39,6 +40,9 @@ class HostedSitl:
         self.url = url
         self.expected = 0
         self.guidance_missed = 0
+        self.ready = threading.Event()  # as RemoteSitl's: a hosted vehicle is up once built
+        self.ready.set()
+        self.on_ready = None
         self._idle_tel = 0.0
 
     @property
