@@ -16,6 +16,8 @@ COPY agent /app/agent
 COPY world /app/world
 COPY daa /app/daa
 RUN /opt/venv/bin/pip install -q ${PIP_INSTALL_ARGS} --no-deps /app && rm -rf /wheels
+# compile the MPC fast path's loops into Numba's cache now, not in every container's first step
+RUN /opt/venv/bin/python -c "from agent.sqp import warm_up_kernels; warm_up_kernels()"
 ENV PATH=/opt/venv/bin:$PATH
 WORKDIR /app
 # daa-world or daa-agent, with their options: see compose.yaml

@@ -78,7 +78,7 @@ def mpc_config(cfg: msg.AgentConfig) -> MpcLogicConfig:
 
 def _sqp_settings(prm: dict):
     """The SQP settings among the logic parameters (sqp_max_iter, sqp_step_tol_deg,
-    sqp_block_fine, sqp_block_len); the others keep SqpSettings' defaults."""
+    sqp_block_fine, sqp_block_len, sqp_compiled); the others keep SqpSettings' defaults."""
     from dataclasses import replace
 
     from agent.sqp import SqpSettings
@@ -87,7 +87,10 @@ def _sqp_settings(prm: dict):
     out = replace(d, max_iter=int(prm.get("sqp_max_iter", d.max_iter)),
                   step_tol_deg=float(prm.get("sqp_step_tol_deg", d.step_tol_deg)),
                   block_fine=int(prm.get("sqp_block_fine", d.block_fine)),
-                  block_len=int(prm.get("sqp_block_len", d.block_len)))
+                  block_len=int(prm.get("sqp_block_len", d.block_len)),
+                  compiled=prm.get("sqp_compiled", d.compiled))
+    if not isinstance(out.compiled, bool):
+        raise ValueError(f"sqp_compiled must be true or false, got {out.compiled!r}")
     if out.block_fine < 1 or out.block_len < 1:
         raise ValueError(f"sqp_block_fine and sqp_block_len must be integers >= 1, got {out.block_fine}, {out.block_len}")
     return out

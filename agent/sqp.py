@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import daqp
 import numpy as np
 
+from agent import sqp_kernels
 from agent.mpc import DEG, KM, OBJ_SCALE, MpcParams, MpcSolution
 
 STATUS_CONVERGED = "sqp_converged"  # the last step moved no turn rate by more than step_tol_deg
@@ -81,6 +82,10 @@ class SqpSettings:
     # sqp_block_len.
     block_fine: int = 20
     block_len: int = 4
+    # The rollout, the objective and the QP's derivatives by the compiled loops of
+    # agent/sqp_kernels.py (the same formulas; tests/test_sqp.py checks them against the NumPy
+    # expressions below, which False selects). Measured: benchmarks/bench_mpc.py.
+    compiled: bool = True
 
 
 class SqpSolver:
@@ -111,6 +116,8 @@ class SqpSolver:
         self._structures: dict[int, dict] = {}
         self.last_rows = 0  # side rows of the last problem (before screening)
         self.full_qp_retries = 0  # steps whose blocked QP failed and were solved in full
+        if settings.compiled:
+            warm_up_kernels()
 
     # -- warm starts (same interface as MpcSolver) ---------------------------------------------
     def reset(self) -> None:
@@ -135,6 +142,12 @@ class SqpSolver:
     def _merit(self, x0, u, ref, c_ref, s_ref, rows):
         """Exact objective (scaled, as IPOPT's f) of controls ``u`` and its side slacks (km)."""
         p = self.p
+        if self.s.compiled:
+            kk, nx, ny, qx, qy, h = _NO_ROWS if rows is None else rows[:6]
+            f, slack, sig, x, y, a, b, es = sqp_kernels.merit(
+                x0[0], x0[1], x0[2], u, p.dt, self.speed, ref[:, 0], ref[:, 1], ref[:, 2], c_ref, s_ref,
+                self._w, self._r, p.cross_ratio, kk, nx, ny, qx, qy, h, p.side_slack_weight, p.side_slack_l1)
+            return f, slack, (sig, x, y, a, b, es)
         sig, _, _, x, y = self._rollout(x0, u)
         ex, ey = x - ref[:, 0], y - ref[:, 1]
         a = c_ref * ex + s_ref * ey
@@ -256,6 +269,7 @@ class SqpSolver:
         j, kk = np.nonzero(act)
         if kk.size == 0:
             return None
+        j, kk = np.ascontiguousarray(j), np.ascontiguousarray(kk)  # one compiled signature (sqp_kernels)
         return kk, nrm[j, 0], nrm[j, 1], q[j, kk, 0], q[j, kk, 1], off[j, kk], j
 
     # -- the QP and its working set ------------------------------------------------------------
@@ -282,9 +296,10 @@ class SqpSolver:
             ss[:] = pss
             if sd.size:
                 sd[:] = pd[nfix + 1:nfix + 1 + sd.size]
-            if nr and pr:
-                for i, key in enumerate(zip(rows[6].tolist(), rows[0].tolist())):
-                    sr[i] = pr.get(key, 0)
+            if nr and pr is not None:  # flags by (slot, step); a slot the last step did not have has none
+                j, kk = rows[6], rows[0]
+                known = j < pr.shape[0]
+                sr[known] = pr[j[known], kk[known]]
         slk = np.zeros(N, dtype=bool) if self._active is None else self._active[3].copy()
         return {"u": su, "s": ss, "r": sr, "d": sd, "in": sr != 0, "slk": slk, "pos": slk.copy(), "lam_r": None}
 
@@ -295,12 +310,11 @@ class SqpSolver:
         pd = np.zeros(self.N, dtype=np.int32)  # rate rows by the step of their later control
         if ws["d"].size:
             pd[nfix + 1:nfix + 1 + ws["d"].size] = ws["d"]
-        pr = {}
+        pr = None  # side-row flags by (intruder slot, step), moved one step earlier
         if rows is not None:
-            for i in np.nonzero(ws["r"])[0]:
-                k = int(rows[0][i])
-                if k > 1:
-                    pr[(int(rows[6][i]), k - 1)] = int(ws["r"][i])
+            pr = np.zeros((int(rows[6].max()) + 1, self.N + 1), dtype=np.int32)
+            on = (ws["r"] != 0) & (rows[0] > 1)
+            pr[rows[6][on], rows[0][on] - 1] = ws["r"][on]
         slk = np.append(ws["pos"][1:], False)  # steps whose slack ended positive
         return np.append(pu[1:], 0), np.append(ws["s"][1:], 0), pr, slk, np.append(pd[1:], 0)
 
@@ -355,9 +369,7 @@ class SqpSolver:
             st = step[idx]
             # primaries: the most violated included row of each soft step (at du = 0 or, after a
             # switch to soft, the most loaded row); kept while the step stays soft
-            for k in np.unique(st[soft[st] & (primary[st] < 0)]):
-                rk = idx[st == k]
-                primary[k] = rk[np.argmax(rhs[rk])] if ws.get("load") is None else rk[np.argmax(ws["load"][rk])]
+            _pick_primaries(idx, st, soft, primary, rhs if ws.get("load") is None else ws["load"])
             is_soft = soft[st]
             is_prim = is_soft & (primary[st] == idx)
             A = Ar[idx].copy()
@@ -602,6 +614,8 @@ class SqpSolver:
         Hessian, gradient, bounds, and every side row linearised, in km: ``Ar dz + S_step >= rhs``."""
         p, N, dt, v = self.p, self.N, self.p.dt, self.speed
         st = self._structure(nfix, full)
+        if self.s.compiled:
+            return self._qp_compiled(u, nfix, model, c_ref, s_ref, rows, lam_rows, st)
         starts, J, cnt = st["starts"], st["J"], st["cnt"]
         sig, x, y, a, b, es = model
         sn, cs = np.sin(sig), np.cos(sig)
@@ -656,14 +670,7 @@ class SqpSolver:
             Hd += Ez.T @ (np.maximum(c, 0.0)[:, None] * Ez)
         lo = np.maximum.reduceat((-self._umax - u[nfix:]) / DEG, starts)
         hi = np.minimum.reduceat((self._umax - u[nfix:]) / DEG, starts)
-        rate = None
-        if self._du is not None:
-            du = self._du
-            if nfix:  # the first free control against the last one on its way: a bound
-                lo[0] = max(lo[0], (u[nfix - 1] - du - u[nfix]) / DEG)
-                hi[0] = min(hi[0], (u[nfix - 1] + du - u[nfix]) / DEG)
-            step_u = np.diff(u[nfix:])[:st["D"].shape[0]]
-            rate = (st["D"], (-du - step_u) / DEG, (du - step_u) / DEG)
+        rate = self._rate_terms(u, nfix, st, lo, hi)
         if rows is None:
             return Hd, gd, lo, hi, None, None, None, rate
         kk, nx, ny, qx, qy, h, _ = rows
@@ -672,6 +679,70 @@ class SqpSolver:
         Ar *= al / KM
         rhs = (h - (nx * (x[kk] - qx) + ny * (y[kk] - qy))) / KM
         return Hd, gd, lo, hi, Ar, rhs, kk - 1, rate
+
+
+    def _qp_compiled(self, u, nfix, model, c_ref, s_ref, rows, lam_rows, st):
+        """``_qp`` by the compiled loops: the same QP (tests/test_sqp.py)."""
+        p, N = self.p, self.N
+        sig, x, y, a, b, es = model
+        kk, nx, ny, qx, qy, h = _NO_ROWS if rows is None else rows[:6]
+        if self.s.exact_hessian and self.s.multiplier_curvature and lam_rows is not None \
+                and rows is not None and lam_rows.size == kk.size:
+            lam_k, lam_x, lam_y, lam = kk, nx, ny, lam_rows
+        else:
+            lam_k, lam_x, lam_y, lam = _NO_ROWS[0], _NO_ROWS[1], _NO_ROWS[2], _NO_ROWS[1]
+        R, gd, lo, hi, Ar, rhs = sqp_kernels.qp_terms(
+            sig, a, b, es, u, nfix, c_ref, s_ref, self._w, self._r, p.cross_ratio, self.speed, p.dt, DEG,
+            st["starts"], st["lens"], self.s.exact_hessian, lam_k, lam_x, lam_y, lam,
+            kk, nx, ny, qx, qy, h, x, y, self._umax)
+        Hd = R.T @ R
+        Hd += st["Hc"]
+        rate = self._rate_terms(u, nfix, st, lo, hi)
+        if rows is None:
+            return Hd, gd, lo, hi, None, None, None, rate
+        return Hd, gd, lo, hi, Ar, rhs, kk - 1, rate
+
+    def _rate_terms(self, u, nfix, st, lo, hi):
+        """The rate rows (matrix, lower, upper bounds, deg/s) of the blocked step, or None; the first
+        free control's limit against the last fixed one tightens the bounds ``lo``, ``hi`` in place."""
+        if self._du is None:
+            return None
+        du = self._du
+        if nfix:  # the first free control against the last one on its way: a bound
+            lo[0] = max(lo[0], (u[nfix - 1] - du - u[nfix]) / DEG)
+            hi[0] = min(hi[0], (u[nfix - 1] + du - u[nfix]) / DEG)
+        step_u = np.diff(u[nfix:])[:st["D"].shape[0]]
+        return st["D"], (-du - step_u) / DEG, (du - step_u) / DEG
+
+
+_kernels_ready = False
+
+
+def warm_up_kernels() -> float:
+    """Compile (or load from Numba's cache) the fast path's loops before the first real step, so
+    that no step's solve time holds it: two solves of a small crossing, with and without side rows,
+    through the same calls as every step. Once per process; returns the seconds it took."""
+    global _kernels_ready
+    if _kernels_ready:
+        return 0.0
+    t0 = time.perf_counter()
+    _kernels_ready = True  # before the solves, which construct solvers themselves
+    p = MpcParams(horizon=30, disk_constraints=False, max_turn_accel=2.0 * DEG)
+    solver = SqpSolver(p, 60.0)
+    k = np.arange(31.0)
+    ref = np.stack([60.0 * k, np.zeros(31), np.zeros(31)], axis=1)
+    q = np.stack([60.0 * k + 500.0, np.full(31, 100.0)], axis=1)[None]
+    offsets = np.full((1, 31), np.nan)
+    offsets[0, 5:] = p.rho
+    for off in (np.full((1, 31), np.nan), offsets):
+        sol = solver.solve(np.zeros(3), ref, q, np.array([[0.0, -1.0]]), off, fixed_u=np.zeros(1))
+        if not np.all(np.isfinite(sol.u)):
+            raise RuntimeError(f"the SQP's compiled loops gave a non-finite plan on the warm-up problem ({sol.status})")
+    return time.perf_counter() - t0
+
+
+# the side rows' arrays when there are none (the compiled loops take arrays, not None)
+_NO_ROWS = (np.zeros(0, dtype=np.intp), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0))
 
 
 def _block_sum(H: np.ndarray, starts: np.ndarray) -> np.ndarray:
@@ -707,6 +778,21 @@ def _rate_feasible(u: np.ndarray, start: int, du: float, umax: float, stop: int)
     for k in range(max(start, 1), stop):
         u[k] = min(max(u[k], u[k - 1] - du, -umax), u[k - 1] + du, umax)
     return u
+
+
+def _pick_primaries(idx: np.ndarray, st: np.ndarray, soft: np.ndarray, primary: np.ndarray,
+                    value: np.ndarray) -> None:
+    """For each soft step without a primary row, the included row (``idx``, at steps ``st``) of
+    largest ``value`` becomes its primary (the first such row on ties), in place."""
+    need = soft[st] & (primary[st] < 0)
+    if not need.any():
+        return
+    cand, cst = idx[need], st[need]
+    order = np.lexsort((-value[cand], cst))  # by step, then value descending (stable: first on ties)
+    cst_o = cst[order]
+    first = np.ones(cst_o.size, dtype=bool)
+    first[1:] = cst_o[1:] != cst_o[:-1]
+    primary[cst_o[first]] = cand[order][first]
 
 
 def _overloaded_steps(steps: np.ndarray, lam: np.ndarray, w1: float, n: int) -> np.ndarray:

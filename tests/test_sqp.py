@@ -227,16 +227,24 @@ def test_fast_path_flies_the_encounter_as_well_as_ipopt(both_solvers):
 
 
 def test_the_world_records_a_solver_fallback(monkeypatch):
-    calls = {"n": 0}
-    real = sqp_mod.daqp.solve
+    calls = {"n": 0, "fail": False}
+    real, real_solve = sqp_mod.daqp.solve, SqpSolver.solve
 
-    def flaky(*a, **k):  # four calls in a row fail: the blocked QP, its explicit form, and both in full
-        calls["n"] += 1
-        if calls["n"] % 20 < 4:
+    def flaky(*a, **k):  # every QP of a failing step fails: blocked, explicit, and both in full
+        if calls["fail"]:
             return np.zeros(a[0].shape[0]), 0.0, -1, {"lam": None}
         return real(*a, **k)
 
+    def every_20th_step_fails(self, *a, **k):
+        calls["n"] += 1
+        calls["fail"] = calls["n"] % 20 == 0
+        try:
+            return real_solve(self, *a, **k)
+        finally:
+            calls["fail"] = False
+
     monkeypatch.setattr(sqp_mod.daqp, "solve", flaky)
+    monkeypatch.setattr(SqpSolver, "solve", every_20th_step_fails)
     sc = paper_encounter(90, 120, "partial", t_cpa=150.0, duration=200.0)
     res = run_inprocess(sc)
     n = res.summary()["solver_fallbacks"]
@@ -319,3 +327,37 @@ def test_a_failing_blocked_qp_is_solved_in_full(monkeypatch):
     monkeypatch.setattr(sqp_mod.daqp, "solve", real)
     ok = _sqp(p).solve(x0, ref, q, n, h, fixed)
     assert s.objective(x0, sol.u, ref, q, n, h) <= s.objective(x0, ok.u, ref, q, n, h) * 1.05
+
+
+@pytest.mark.parametrize("i", range(0, 32, 3))
+@pytest.mark.parametrize("block_len", [1, 4])
+def test_the_compiled_loops_build_the_numpy_qp(i, block_len):
+    """agent/sqp_kernels.py against the NumPy expressions it replaces (SqpSettings.compiled=False):
+    the objective, the slacks, the rollout and every piece of the QP, with and without side rows,
+    multipliers and fixed controls, blocked and in full."""
+    p = PROBLEMS[i]
+    x0, ref, q, n, h, fixed = _args(p)
+    nfix = 0 if fixed is None else len(fixed)
+    fast = SqpSolver(p["params"], p["speed"], SqpSettings(block_len=block_len, compiled=True))
+    ref_ = SqpSolver(p["params"], p["speed"], SqpSettings(block_len=block_len, compiled=False))
+    u = np.clip(p["warm_u"] + 0.2 * DEG * np.sin(np.arange(len(p["warm_u"]))), -2 * DEG, 2 * DEG)
+    rows = fast._rows(q, n, h)
+    c, s = np.cos(ref[:, 2]), np.sin(ref[:, 2])
+    f1, sl1, m1 = fast._merit(x0, u, ref, c, s, rows)
+    f0, sl0, m0 = ref_._merit(x0, u, ref, c, s, rows)
+    assert f1 == pytest.approx(f0, rel=1e-12)
+    np.testing.assert_allclose(sl1, sl0, rtol=1e-12, atol=1e-15)
+    for a1, a0 in zip(m1, m0):
+        np.testing.assert_allclose(a1, a0, rtol=1e-12, atol=1e-9)
+    lam = None if rows is None else -np.linspace(0.1, 1.0, rows[0].size)
+    for lam_ in (None, lam):
+        q1 = fast._qp(u, nfix, m0, c, s, rows, lam_)
+        q0 = ref_._qp(u, nfix, m0, c, s, rows, lam_)
+        for k, (a1, a0) in enumerate(zip(q1[:7], q0[:7])):
+            if a0 is None:
+                assert a1 is None
+                continue
+            scale = np.abs(a0).max(initial=0.0)
+            np.testing.assert_allclose(a1, a0, rtol=1e-9, atol=1e-12 * scale, err_msg=f"QP piece {k}")
+        for a1, a0 in zip(q1[7] or (), q0[7] or ()):
+            np.testing.assert_allclose(a1, a0, rtol=1e-12, atol=1e-15)
