@@ -183,7 +183,7 @@ class AgentCore:
         plan = None
         if d.plan_states is not None and cfg.equipped and cfg.logic == "mpc" and \
                 cfg.params.get("variant", "sided") == "sided":
-            plan = msg.Plan(state.t, 1.0, [(float(x), float(y)) for x, y in d.plan_states[:, :2]])
+            plan = msg.Plan(state.t, 1.0, list(map(tuple, np.asarray(d.plan_states[:, :2], dtype=float).tolist())))
         route_tracker = getattr(self.logic, "route", None)
         next_wp = route_tracker.index if route_tracker is not None else 0
         queued = [float(u) for u in getattr(self.logic, "queue", [])]

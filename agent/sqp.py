@@ -363,33 +363,23 @@ class SqpSolver:
         soft = slack > 0.0  # by step
         primary = np.full(N, -1)  # the row whose violation is the step's slack
         solves = 0
+        compiled = s.compiled
         while True:
             solves += 1
             idx = np.nonzero(ws["in"])[0]
-            st = step[idx]
-            # primaries: the most violated included row of each soft step (at du = 0 or, after a
-            # switch to soft, the most loaded row); kept while the step stays soft
-            _pick_primaries(idx, st, soft, primary, rhs if ws.get("load") is None else ws["load"])
-            is_soft = soft[st]
-            is_prim = is_soft & (primary[st] == idx)
-            A = Ar[idx].copy()
-            b = rhs[idx].copy()
-            sec = is_soft & ~is_prim
-            A[sec] -= Ar[primary[st[sec]]]
-            b[sec] -= rhs[primary[st[sec]]]
-            bl = np.where(is_prim, -QP_INF, b)
-            bu = np.where(is_prim, b, QP_INF)
+            value = rhs if ws.get("load") is None else ws["load"]
+            if compiled:
+                st, is_prim, A, b, bl, bu, sense_r = sqp_kernels.soft_rows(
+                    idx, step, soft, primary, Ar, rhs, value, ws["r"], QP_INF)
+                is_soft = None
+            else:
+                st, is_soft, is_prim, sec, A, b, bl, bu, sense_r = self._soft_rows(idx, step, soft, primary, Ar, rhs, value, ws)
             Ap, bp = A[is_prim], b[is_prim]
             H = Hd + (2.0 * w2) * (Ap.T @ Ap) if Ap.size else Hd
             g = gd - (Ap.T @ (2.0 * w2 * bp + w1)) if Ap.size else gd
             Ad, dlo, dhi, di = _rate_rows(rate, nf, ws)
             nd = di.size
-            # warm flags, kept in the hard form (3: the row is tight); a soft step's primary is
-            # tight when its slack is 0, which is the upper bound of A_p du <= rhs_p (flag 1).
-            # Without them, sensor noise that makes touching rows violated at du = 0 (all soft)
-            # started DAQP cold: ~400 iterations, 16-20 ms per QP.
-            prev = ws["r"][idx]
-            sense = np.concatenate([ws["u"], ws["d"][di], np.where(is_prim, np.where(prev != 0, 1, 0), prev)]).astype(np.int32)
+            sense = np.concatenate([ws["u"], ws["d"][di], sense_r]).astype(np.int32)
             z, _, flag, info = daqp.solve(H, g, np.vstack([Ad, A]), np.concatenate([hi, dhi, bu]),
                                           np.concatenate([lo, dlo, bl]), sense, iter_limit=s.qp_iter_limit)
             if flag not in DAQP_OK or not np.all(np.isfinite(z)):
@@ -398,47 +388,21 @@ class SqpSolver:
             flags = _sense(lam)
             ws["u"] = flags[:nf]
             _keep_rate_flags(ws, di, flags[nf:nf + nd])
-            flags = np.concatenate([flags[:nf], flags[nf + nd:]])  # bounds, then the side rows
-            lr = lam[nf + nd:]
-            # multipliers as in the explicit-slack QP (<= 0 on active rows): a soft step's rows
-            # share -(2 w2 S + w1); a secondary row carries its own, the primary the rest
-            S_step = np.zeros(N)
-            S_step[st[is_prim]] = np.maximum(bp - Ap @ z, 0.0)
-            lam_r = np.zeros(rhs.size)
-            lam_r[idx[~is_soft]] = lr[~is_soft]
-            lam_r[idx[sec]] = lr[sec]
-            tot = np.zeros(N)
-            np.add.at(tot, st[sec], lr[sec])
-            pk = st[is_prim]
-            lam_r[idx[is_prim]] = -(2.0 * w2 * S_step[pk] + w1) - tot[pk]
+            lr, rf = lam[nf + nd:], flags[nf + nd:]  # the side rows'
+            if compiled:
+                S_step, lam_r, again, joined = sqp_kernels.soft_rows_after(
+                    lr, rf, z, idx, st, is_prim, A, b, N, soft, primary, ws["r"], ws["in"], Ar, rhs, step,
+                    w1, w2, s.row_tol_km)
+            else:
+                S_step, lam_r, again, joined = self._soft_rows_after(
+                    lr, rf, z, idx, st, is_soft, is_prim, sec, Ap, bp, soft, primary, ws, Ar, rhs, step)
             ws["lam_r"] = lam_r
-            rf = flags[nf:]
-            ws["r"][:] = 0
-            ws["r"][idx] = np.where(is_prim, np.where(rf != 0, 3, 0), rf).astype(np.int32)
             ws["load"] = np.abs(lam_r)
-            again = False
-            # soft steps whose slack reached 0 (S >= 0 active) become hard
-            done_soft = is_prim & (lr > 0.0)
-            if done_soft.any():
-                soft[st[done_soft]] = False
-                primary[st[done_soft]] = -1
-                again = True
-            # hard steps whose rows carry more than w1 become soft
-            hard = ~is_soft
-            if hard.any():
-                need = _overloaded_steps(st[hard], lr[hard], w1, N) & ~soft
-                if need.any():
-                    soft |= need
-                    again = True
-            viol = self._violated_omitted(ws, Ar, rhs, step, z, S_step)
-            if viol.any():
-                ws["in"] |= viol
-                again = True
             rate_viol = self._rates_violated(rate, ws, z)
             again |= rate_viol
             if not again:
                 break
-            if solves >= s.max_qp_rounds and not viol.any() and not rate_viol:
+            if solves >= s.max_qp_rounds and not joined and not rate_viol:
                 # Not settled: z solves the QP restricted to this classification, so it is
                 # feasible for the soft QP and decreases its model; the next SQP iteration
                 # classifies the steps again at the new iterate.
@@ -450,6 +414,65 @@ class SqpSolver:
         predicted = -(gd @ z + 0.5 * z @ (Hd @ z)) + pen_now - pen_new
         ws["s"][:] = 0
         return z, float(predicted), "", solves
+
+    def _soft_rows(self, idx, step, soft, primary, Ar, rhs, value, ws):
+        """NumPy form of ``sqp_kernels.soft_rows`` (SqpSettings.compiled=False): primaries picked,
+        the included rows written against their step's slack, and DAQP's warm flags for them (kept
+        in the hard form, 3: the row is tight; a soft step's primary is tight when its slack is 0,
+        which is the upper bound of A_p du <= rhs_p, flag 1). Without warm flags, sensor noise that
+        makes touching rows violated at du = 0 (all soft) started DAQP cold: ~400 iterations,
+        16-20 ms per QP."""
+        st = step[idx]
+        # primaries: the most violated included row of each soft step (at du = 0 or, after a
+        # switch to soft, the most loaded row); kept while the step stays soft
+        _pick_primaries(idx, st, soft, primary, value)
+        is_soft = soft[st]
+        is_prim = is_soft & (primary[st] == idx)
+        A = Ar[idx].copy()
+        b = rhs[idx].copy()
+        sec = is_soft & ~is_prim
+        A[sec] -= Ar[primary[st[sec]]]
+        b[sec] -= rhs[primary[st[sec]]]
+        bl = np.where(is_prim, -QP_INF, b)
+        bu = np.where(is_prim, b, QP_INF)
+        prev = ws["r"][idx]
+        sense_r = np.where(is_prim, np.where(prev != 0, 1, 0), prev)
+        return st, is_soft, is_prim, sec, A, b, bl, bu, sense_r
+
+    def _soft_rows_after(self, lr, rf, z, idx, st, is_soft, is_prim, sec, Ap, bp, soft, primary, ws, Ar, rhs, step):
+        """NumPy form of ``sqp_kernels.soft_rows_after``: slacks, multipliers, flags, switches."""
+        N, w1, w2 = self.N, self.p.side_slack_l1, self.p.side_slack_weight
+        # multipliers as in the explicit-slack QP (<= 0 on active rows): a soft step's rows
+        # share -(2 w2 S + w1); a secondary row carries its own, the primary the rest
+        S_step = np.zeros(N)
+        S_step[st[is_prim]] = np.maximum(bp - Ap @ z, 0.0)
+        lam_r = np.zeros(rhs.size)
+        lam_r[idx[~is_soft]] = lr[~is_soft]
+        lam_r[idx[sec]] = lr[sec]
+        tot = np.zeros(N)
+        np.add.at(tot, st[sec], lr[sec])
+        pk = st[is_prim]
+        lam_r[idx[is_prim]] = -(2.0 * w2 * S_step[pk] + w1) - tot[pk]
+        ws["r"][:] = 0
+        ws["r"][idx] = np.where(is_prim, np.where(rf != 0, 3, 0), rf).astype(np.int32)
+        again = False
+        # soft steps whose slack reached 0 (S >= 0 active) become hard
+        done_soft = is_prim & (lr > 0.0)
+        if done_soft.any():
+            soft[st[done_soft]] = False
+            primary[st[done_soft]] = -1
+            again = True
+        # hard steps whose rows carry more than w1 become soft
+        hard = ~is_soft
+        if hard.any():
+            need = _overloaded_steps(st[hard], lr[hard], w1, N) & ~soft
+            if need.any():
+                soft |= need
+                again = True
+        viol = self._violated_omitted(ws, Ar, rhs, step, z, S_step)
+        if viol.any():
+            ws["in"] |= viol
+        return S_step, lam_r, again or bool(viol.any()), bool(viol.any())
 
     def _solve_qp_explicit(self, qp, ws, slack):
         """Solve one SQP iteration's QP exactly, with explicit slack variables, on as small a QP as it takes.

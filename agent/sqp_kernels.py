@@ -223,3 +223,124 @@ def _block_of(starts, i):
         else:
             hi_ = mid - 1
     return lo_
+
+
+@njit(cache=True)
+def soft_rows(idx, step, soft, primary, Ar, rhs, value, ws_r, qp_inf):
+    """One round of ``SqpSolver._solve_qp_substituted`` before DAQP: the included rows ``idx``
+    written against their step's slack. Picks the primary (largest ``value``, first on ties) of
+    each soft step that has none (``primary`` in place); a soft step's other rows become
+    ``(A_r - A_p) dz >= rhs_r - rhs_p`` and its primary ``A_p dz <= rhs_p``.
+    Returns the rows' steps, which are primaries, A, b, the lower and upper bounds, and DAQP's
+    warm flags (a primary is tight, flag 1, where its row was active)."""
+    nr = idx.size
+    st = np.empty(nr, dtype=np.int64)
+    for i in range(nr):
+        st[i] = step[idx[i]]
+    for i in range(nr):  # primaries of soft steps without one: the first row of largest value
+        k = st[i]
+        if soft[k] and primary[k] < 0:
+            best = idx[i]
+            for m in range(i + 1, nr):
+                if st[m] == k and value[idx[m]] > value[best]:
+                    best = idx[m]
+            primary[k] = best
+    nb = Ar.shape[1]
+    is_prim = np.zeros(nr, dtype=np.bool_)
+    A = np.empty((nr, nb))
+    b = np.empty(nr)
+    bl = np.empty(nr)
+    bu = np.empty(nr)
+    sense = np.empty(nr, dtype=np.int32)
+    for i in range(nr):
+        r = idx[i]
+        k = st[i]
+        prev = ws_r[r]
+        if soft[k] and primary[k] == r:
+            is_prim[i] = True
+            A[i, :] = Ar[r, :]
+            b[i] = rhs[r]
+            bl[i] = -qp_inf
+            bu[i] = b[i]
+            sense[i] = 1 if prev != 0 else 0
+        elif soft[k]:
+            p = primary[k]
+            A[i, :] = Ar[r, :] - Ar[p, :]
+            b[i] = rhs[r] - rhs[p]
+            bl[i] = b[i]
+            bu[i] = qp_inf
+            sense[i] = prev
+        else:
+            A[i, :] = Ar[r, :]
+            b[i] = rhs[r]
+            bl[i] = b[i]
+            bu[i] = qp_inf
+            sense[i] = prev
+    return st, is_prim, A, b, bl, bu, sense
+
+
+@njit(cache=True)
+def soft_rows_after(lam, flags, z, idx, st, is_prim, A, b, n, soft, primary, ws_r, ws_in,
+                    Ar, rhs, step, w1, w2, row_tol):
+    """One round of ``SqpSolver._solve_qp_substituted`` after DAQP, given the side rows'
+    multipliers ``lam`` and flags: each soft step's slack S at ``z``, the rows' multipliers in the
+    explicit-slack form, the new working flags (``ws_r`` in place). Then the switches, in place:
+    soft steps whose S reached 0 become hard, hard steps whose rows carry more than w1 become
+    soft, omitted rows that ``z`` violates join (``ws_in``). Returns S by step, the multipliers,
+    whether anything switched or joined, and whether omitted rows joined."""
+    nr = idx.size
+    nrow = rhs.size
+    S = np.zeros(n)
+    for i in range(nr):
+        if is_prim[i]:
+            s = b[i]
+            for j in range(z.size):
+                s -= A[i, j] * z[j]
+            S[st[i]] = max(s, 0.0)
+    lam_r = np.zeros(nrow)
+    tot = np.zeros(n)
+    for i in range(nr):
+        if not soft[st[i]]:
+            lam_r[idx[i]] = lam[i]
+        elif not is_prim[i]:
+            lam_r[idx[i]] = lam[i]
+            tot[st[i]] += lam[i]
+    for i in range(nr):
+        if is_prim[i]:
+            k = st[i]
+            lam_r[idx[i]] = -(2.0 * w2 * S[k] + w1) - tot[k]
+    for r in range(nrow):
+        ws_r[r] = 0
+    for i in range(nr):
+        if is_prim[i]:
+            ws_r[idx[i]] = 3 if flags[i] != 0 else 0
+        else:
+            ws_r[idx[i]] = flags[i]
+    again = False
+    # hard steps' loads, before any switch (a step is soft or hard for all its rows)
+    load = np.zeros(n)
+    hard_step = np.zeros(n, dtype=np.bool_)
+    for i in range(nr):
+        if not soft[st[i]]:
+            load[st[i]] += abs(lam[i])
+            hard_step[st[i]] = True
+    for i in range(nr):  # soft steps whose slack reached 0 (S >= 0 active) become hard
+        if is_prim[i] and lam[i] > 0.0:
+            soft[st[i]] = False
+            primary[st[i]] = -1
+            again = True
+    for k in range(n):  # hard steps whose rows carry more than w1 become soft
+        if hard_step[k] and load[k] > w1 * (1.0 + 1e-9) and not soft[k]:
+            soft[k] = True
+            again = True
+    joined = False
+    for r in range(nrow):  # omitted rows the solution violates, against their step's slack
+        if ws_in[r]:
+            continue
+        s = S[step[r]]
+        for j in range(z.size):
+            s += Ar[r, j] * z[j]
+        if s < rhs[r] - row_tol:
+            ws_in[r] = True
+            joined = True
+    return S, lam_r, again or joined, joined
