@@ -361,3 +361,16 @@ def test_the_compiled_loops_build_the_numpy_qp(i, block_len):
             np.testing.assert_allclose(a1, a0, rtol=1e-9, atol=1e-12 * scale, err_msg=f"QP piece {k}")
         for a1, a0 in zip(q1[7] or (), q0[7] or ()):
             np.testing.assert_allclose(a1, a0, rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("i", range(32))
+def test_the_compiled_solver_solves_as_the_numpy_one(i):
+    """The whole step, compiled loops against the NumPy reference, from the same warm start: the
+    same status and iterations, and the same plan (rounding apart) on every stored problem."""
+    p = PROBLEMS[i]
+    args = _args(p)
+    sols = [_sqp(p, compiled=c, max_iter=3).solve(*args) for c in (True, False)]
+    assert sols[0].success and sols[1].success
+    assert (sols[0].status, sols[0].iterations) == (sols[1].status, sols[1].iterations)
+    np.testing.assert_allclose(sols[0].u, sols[1].u, rtol=0, atol=1e-6 * DEG)
+    assert sols[0].cost == pytest.approx(sols[1].cost, rel=1e-8)
