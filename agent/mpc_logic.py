@@ -110,6 +110,8 @@ class MpcLogic:
         self.plan_t0 = 0.0
         self._route_index = 0
         self.plan4d = flight_plan(initial, route, speed, self.p.max_turn_rate, self.p.dt) if initial else None
+        if config.solver == "sqp":
+            self._solver(0)  # now, not at the first conflict: it compiles (or loads) the fast path's loops
 
     # -- helpers ------------------------------------------------------------------------------
     def _solver(self, m: int):

@@ -305,18 +305,23 @@ class SqpSolver:
 
     def _shift_memory(self, ws, nfix, rows, blocks):
         """The final working set keyed by horizon step, moved one step earlier for the next solve."""
-        pu = np.zeros(self.N, dtype=np.int32)
-        pu[nfix:] = np.repeat(ws["u"], blocks[1])
-        pd = np.zeros(self.N, dtype=np.int32)  # rate rows by the step of their later control
-        if ws["d"].size:
-            pd[nfix + 1:nfix + 1 + ws["d"].size] = ws["d"]
+        N = self.N
+        pu = np.zeros(N, dtype=np.int32)  # pu[k] = the flag of step k + 1 (the last step's: 0)
+        pu[max(nfix - 1, 0):N - 1] = np.repeat(ws["u"], blocks[1])[max(1 - nfix, 0):]
+        pd = np.zeros(N, dtype=np.int32)  # rate rows by the step of their later control, moved
+        nd = ws["d"].size
+        if nd:
+            pd[nfix:nfix + nd] = ws["d"]
         pr = None  # side-row flags by (intruder slot, step), moved one step earlier
         if rows is not None:
-            pr = np.zeros((int(rows[6].max()) + 1, self.N + 1), dtype=np.int32)
+            pr = np.zeros((int(rows[6].max()) + 1, N + 1), dtype=np.int32)
             on = (ws["r"] != 0) & (rows[0] > 1)
             pr[rows[6][on], rows[0][on] - 1] = ws["r"][on]
-        slk = np.append(ws["pos"][1:], False)  # steps whose slack ended positive
-        return np.append(pu[1:], 0), np.append(ws["s"][1:], 0), pr, slk, np.append(pd[1:], 0)
+        slk = np.zeros(N, dtype=bool)  # steps whose slack ended positive
+        slk[:-1] = ws["pos"][1:]
+        ps = np.zeros(N, dtype=ws["s"].dtype)
+        ps[:-1] = ws["s"][1:]
+        return pu, ps, pr, slk, pd
 
     def _solve_qp(self, qp, ws, slack):
         """Solve one SQP iteration's QP with no slack variable (``_solve_qp_substituted``); should
@@ -714,11 +719,10 @@ class SqpSolver:
             lam_k, lam_x, lam_y, lam = kk, nx, ny, lam_rows
         else:
             lam_k, lam_x, lam_y, lam = _NO_ROWS[0], _NO_ROWS[1], _NO_ROWS[2], _NO_ROWS[1]
-        R, gd, lo, hi, Ar, rhs = sqp_kernels.qp_terms(
+        Hd, gd, lo, hi, Ar, rhs = sqp_kernels.qp_terms(
             sig, a, b, es, u, nfix, c_ref, s_ref, self._w, self._r, p.cross_ratio, self.speed, p.dt, DEG,
             st["starts"], st["lens"], self.s.exact_hessian, lam_k, lam_x, lam_y, lam,
             kk, nx, ny, qx, qy, h, x, y, self._umax)
-        Hd = R.T @ R
         Hd += st["Hc"]
         rate = self._rate_terms(u, nfix, st, lo, hi)
         if rows is None:
@@ -794,13 +798,7 @@ def _keep_rate_flags(ws, di: np.ndarray, flags: np.ndarray) -> None:
 
 def _rate_feasible(u: np.ndarray, start: int, du: float, umax: float, stop: int) -> np.ndarray:
     """``u`` with each control k in [start, stop) moved into [u_{k-1} - du, u_{k-1} + du] (and the box)."""
-    stop = min(stop, u.size)
-    if stop - max(start, 1) < 1 or np.all(np.abs(np.diff(u[max(start, 1) - 1:stop])) <= du):
-        return u
-    u = u.copy()
-    for k in range(max(start, 1), stop):
-        u[k] = min(max(u[k], u[k - 1] - du, -umax), u[k - 1] + du, umax)
-    return u
+    return sqp_kernels.rate_feasible(u, start, du, umax, stop)
 
 
 def _pick_primaries(idx: np.ndarray, st: np.ndarray, soft: np.ndarray, primary: np.ndarray,

@@ -2,7 +2,7 @@
 and the blocked QP's derivatives. The formulas are the ones documented in ``SqpSolver._qp`` and
 ``SqpSolver._merit``; here they are loops over (step, block) compiled by Numba, because the same
 work as some forty NumPy expressions on 121 x 44 arrays was Python overhead, not arithmetic.
-The products of the Hessian (R^T R) stay in NumPy (BLAS), fed one stacked matrix.
+The Hessian is built from its structure (``qp_terms``), not as a product of Jacobians.
 
 ``cache=True``: compiled once per machine into ``__pycache__`` (or Numba's user cache when that
 is read-only), so a process that starts later loads it instead of compiling it again.
@@ -79,11 +79,17 @@ def merit(x0x, x0y, x0s, u, dt, v, refx, refy, refs, c_ref, s_ref, w, r, cross_r
 def qp_terms(sig, a, b, es, u, nfix, c_ref, s_ref, w, r, cross_ratio, v, dt, deg,
              starts, lens, exact_hessian, lam_kk, lam_nx, lam_ny, lam,
              kk, nx, ny, qx, qy, h, x, y, umax):
-    """The blocked QP's pieces at the current plan (see ``SqpSolver._qp``):
+    """The blocked QP's pieces at the current plan (see ``SqpSolver._qp``): the Hessian less its
+    constant part Hc, the gradient, the box bounds of the blocked step, the side rows Ar, rhs (km).
 
-    R, stacked so that the Hessian is R^T R + Hc: the along- and cross-track residuals'
-    Jacobians times sqrt(2), then sqrt(c_M) Ez[M] for the convex second-order terms;
-    the gradient; the box bounds of the blocked step; and the side rows Ar, rhs (km)."""
+    Structure, not matrix products. The Jacobian of the along-track residual at step k against
+    block b is alpha_k . psi_kb, with psi_kb = (count, partial sum of CC, of CS) of the block's
+    controls acting at k (``SqpSolver._qp``); psi_kb is 0 before the block, a constant Psi_b once
+    k is past it, and varies only on the block's own ramp (fewer than len_b steps). So
+    sum_k psi_kb' W_k psi_kb'' (W_k = 2 (alpha alpha' + beta beta'), beta the cross-track's) is
+    Psi_b . Z_b' for blocks b before b', with Z_b' = (suffix sum of W from past b') Psi_b' plus
+    the ramp's terms: O(N + blocks^2) with 3 x 3 suffix sums instead of O(N blocks^2). The convex
+    second-order term sum_M c_M Ez[M]' Ez[M] has the same form with scalar weights."""
     n = u.size
     nb = starts.size
     CS = np.empty(n + 1)
@@ -95,42 +101,82 @@ def qp_terms(sig, a, b, es, u, nfix, c_ref, s_ref, w, r, cross_ratio, v, dt, deg
         acc += math.cos(sig[k])
         CS[k] = acs
         CC[k] = acc
-    # C0[m] = sum of CC[l], l = nfix .. nfix + m - 1 (C1 the same of CS)
     nf = n - nfix
-    C0 = np.zeros(nf + 1)
+    C0 = np.zeros(nf + 1)  # C0[m] = sum of CC[l], l = nfix .. nfix + m - 1 (C1 the same of CS)
     C1 = np.zeros(nf + 1)
     for m in range(nf):
         C0[m + 1] = C0[m] + CC[nfix + m]
         C1[m + 1] = C1[m] + CS[nfix + m]
     al = v * dt * dt * deg
     scr = math.sqrt(cross_ratio)
-    sq2 = math.sqrt(2.0)
-    R = np.zeros((2 * (n + 1) + n, nb))
-    gd = np.zeros(nb)
+    # per step: W_k (3 x 3, symmetric) and the gradient weights g_k, with their suffix sums
+    W = np.zeros((n + 2, 3, 3))
+    gw = np.zeros((n + 2, 3))
+    SW = np.zeros((n + 2, 3, 3))
+    Sg = np.zeros((n + 2, 3))
+    al_ = np.empty(3)
+    be_ = np.empty(3)
     for k in range(n + 1):
         CSk = CS[k - 1] if k > 0 else 0.0
         CCk = CC[k - 1] if k > 0 else 0.0
         sw = math.sqrt(w[k])
         ca = al * sw
         cb = scr * ca
-        pa = ca * (s_ref[k] * CCk - c_ref[k] * CSk)
-        pb = cb * (c_ref[k] * CCk + s_ref[k] * CSk)
+        al_[0] = ca * (s_ref[k] * CCk - c_ref[k] * CSk)
+        al_[1] = -ca * s_ref[k]
+        al_[2] = ca * c_ref[k]
+        be_[0] = cb * (c_ref[k] * CCk + s_ref[k] * CSk)
+        be_[1] = -cb * c_ref[k]
+        be_[2] = -cb * s_ref[k]
         ra_w = sw * a[k]
         rb_w = scr * sw * b[k]
-        lim = k - 1 - nfix  # the position at k depends on the free controls j < k - 1 - nfix
-        for bi in range(nb):
-            s0 = starts[bi]
-            j = min(max(lim, s0), s0 + lens[bi])
-            if j == s0:
-                continue
-            cnt = j - s0
-            sp0 = C0[j] - C0[s0]
-            sp1 = C1[j] - C1[s0]
-            ra = pa * cnt - ca * s_ref[k] * sp0 + ca * c_ref[k] * sp1
-            rb = pb * cnt - cb * c_ref[k] * sp0 - cb * s_ref[k] * sp1
-            R[k, bi] = sq2 * ra
-            R[n + 1 + k, bi] = sq2 * rb
-            gd[bi] += 2.0 * (ra * ra_w + rb * rb_w)
+        for i in range(3):
+            gw[k, i] = 2.0 * (al_[i] * ra_w + be_[i] * rb_w)
+            for j in range(3):
+                W[k, i, j] = 2.0 * (al_[i] * al_[j] + be_[i] * be_[j])
+    for k in range(n, -1, -1):
+        for i in range(3):
+            Sg[k, i] = Sg[k + 1, i] + gw[k, i]
+            for j in range(3):
+                SW[k, i, j] = SW[k + 1, i, j] + W[k, i, j]
+    Psi = np.empty((nb, 3))
+    Z = np.zeros((nb, 3))
+    Hd = np.zeros((nb, nb))
+    gd = np.zeros(nb)
+    psi = np.empty(3)
+    for bi in range(nb):
+        s0 = starts[bi]
+        e0 = s0 + lens[bi]
+        Psi[bi, 0] = lens[bi]
+        Psi[bi, 1] = C0[e0] - C0[s0]
+        Psi[bi, 2] = C1[e0] - C1[s0]
+        K = min(e0 + 1 + nfix, n + 1)  # from K on, the block is complete: psi = Psi
+        diag = 0.0
+        for i in range(3):
+            zi = 0.0
+            for j in range(3):
+                zi += SW[K, i, j] * Psi[bi, j]
+            Z[bi, i] = zi
+            diag += Psi[bi, i] * zi
+            gd[bi] += Psi[bi, i] * Sg[K, i]
+        for k in range(s0 + 2 + nfix, min(e0 + nfix, n) + 1):  # the ramp: s0 < k - 1 - nfix < e0
+            jj = k - 1 - nfix
+            psi[0] = jj - s0
+            psi[1] = C0[jj] - C0[s0]
+            psi[2] = C1[jj] - C1[s0]
+            for i in range(3):
+                wi = 0.0
+                for j in range(3):
+                    wi += W[k, i, j] * psi[j]
+                Z[bi, i] += wi
+                diag += psi[i] * wi
+                gd[bi] += psi[i] * gw[k, i]
+        Hd[bi, bi] = diag
+    for b1 in range(nb):  # block b1 before b2: Psi_b1 . Z_b2
+        for b2 in range(b1 + 1, nb):
+            hv = Psi[b1, 0] * Z[b2, 0] + Psi[b1, 1] * Z[b2, 1] + Psi[b1, 2] * Z[b2, 2]
+            Hd[b1, b2] = hv
+            Hd[b2, b1] = hv
     # gradient of the heading residuals (suffix sums) and of the control differences
     wes = np.zeros(n + 2)
     for k in range(n, -1, -1):
@@ -143,10 +189,7 @@ def qp_terms(sig, a, b, es, u, nfix, c_ref, s_ref, w, r, cross_ratio, v, dt, deg
             dtd = u[n - 1] - u[n - 2]
         else:
             dtd = 2.0 * u[jj] - u[jj - 1] - u[jj + 1]
-        gfree = 2.0 * dt * deg * wes[jj + 1] + 2.0 * r * deg * dtd
-        # the block of free control i
-        bi = _block_of(starts, i)
-        gd[bi] += gfree
+        gd[_block_of(starts, i)] += 2.0 * dt * deg * wes[jj + 1] + 2.0 * r * deg * dtd
     if exact_hessian:
         gx = np.empty(n + 1)
         gy = np.empty(n + 1)
@@ -170,17 +213,31 @@ def qp_terms(sig, a, b, es, u, nfix, c_ref, s_ref, w, r, cross_ratio, v, dt, deg
         for m in range(n):
             G[m] = Sp[m + 2] - CC[m] * Sx[m + 2] - CS[m] * Sy[m + 2]
         kc = -v * dt ** 3 * deg * deg
+        cp = np.zeros(n + 1)  # max(c_M, 0), M = 0..n-1, and its suffix sums
         for m in range(n):
-            c = kc * (G[m] - G[m + 1])
-            if c <= 0.0:
-                continue
-            sc = math.sqrt(c)
-            lim = m - nfix + 1  # Ez[m, b]: how many of block b's controls are <= m
-            for bi in range(nb):
-                s0 = starts[bi]
-                e = min(max(lim, s0), s0 + lens[bi]) - s0
-                if e > 0:
-                    R[2 * (n + 1) + m, bi] = sc * e
+            cp[m] = max(kc * (G[m] - G[m + 1]), 0.0)
+        Sc = np.zeros(n + 1)
+        for m in range(n - 1, -1, -1):
+            Sc[m] = Sc[m + 1] + cp[m]
+        # Ez[M, b] = clip(M - nfix + 1, s, e) - s: len_b from M = e + nfix - 1 on, a ramp before
+        ze = np.zeros(nb)
+        for bi in range(nb):
+            s0 = starts[bi]
+            e0 = s0 + lens[bi]
+            L = min(max(e0 + nfix - 1, 0), n)
+            zb = Sc[L] * lens[bi]
+            diag = Sc[L] * lens[bi] * lens[bi]
+            for m in range(max(s0 + nfix, 0), min(e0 + nfix - 1, n)):  # s0 < m - nfix + 1 < e0
+                e_ = m - nfix + 1 - s0
+                zb += cp[m] * e_
+                diag += cp[m] * e_ * e_
+            ze[bi] = zb
+            Hd[bi, bi] += diag
+        for b1 in range(nb):
+            for b2 in range(b1 + 1, nb):
+                hv = lens[b1] * ze[b2]
+                Hd[b1, b2] += hv
+                Hd[b2, b1] += hv
     lo = np.empty(nb)
     hi = np.empty(nb)
     for bi in range(nb):
@@ -200,16 +257,16 @@ def qp_terms(sig, a, b, es, u, nfix, c_ref, s_ref, w, r, cross_ratio, v, dt, deg
         CCk = CC[k - 1] if k > 0 else 0.0
         p0 = ny[i] * CCk - nx[i] * CSk
         lim = k - 1 - nfix
-        for bi in range(nb):
+        for bi in range(nb):  # blocks in order: complete (Psi), the one on its ramp, then none
             s0 = starts[bi]
-            j = min(max(lim, s0), s0 + lens[bi])
-            if j == s0:
-                continue
-            sp0 = C0[j] - C0[s0]
-            sp1 = C1[j] - C1[s0]
-            Ar[i, bi] = al / KM * (p0 * (j - s0) - ny[i] * sp0 + nx[i] * sp1)
+            if lim <= s0:
+                break
+            if lim >= s0 + lens[bi]:
+                Ar[i, bi] = al / KM * (p0 * Psi[bi, 0] - ny[i] * Psi[bi, 1] + nx[i] * Psi[bi, 2])
+            else:
+                Ar[i, bi] = al / KM * (p0 * (lim - s0) - ny[i] * (C0[lim] - C0[s0]) + nx[i] * (C1[lim] - C1[s0]))
         rhs[i] = (h[i] - (nx[i] * (x[k] - qx[i]) + ny[i] * (y[k] - qy[i]))) / KM
-    return R, gd, lo, hi, Ar, rhs
+    return Hd, gd, lo, hi, Ar, rhs
 
 
 @njit(cache=True)
@@ -344,3 +401,18 @@ def soft_rows_after(lam, flags, z, idx, st, is_prim, A, b, n, soft, primary, ws_
             ws_in[r] = True
             joined = True
     return S, lam_r, again or joined, joined
+
+
+@njit(cache=True)
+def rate_feasible(u, start, du, umax, stop):
+    """``u`` with each control k in [start, stop) moved into [u_{k-1} - du, u_{k-1} + du] (and
+    the box); ``u`` itself when it already is (a copy otherwise)."""
+    stop = min(stop, u.size)
+    first = max(start, 1)
+    for k in range(first, stop):
+        if abs(u[k] - u[k - 1]) > du:
+            out = u.copy()
+            for m in range(k, stop):
+                out[m] = min(max(out[m], out[m - 1] - du, -umax), out[m - 1] + du, umax)
+            return out
+    return u
