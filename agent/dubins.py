@@ -117,9 +117,21 @@ def dubins_word(q0: Sequence[float], q1: Sequence[float], radius: float, word: s
 
 
 def dubins_shortest(q0: Sequence[float], q1: Sequence[float], radius: float) -> DubinsPath:
-    """Shortest of the six Dubins words from q0 to q1."""
-    paths = [p for w in WORDS if (p := dubins_word(q0, q1, radius, w)) is not None]
-    return min(paths, key=lambda p: p.length)  # LSL and RSR always exist
+    """Shortest of the six Dubins words from q0 to q1 (the first in WORDS on a tie): the words of
+    ``dubins_word``, with the normalised geometry computed once for all six."""
+    if radius <= 0:
+        raise ValueError("radius must be positive")
+    dx, dy = float(q1[0]) - float(q0[0]), float(q1[1]) - float(q0[1])
+    theta = math.atan2(dy, dx)
+    d, a, b = math.hypot(dx, dy) / radius, mod2pi(float(q0[2]) - theta), mod2pi(float(q1[2]) - theta)
+    best, best_len = None, math.inf
+    for w in WORDS:  # LSL and RSR always exist
+        sol = _solve(w, d, a, b)
+        if sol is not None:
+            length = sum(v * radius for v in sol)
+            if length < best_len:
+                best, best_len = (w, sol), length
+    return DubinsPath(best[0], tuple(v * radius for v in best[1]), float(radius))
 
 
 def _advance(x, y, h, k, u):
@@ -181,5 +193,9 @@ def dubins_trajectory(q0: Sequence[float], q1: Sequence[float], radius: float, s
 
 def turn_rates_along(path: DubinsPath, speed: float, n_steps: int, dt: float = 1.0) -> np.ndarray:
     """Mean turn rate (rad/s) over each step; integrating it reproduces the sampled headings."""
-    # Heading changes do not depend on where the path starts, so sample it from the origin.
-    return np.diff(_sample((0.0, 0.0, 0.0), path, speed, n_steps, dt)[:, 2]) / dt
+    # Heading changes do not depend on where the path starts, so take them from the origin; the
+    # heading is the one of _poses (h + k u on each segment), without the positions.
+    tab = _segment_table((0.0, 0.0, 0.0), path)
+    s = speed * dt * np.arange(n_steps + 1, dtype=float)
+    seg = tab[np.searchsorted(tab[1:, 0], s, side="right")]
+    return np.diff(seg[:, 3] + seg[:, 4] * (s - seg[:, 0])) / dt

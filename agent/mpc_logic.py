@@ -86,6 +86,18 @@ def flight_plan(initial: Pose, route: list[Pose], speed: float, max_turn_rate: f
     return np.vstack(pieces)
 
 
+def _interp_rows(P: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """The rows of ``P`` at fractional row indices ``idx`` >= 0, linearly interpolated and held
+    at the last row beyond it: ``np.interp`` per column over the grid 0, 1, ..., the same
+    arithmetic (slope times offset plus the left value), with one gather for all columns."""
+    n = len(P)
+    j = np.minimum(np.floor(idx).astype(np.intp), n - 2)
+    left = P[j]
+    out = (P[j + 1] - left) * (idx - j)[:, None] + left
+    out[idx >= n - 1] = P[-1]
+    return out
+
+
 class MpcLogic:
     """One aircraft's MPC: keeps its route, side memory, command queue and warm starts."""
 
@@ -151,9 +163,7 @@ class MpcLogic:
         f = float(np.clip(np.dot([pose.x - a[0], pose.y - a[1]], b - a) / max(np.dot(b - a, b - a), 1e-9), 0.0, 1.0))
         s0 = i + f
         self._route_index = i
-        idx = s0 + np.arange(N + 1)
-        base = np.arange(len(self.plan4d))
-        ref = np.stack([np.interp(idx, base, self.plan4d[:, c]) for c in range(3)], axis=1)
+        ref = _interp_rows(self.plan4d, s0 + np.arange(N + 1))
         # headings next to the own (unwrapped) heading, so the cost never sees a 2 pi jump
         ref[:, 2] += pose.sigma - ref[0, 2] + math.remainder(ref[0, 2] - pose.sigma, 2 * math.pi)
         return ref, np.diff(ref[:, 2]) / dt

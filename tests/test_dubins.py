@@ -14,6 +14,7 @@ from agent.dubins import (
     dubins_trajectory,
     dubins_word,
     mod2pi,
+    sample_path,
     turn_radius,
     turn_rates_along,
 )
@@ -292,3 +293,38 @@ def test_turn_rates_reproduce_trajectory():
         tol = 1.05 * n_arcs * SPEED * DT + 5 / 8 * SPEED * w * DT**2 + 1e-6
         assert np.allclose(eu[:, 2], tr[:, 2], atol=1e-9)
         assert np.max(np.hypot(*(eu[:, :2] - tr[:, :2]).T)) <= tol
+
+
+def test_turn_rates_are_the_sampled_headings_differences():
+    """turn_rates_along takes the headings without the positions: the same numbers as sampling
+    the path's poses and differencing their headings."""
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        q0 = (*rng.uniform(-5e3, 5e3, 2), rng.uniform(-4, 4))
+        q1 = (*rng.uniform(-2e4, 2e4, 2), rng.uniform(-4, 4))
+        path = dubins_shortest(q0, q1, 1800.0)
+        sampled = np.diff(sample_path((0.0, 0.0, 0.0), path, SPEED, 150, 1.0)[:, 2])
+        np.testing.assert_array_equal(turn_rates_along(path, SPEED, 150, 1.0), sampled)
+
+
+def test_the_shortest_path_is_the_shortest_word():
+    rng = np.random.default_rng(4)
+    for _ in range(100):
+        q0 = (*rng.uniform(-5e3, 5e3, 2), rng.uniform(-4, 4))
+        q1 = (*rng.uniform(-2e4, 2e4, 2), rng.uniform(-4, 4))
+        words = [p for w in WORDS if (p := dubins_word(q0, q1, 1800.0, w)) is not None]
+        best = min(words, key=lambda p: p.length)
+        got = dubins_shortest(q0, q1, 1800.0)
+        assert (got.word, got.lengths) == (best.word, best.lengths)
+
+
+def test_route_reference_interpolation_is_numpys():
+    from agent.mpc_logic import _interp_rows
+
+    rng = np.random.default_rng(1)
+    for n in (5, 50, 720):
+        P = np.cumsum(rng.normal(size=(n, 3)) * 1000, axis=0)
+        for s0 in [*rng.uniform(0, n + 3, 50), 0.0, n - 1.0, n - 2.0]:
+            idx = s0 + np.arange(121)
+            ref = np.stack([np.interp(idx, np.arange(n), P[:, c]) for c in range(3)], axis=1)
+            np.testing.assert_array_equal(_interp_rows(P, idx), ref)
