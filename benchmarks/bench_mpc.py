@@ -5,7 +5,8 @@ reports per MPC solve (steps that only follow the reference are not solves) the 
 and max, plus the wall time of the encounter and its HMD / AFD; then the fast path's speed-up over
 IPOPT as ratios of medians and of wall times measured in this same run (the machine is shared and
 noisy: compare ratios, not absolute figures). Configurations: sqp (the default: move blocking,
-real-time iterations, 1 a step in steady flight, up to 3 in transients), sqp unblocked (every free
+real-time iterations, 1 a step in steady flight, up to 3 in transients), sqp-numpy (the same
+without the compiled loops of agent/sqp_kernels.py), sqp unblocked (every free
 turn rate an unknown of the QP), sqp converged (to 0.001 deg/s, up to 40 iterations a step), ipopt;
 and the fast path at N = 240 and 300. Timing only: the tests check behaviour.
 
@@ -28,6 +29,7 @@ from world.grid import paper_encounter
 
 CONFIGS = {  # label: logic parameters
     "sqp": {"solver": "sqp"},  # the default: move blocking (20 fine, then blocks of 4), real-time iterations
+    "sqp-numpy": {"solver": "sqp", "sqp_compiled": False},  # the same, without the compiled loops (agent/sqp_kernels.py)
     "sqp-unblocked": {"solver": "sqp", "sqp_block_len": 1},  # every free turn rate an unknown of the QP
     "sqp-converged": {"solver": "sqp", "sqp_max_iter": 40, "sqp_step_tol_deg": 0.001},
     "ipopt": {"solver": "ipopt"},
@@ -72,7 +74,7 @@ def main() -> None:
             print(f"{case:22s} {label:14s} wall {row['run_wall_s']:6.1f} s  solves {row['n_solves']:4d}  median "
                   f"{row['solve_median_ms']:7.2f}  p95 {row['solve_p95_ms']:7.2f}  p99 {row['solve_p99_ms']:7.2f}  "
                   f"max {row['solve_max_ms']:7.1f} ms   HMD {row['hmd_m']:6.0f} m  AFD {row['afd_m']:6.0f} m", flush=True)
-        for fast in ("sqp", "sqp-unblocked", "sqp-converged"):
+        for fast in ("sqp", "sqp-numpy", "sqp-unblocked", "sqp-converged"):
             r = {"encounter": case, "fast": fast, "reference": "ipopt",
                  "median_ratio": by["ipopt"]["solve_median_ms"] / by[fast]["solve_median_ms"],
                  "p99_ratio": by["ipopt"]["solve_p99_ms"] / by[fast]["solve_p99_ms"],
