@@ -189,7 +189,7 @@ class SqpSolver:
             u[:nfix] = np.asarray(fixed_u[:nfix], dtype=float)
         u = np.clip(u, -umax, umax)
         if self._du is not None:  # start from a plan within the rate limit: every iterate stays so
-            u = _rate_feasible(u, max(nfix, 1), self._du, umax, nfix + self.p.turn_accel_steps)
+            u = sqp_kernels.rate_feasible(u, max(nfix, 1), self._du, umax, nfix + self.p.turn_accel_steps)
         rows = self._rows(intruders, normals, offsets)
         c_ref, s_ref = np.cos(ref[:, 2]), np.sin(ref[:, 2])
         full = False
@@ -376,7 +376,6 @@ class SqpSolver:
             if compiled:
                 st, is_prim, A, b, bl, bu, sense_r = sqp_kernels.soft_rows(
                     idx, step, soft, primary, Ar, rhs, value, ws["r"], QP_INF)
-                is_soft = None
             else:
                 st, is_soft, is_prim, sec, A, b, bl, bu, sense_r = self._soft_rows(idx, step, soft, primary, Ar, rhs, value, ws)
             Ap, bp = A[is_prim], b[is_prim]
@@ -794,11 +793,6 @@ def _keep_rate_flags(ws, di: np.ndarray, flags: np.ndarray) -> None:
     """DAQP's working-set flags of the rate rows in the QP; rows left out are inactive."""
     ws["d"][:] = 0
     ws["d"][di] = flags
-
-
-def _rate_feasible(u: np.ndarray, start: int, du: float, umax: float, stop: int) -> np.ndarray:
-    """``u`` with each control k in [start, stop) moved into [u_{k-1} - du, u_{k-1} + du] (and the box)."""
-    return sqp_kernels.rate_feasible(u, start, du, umax, stop)
 
 
 def _pick_primaries(idx: np.ndarray, st: np.ndarray, soft: np.ndarray, primary: np.ndarray,
