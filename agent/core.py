@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from agent.mpc_logic import MpcLogic, MpcLogicConfig
-from agent.prediction import intent_path, plan_positions
+from agent.prediction import intent_turn_rates, plan_positions
 from agent.route import RouteTracker
 from agent.types import Decision, OwnState, Pose, Track, TrackPlan
 from bus_schemas import messages as msg
@@ -47,7 +47,7 @@ class RouteFollower:
 
     def decide(self, own: OwnState, tracks: list[Track]) -> Decision:
         wp = self.route.update(own)
-        states, u = intent_path(own.pose, wp, self.speed, self.umax, 1)
+        u = intent_turn_rates(own.pose, wp, self.speed, self.umax, 1)
         return Decision(turn_rate=float(u[0]), info={"status": "route"})
 
 
@@ -129,6 +129,7 @@ class AgentCore:
         self.logic = make_logic(cfg)
         # only the MPC uses what its neighbours announce (their plans, routes, queued turn rates)
         self.reads_intents = isinstance(self.logic, MpcLogic)
+        self.reads_tracks = not isinstance(self.logic, RouteFollower)  # it flies its route, blind
         self._intents: dict[int, list[msg.Intent]] = {}  # newest last, at most three kept
         self.last_decision: Decision | None = None
 
@@ -175,7 +176,7 @@ class AgentCore:
     def step(self, state: msg.AircraftState, observations: list[msg.Observation]
              ) -> tuple[msg.Command, msg.Intent]:
         own = OwnState(state.t, state.x, state.y, state.sigma, state.speed)
-        d = self.logic.decide(own, self.tracks(state.t, observations))
+        d = self.logic.decide(own, self.tracks(state.t, observations) if self.reads_tracks else [])
         self.last_decision = d
         cfg = self.cfg
         cmd = msg.Command(cfg.run, cfg.ac_id, state.t, float(d.turn_rate),

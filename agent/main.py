@@ -134,11 +134,12 @@ class _Dispatch:
     def publish(self, key: str, payload: bytes) -> None:
         self.bus.publish(key, payload)
 
-    def subscribe(self, key_expr: str, callback):
+    def subscribe(self, key_expr: str, callback, *, inline: bool = False):
         if key_expr == self.direct:
             return self.bus.subscribe(key_expr, callback)
-        if key_expr == self.percept_key:  # decoded here, so garbage never queues as "the newest percept"
-            return self.bus.subscribe(key_expr, lambda k, p: self.agent._enqueue_percept(p))
+        if key_expr == self.percept_key:  # decoded here, so garbage never queues as "the newest percept";
+            # inline: straight from Zenoh's thread to the worker, one hand-off per tick instead of two
+            return self.bus.subscribe(key_expr, lambda k, p: self.agent._enqueue_percept(p), inline=True)
         return self.bus.subscribe(key_expr, lambda k, p: self.agent._enqueue(callback, k, p, False))
 
     def close(self) -> None:  # the real bus is closed by its owner

@@ -30,13 +30,26 @@ def intent_path(pose: Pose, waypoint: Pose | None, speed: float, max_turn_rate: 
     """Dubins path to the waypoint (straight without one): states (n+1, 3) and turn rates (n,)."""
     if waypoint is None:
         return straight(pose.x, pose.y, pose.sigma, speed, n_steps, dt), np.zeros(n_steps)
-    r = turn_radius(speed, max_turn_rate)
     q0 = (pose.x, pose.y, pose.sigma)
-    q1 = (waypoint.x, waypoint.y, waypoint.sigma)
-    path = dubins_shortest(q0, q1, r)  # once: the states and the turn rates are of the same path
+    path = _path_to(pose, waypoint, speed, max_turn_rate)  # once: states and turn rates of one path
     states = sample_path(q0, path, speed, n_steps, dt)
     u = turn_rates_along(path, speed, n_steps, dt)
     return states, np.clip(u, -max_turn_rate, max_turn_rate)
+
+
+def intent_turn_rates(pose: Pose, waypoint: Pose | None, speed: float, max_turn_rate: float, n_steps: int,
+                      dt: float = 1.0) -> np.ndarray:
+    """The turn rates (n,) of ``intent_path`` alone, the same numbers, without sampling the states
+    (what a route follower flies: with n = 1 about half of ``intent_path``'s cost)."""
+    if waypoint is None:
+        return np.zeros(n_steps)
+    u = turn_rates_along(_path_to(pose, waypoint, speed, max_turn_rate), speed, n_steps, dt)
+    return np.clip(u, -max_turn_rate, max_turn_rate)
+
+
+def _path_to(pose: Pose, waypoint: Pose, speed: float, max_turn_rate: float):
+    return dubins_shortest((pose.x, pose.y, pose.sigma), (waypoint.x, waypoint.y, waypoint.sigma),
+                           turn_radius(speed, max_turn_rate))
 
 
 def predict_track(track: Track, t: float, max_turn_rate: float, n_steps: int, dt: float = 1.0,

@@ -4,6 +4,10 @@
    every command in) minus the slowest agent's solve time that tick, on the circle encounter
    (world.grid.circle_encounter, 15 km, 120 kt), with unequipped agents (route following: the solve
    time is ~0, so this is the transport and bookkeeping alone) and with MPC agents.
+   Beside each route-following figure, the transport's floor: the same pattern of messages with
+   no work at all (``transport_floor``: n echo processes, each answering a 1 KB message with a
+   134-byte and a 68-byte one, through the same ZenohBus and its inline subscriptions), so the
+   share of the overhead that is ours can be told from Zenoh's and the machine's.
 2. Real time at 1 Hz: the real-time clock at speed factor 1 on the circle encounter with N MPC
    agents, N = 2, 4, 6, ... (--ns); N keeps real time when, after a warm-up (the first solves build the
    NLPs), no agent misses a tick (its command for t arrived before t + 1 s). Reports the largest N.
@@ -84,6 +88,98 @@ def lockstep_overhead(n: int, equipped: bool, duration: float) -> dict:
     return row
 
 
+_ECHO = """
+import sys, threading, time
+sys.path.insert(0, sys.argv[3])
+from collections import deque
+from bus_schemas.zenoh_bus import ZenohBus
+bus, i = ZenohBus(mode="client", connect=[sys.argv[1]]), int(sys.argv[2])
+q, cv = deque(), threading.Condition()
+def on_percept(key, payload):  # as an agent: straight to a worker thread
+    with cv:
+        q.append(payload)
+        cv.notify()
+bus.subscribe(f"echo/p/{i}", on_percept, inline=True)
+bus.declare_token(f"echo/alive/{i}")
+while True:
+    with cv:
+        while not q:
+            cv.wait()
+        p = q.popleft()
+    bus.publish(f"echo/i/{i}", bytes(134))  # an intent's size, then a command's
+    bus.publish(f"echo/c/{i}", p[:8] + bytes(60))
+"""
+
+
+def transport_floor(n: int, ticks: int = 1200, warmup: int = 200) -> dict:
+    """Lock-step ticks of n echo processes (module docstring): tick time and CPU per tick."""
+    import threading
+
+    port = free_port()
+    bus = ZenohBus(mode="router", listen=[f"tcp/127.0.0.1:{port}"])
+    procs = [subprocess.Popen([sys.executable, "-c", _ECHO, f"tcp/127.0.0.1:{port}", str(i), str(ROOT)])
+             for i in range(n)]
+    cv, got, alive = threading.Condition(), set(), set()
+
+    def on_cmd(key: str, payload: bytes) -> None:
+        with cv:
+            got.add(key)
+            cv.notify_all()
+
+    def on_alive(key: str, up: bool) -> None:
+        with cv:
+            (alive.add if up else alive.discard)(key)
+            cv.notify_all()
+
+    try:
+        bus.subscribe("echo/c/*", on_cmd, inline=True)
+        bus.subscribe("echo/i/*", lambda k, p: None, inline=True)
+        bus.subscribe_liveliness("echo/alive/*", on_alive)
+        with cv:
+            if not cv.wait_for(lambda: len(alive) == n, 120):
+                raise RuntimeError(f"echo processes missing: {n - len(alive)} of {n}")
+        time.sleep(1.0)  # let the subscriptions settle
+        tick, cpu0 = [], None
+        for k in range(warmup + ticks):
+            if k == warmup:
+                cpu0 = _cpu_s([os.getpid()] + [p.pid for p in procs])
+            t0 = time.perf_counter()
+            with cv:
+                got.clear()
+            for i in range(n):
+                bus.publish(f"echo/p/{i}", b"%08d" % k + bytes(1000))
+            with cv:
+                if not cv.wait_for(lambda: len(got) == n, 30):
+                    raise RuntimeError(f"tick {k}: an echo did not answer")
+            tick.append(time.perf_counter() - t0)
+        cpu1 = _cpu_s([os.getpid()] + [p.pid for p in procs])
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+        bus.close()
+    tick_ms = 1e3 * np.asarray(tick[warmup:])
+    row = {"agents": n, "logic": "echo (transport only)", "ticks": ticks,
+           "tick_median_ms": float(np.median(tick_ms)), "tick_p95_ms": float(np.percentile(tick_ms, 95)),
+           "world_cpu_ms_per_tick": 1e3 * (cpu1[0] - cpu0[0]) / ticks,
+           "agent_cpu_ms_per_tick": 1e3 * (sum(cpu1[1:]) - sum(cpu0[1:])) / ticks / n,
+           "load_avg_1min": os.getloadavg()[0]}
+    print(f"transport floor {n:2d} echo processes: tick {row['tick_median_ms']:6.2f} ms median "
+          f"(world CPU {row['world_cpu_ms_per_tick']:.2f} ms/tick, each echo {row['agent_cpu_ms_per_tick']:.2f})",
+          flush=True)
+    return row
+
+
+def _cpu_s(pids: list[int]) -> list[float]:
+    """User + system CPU seconds of each process so far (Linux /proc)."""
+    hz = os.sysconf("SC_CLK_TCK")
+    out = []
+    for pid in pids:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        out.append((int(fields[11]) + int(fields[12])) / hz)
+    return out
+
+
 def realtime_run(n: int, duration: float) -> dict:
     sc = circle_encounter(n, duration=duration, name=f"bench-rt-circle{n}")
     dw, res, wall, load = run_distributed(sc, "realtime", speed_factor=1.0)
@@ -112,8 +208,9 @@ def main() -> None:
     out = {"machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine(),
                        "cores": os.cpu_count()},
            "scenario": "world.grid.circle_encounter(n, radius 15 km, 120 kt): n aircraft toward their antipodes",
-           "lockstep": [], "realtime": {"warmup_s": WARMUP_S, "runs": []}}
+           "lockstep": [], "transport_floor": [], "realtime": {"warmup_s": WARMUP_S, "runs": []}}
     for n in (2, 10):
+        out["transport_floor"].append(transport_floor(n))
         for equipped in (False, True):
             out["lockstep"].append(lockstep_overhead(n, equipped, a.lockstep_s))
     if not a.skip_realtime:

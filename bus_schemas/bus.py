@@ -50,8 +50,13 @@ class Bus(Protocol):
     def publish(self, key: str, payload: bytes) -> None:
         """Send ``payload`` to every subscription whose key expression matches ``key``."""
 
-    def subscribe(self, key_expr: str, callback: Callback) -> Subscription:
-        """Call ``callback(key, payload)`` for every message published on a matching key."""
+    def subscribe(self, key_expr: str, callback: Callback, *, inline: bool = False) -> Subscription:
+        """Call ``callback(key, payload)`` for every message published on a matching key.
+
+        ``inline``: a cheap callback (a decode, a dict update; never a wait or a solve) that the
+        transport may run on its receive thread instead of handing it to its dispatcher: one
+        thread hand-off less per message. Order is kept among one link's inline subscriptions,
+        not against the dispatched ones (``zenoh_bus``). The in-memory bus is synchronous anyway."""
 
     def close(self) -> None:
         """Undeclare all subscriptions and release the bus. Idempotent."""
@@ -181,7 +186,7 @@ class InMemoryBus:
                 self._delivering = False
             raise
 
-    def subscribe(self, key_expr: str, callback: Callback) -> _MemorySubscription:
+    def subscribe(self, key_expr: str, callback: Callback, *, inline: bool = False) -> _MemorySubscription:
         chunks = validate_key_expr(key_expr)
         if not callable(callback):
             raise TypeError("callback must be callable")

@@ -26,6 +26,14 @@ callback that raises is logged and counted in ``callback_errors`` (as on ``InMem
 callback delays the ones after it: a node with slow work (an MPC solve) hands it to a worker
 thread (see ``agent.main``).
 
+Inline subscriptions (``subscribe(..., inline=True)``) skip the dispatcher: the callback runs on
+Zenoh's receive thread as the sample arrives, one thread hand-off (a wake-up and a GIL transfer)
+less per message, which is most of a small message's cost on a loaded 2-core machine. Meant for
+cheap callbacks that only decode and record (the world's commands and intents, an agent's
+percept, which it hands to its worker). Samples of one link reach its inline callbacks in the
+order they were published; against dispatched subscriptions there is no order, and an inline
+subscription has no backlog to bound (it holds nothing).
+
 Bounded memory. Each data subscription holds at most ``max_backlog`` samples (and
 ``MAX_BACKLOG_BYTES``) not yet handed to its callback; beyond that its *oldest* sample is dropped
 and counted in ``dropped`` (per subscription key expression), with a rate-limited warning. So a
@@ -268,12 +276,29 @@ class ZenohBus:
             self.published += 1
         pub.put(bytes(payload))
 
-    def subscribe(self, key_expr: str, callback: Callback) -> _Handle:
+    def subscribe(self, key_expr: str, callback: Callback, *, inline: bool = False) -> _Handle:
+        """``Bus.subscribe``. ``inline``: the callback runs on Zenoh's receive thread, not on the
+        dispatcher (module docstring, *Inline subscriptions*)."""
         validate_key_expr(key_expr)
         if not callable(callback):
             raise TypeError("callback must be callable")
 
         box: list[_Handle] = []
+        if inline:
+            def run_inline(sample: zenoh.Sample) -> None:  # on Zenoh's network thread, at once
+                if len(sample.payload) > MAX_PAYLOAD_BYTES:
+                    self._count_drop("oversized", key_expr)
+                    return
+                if self._closed or (box and not box[0].active):
+                    return
+                try:
+                    callback(str(sample.key_expr), sample.payload.to_bytes())
+                except Exception:
+                    self.callback_errors += 1
+                    _log.exception("subscriber %r raised on %r; continuing", key_expr, str(sample.key_expr))
+
+            return self._declare(lambda: self.session.declare_subscriber(key_expr, self._direct(run_inline)),
+                                 f"Subscription {key_expr!r} (inline)", box)
 
         backlog = _Backlog(key_expr, self.max_backlog, MAX_BACKLOG_BYTES)
 

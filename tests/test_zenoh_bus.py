@@ -239,3 +239,39 @@ def test_a_connection_error_names_the_endpoint_without_rust_source_paths():
            "/root/.cargo/git/checkouts/zenoh-9c599d5ef3e0480e/cc83980/zenoh/src/net/runtime/orchestrator.rs:388.")
     assert _without_source(Exception(raw)) == "Unable to connect to any of [Single(tcp/127.0.0.1:1)]. Timeout!"
     assert _without_source(Exception("plain message")) == "plain message"
+
+
+def test_inline_subscriptions_run_on_zenohs_thread_in_order_and_survive_a_raising_callback(pair):
+    router, client = pair
+    got, threads, lock = [], set(), threading.Lock()
+
+    def cb(tag):
+        def f(key, payload):
+            with lock:
+                threads.add(threading.current_thread().name)
+                got.append((tag, payload))
+            if payload == b"boom":
+                raise RuntimeError("a bad callback")
+        return f
+
+    a = client.subscribe("daa/t/ac/*/cmd", cb("cmd"), inline=True)
+    client.subscribe("daa/t/ac/*/intent", cb("intent"), inline=True)
+    queued = []
+    client.subscribe("daa/t/ac/1/cmd", lambda k, p: queued.append(threading.current_thread().name))
+    time.sleep(0.3)
+    n = 200
+    for i in range(n):
+        router.publish("daa/t/ac/1/intent", b"i%d" % i)
+        router.publish("daa/t/ac/1/cmd", b"c%d" % i)
+    router.publish("daa/t/ac/1/cmd", b"boom")
+    router.publish("daa/t/ac/1/cmd", b"after")
+    assert _until(lambda: len(got) == 2 * n + 2 and len(queued) == n + 2)
+    # one link, inline on both keys: publication order across the keys, as the dispatcher keeps it
+    assert got[:2 * n] == [x for i in range(n) for x in (("intent", b"i%d" % i), ("cmd", b"c%d" % i))]
+    assert got[-1] == ("cmd", b"after") and client.callback_errors == 1
+    assert "zenoh-bus-dispatch" not in threads and set(queued) == {"zenoh-bus-dispatch"}
+    a.undeclare()
+    router.publish("daa/t/ac/1/cmd", b"late")
+    assert _until(lambda: len(queued) == n + 3)
+    time.sleep(0.2)
+    assert ("cmd", b"late") not in got

@@ -201,6 +201,7 @@ class World:
         self._speeds = {i: np.full(T + 1, self.ac[i].speed) for i in ids}
         self.solve_times: dict[int, list[float]] = {i: [] for i in ids}
         self.events: list[dict] = []
+        self._truth: tuple[int, list] = (-1, [])  # _truth_now's cache, by tick
         self._record()
 
     @property
@@ -229,15 +230,27 @@ class World:
 
     def observations(self, observer: int) -> list[msg.Observation]:
         """What ``observer`` sees of every other aircraft (sensor errors applied)."""
-        out = []
-        for j, b in sorted(self.ac.items()):
+        run, t, out = self.run_id, self.t, []
+        noise = None if isinstance(self.noise, NoSensorErrors) else self.noise  # zeros: nothing to add
+        for j, x, y, z, vx, vy in self._truth_now():
             if j == observer:
                 continue
-            dp, dv = self.noise.errors(observer, j)
-            vx, vy = b.speed * math.cos(b.sigma), b.speed * math.sin(b.sigma)
-            out.append(msg.Observation(self.run_id, observer, j, self.t, b.x + dp[0], b.y + dp[1], b.z,
-                                       vx + dv[0], vy + dv[1]))
+            if noise is not None:
+                dp, dv = noise.errors(observer, j)
+                x, y, vx, vy = x + float(dp[0]), y + float(dp[1]), vx + float(dv[0]), vy + float(dv[1])
+            out.append(msg.Observation(run, observer, j, t, x, y, z, vx, vy))
         return out
+
+    def _truth_now(self) -> list[tuple[int, float, float, float, float, float]]:
+        """(id, x, y, z, vx, vy) of every aircraft at this tick, by id: computed once per tick, not
+        once per observer (N percepts a tick would otherwise take N² cosines)."""
+        if self._truth[0] != self.k:
+            rows = []
+            for j, b in sorted(self.ac.items()):
+                rows.append((j, float(b.x), float(b.y), float(b.z), b.speed * math.cos(b.sigma),
+                             b.speed * math.sin(b.sigma)))
+            self._truth = (self.k, rows)
+        return self._truth[1]
 
     def note_plan(self, ac_id: int, plan: msg.Plan | None) -> None:
         """The agent's newest published plan (from its intent): what the aircraft flies if its

@@ -23,11 +23,13 @@ class WorldNode:
         self.owner: dict[int, str] = {}  # aircraft -> the session of the agent whose commands it takes
         self.refused_sessions: dict[int, set[str]] = {}
         self.on_command = None  # optional hook(Command), e.g. for recording
-        self._sub = bus.subscribe(keys.cmd_all(self.run), self._on_cmd)
+        # inline (on the transport's thread): both only decode and record, and the main thread,
+        # which waits for the commands, is woken one hand-off sooner
+        self._sub = bus.subscribe(keys.cmd_all(self.run), self._on_cmd, inline=True)
         # the agents' plans: what an aircraft flies if its commands stop (World.fallback_command)
         self._intents: dict[int, bytes] = {}
         world.plan_source = self._load_plan
-        self._intent_sub = bus.subscribe(keys.intent_all(self.run), self._on_intent)
+        self._intent_sub = bus.subscribe(keys.intent_all(self.run), self._on_intent, inline=True)
 
     def send_configs(self) -> None:
         for i in sorted(self.world.ac):
