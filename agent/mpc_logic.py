@@ -86,6 +86,11 @@ def flight_plan(initial: Pose, route: list[Pose], speed: float, max_turn_rate: f
     return np.vstack(pieces)
 
 
+def _allclose(a: np.ndarray, b: np.ndarray, atol: float, rtol: float = 1e-5) -> bool:
+    """``np.allclose(a, b, rtol, atol)`` for finite arrays of one shape, at a tenth of its cost."""
+    return bool(np.all(np.abs(a - b) <= atol + rtol * np.abs(b)))
+
+
 def _interp_rows(P: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """The rows of ``P`` at fractional row indices ``idx`` >= 0, linearly interpolated and held
     at the last row beyond it: ``np.interp`` per column over the grid 0, 1, ..., the same
@@ -232,7 +237,7 @@ class MpcLogic:
                       "predictions": preds}  # neighbour id -> predicted positions (N+1, 2), for recording
         on_ref = (math.hypot(pose.x - ref[0, 0], pose.y - ref[0, 1]) < ON_REFERENCE_M
                   and abs(pose.sigma - ref[0, 2]) < ON_REFERENCE_RAD and not len(fixed) or
-                  (len(fixed) and np.allclose(fixed, ref_u[:len(fixed)], atol=1e-9)
+                  (len(fixed) and _allclose(fixed, ref_u[:len(fixed)], atol=1e-9)
                    and math.hypot(pose.x - ref[0, 0], pose.y - ref[0, 1]) < ON_REFERENCE_M
                    and abs(pose.sigma - ref[0, 2]) < ON_REFERENCE_RAD))
         if not threats and on_ref:

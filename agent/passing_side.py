@@ -73,8 +73,10 @@ def extend_straight(traj: np.ndarray, factor: float) -> np.ndarray:
     if n_more <= 0:
         return traj[:, :2]
     step = traj[-1, :2] - traj[-2, :2]
-    more = traj[-1, :2] + np.arange(1, n_more + 1)[:, None] * step
-    return np.vstack([traj[:, :2], more])
+    out = np.empty((len(traj) + n_more, 2))
+    out[:len(traj)] = traj[:, :2]
+    out[len(traj):] = traj[-1, :2] + np.arange(1, n_more + 1)[:, None] * step
+    return out
 
 
 def closest_approach(own: np.ndarray, other: np.ndarray) -> tuple[int, float]:

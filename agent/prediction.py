@@ -89,6 +89,13 @@ def plan_positions(t0: float, pdt: float, xy: np.ndarray, times: np.ndarray) -> 
     """A plan's positions (m) at ``times``: interpolated, extended straight with its last velocity."""
     s = (times - t0) / pdt
     n = len(xy)
+    k = s.astype(np.intp)
+    if np.array_equal(k, s):  # on the plan's own samples (times on its grid): no interpolation needed,
+        out = xy[np.clip(k, 0, n - 1)]  # and the general form below gives these same numbers
+        beyond = k > n - 1
+        if beyond.any():
+            out[beyond] = xy[-1] + (s[beyond] - (n - 1))[:, None] * (xy[-1] - xy[-2])
+        return out
     out = np.empty((len(times), 2))
     inside = s <= n - 1
     si = np.clip(s, 0.0, n - 1)

@@ -341,3 +341,37 @@ def test_intent_turn_rates_are_intent_paths_turn_rates_bit_for_bit():
         n = int(rng.integers(1, 130))
         _, u = intent_path(pose, wp, 61.7, math.radians(2.0), n)
         assert np.array_equal(intent_turn_rates(pose, wp, 61.7, math.radians(2.0), n), u)
+
+
+def _plan_positions_interpolated(t0, pdt, xy, times):
+    """plan_positions' general form (interpolation, straight past the end), for any times."""
+    s = (times - t0) / pdt
+    n = len(xy)
+    si = np.clip(s, 0.0, n - 1)
+    i0 = np.minimum(np.floor(si).astype(int), n - 2)
+    f = (si - i0)[:, None]
+    out = xy[i0] * (1 - f) + xy[i0 + 1] * f
+    beyond = s > n - 1
+    out[beyond] = xy[-1] + (s[beyond] - (n - 1))[:, None] * (xy[-1] - xy[-2])
+    return out
+
+
+@pytest.mark.parametrize("offset", [-3.0, 0.0, 1.0, 5.0, 118.0, 0.5, 1e-9])
+def test_plan_positions_on_and_off_the_plans_grid_equal_the_interpolation(offset):
+    from agent.prediction import plan_positions
+
+    rng = np.random.default_rng(3)
+    xy = np.cumsum(rng.normal(0.0, 60.0, (121, 2)), axis=0)
+    times = 40.0 + offset + np.arange(121.0)  # on the grid for integer offsets: the fast path
+    got = plan_positions(40.0, 1.0, xy, times)
+    assert np.array_equal(got, _plan_positions_interpolated(40.0, 1.0, xy, times))
+
+
+def test_mpc_allclose_is_numpys():
+    from agent.mpc_logic import _allclose
+
+    rng = np.random.default_rng(5)
+    for _ in range(500):
+        a = rng.normal(0.0, 0.03, int(rng.integers(1, 15)))
+        b = a + rng.choice([0.0, 1e-10, 1e-9, 2e-9, 1e-6]) * rng.normal(size=a.size)
+        assert _allclose(a, b, atol=1e-9) == np.allclose(a, b, atol=1e-9)
