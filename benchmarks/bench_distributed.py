@@ -39,10 +39,15 @@ from world.grid import circle_encounter  # noqa: E402
 from world.main import DistributedWorld  # noqa: E402
 
 WARMUP_S = 10.0
+_RUNS = 0  # runs started by this process
 
 
 def run_distributed(sc, clock: str, speed_factor: float = 1.0, deadline_s: float = 60.0):
-    port, run = free_port(), f"bench{os.getpid()}"
+    # a run id of its own: the agents of the run before may still be exiting, and reconnect to this
+    # router if it got their port; under the same id their tokens would come and go as this run's agents
+    global _RUNS
+    _RUNS += 1
+    port, run = free_port(), f"bench{os.getpid()}-{_RUNS}"
     bus = ZenohBus(mode="router", listen=[f"tcp/127.0.0.1:{port}"])
     dw = DistributedWorld(bus, sc, run, clock=clock, deadline_s=deadline_s, speed_factor=speed_factor)
     logdir = Path(os.environ.get("DAA_BENCH_LOGS", "/tmp/daa-bench-logs"))
