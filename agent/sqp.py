@@ -180,14 +180,14 @@ class SqpSolver:
         umax = self._umax
         nfix = 0 if fixed_u is None else min(len(fixed_u), N)
         if self._warm is not None:
-            u = np.append(self._warm[1:], self._warm[-1])
+            u = np.concatenate((self._warm[1:], self._warm[-1:]))
         elif init_u is not None:
             u = np.asarray(init_u, dtype=float)[:N].copy()
         else:
             u = np.zeros(N)
         if nfix:
             u[:nfix] = np.asarray(fixed_u[:nfix], dtype=float)
-        u = np.clip(u, -umax, umax)
+        u = np.minimum(np.maximum(u, -umax), umax)  # np.clip, without its overhead
         if self._du is not None:  # start from a plan within the rate limit: every iterate stays so
             u = sqp_kernels.rate_feasible(u, max(nfix, 1), self._du, umax, nfix + self.p.turn_accel_steps)
         rows = self._rows(intruders, normals, offsets)
@@ -223,7 +223,7 @@ class SqpSolver:
             alpha, accepted = 1.0, False
             for _ in range(s.ls_steps):
                 u_try = u.copy()
-                u_try[nfix:] = np.clip(u[nfix:] + alpha * d, -umax, umax)
+                u_try[nfix:] = np.minimum(np.maximum(u[nfix:] + alpha * d, -umax), umax)
                 f_try, slack_try, model_try = self._merit(x0, u_try, ref, c_ref, s_ref, rows)
                 if f_try <= f - s.armijo * alpha * predicted:
                     accepted = True
@@ -359,7 +359,7 @@ class SqpSolver:
                                               np.concatenate([ws["u"], ws["d"][di]]), iter_limit=s.qp_iter_limit)
                 if flag not in DAQP_OK or not np.all(np.isfinite(z)):
                     return None, 0.0, f"QP_failed_daqp_{flag}", solves
-                flags = _sense(np.asarray(info["lam"]))
+                flags = self._sense(np.asarray(info["lam"]))
                 ws["u"] = flags[:nf]
                 _keep_rate_flags(ws, di, flags[nf:])
                 if not self._rates_violated(rate, ws, z):
@@ -389,7 +389,7 @@ class SqpSolver:
             if flag not in DAQP_OK or not np.all(np.isfinite(z)):
                 return None, 0.0, f"QP_failed_daqp_{flag}", solves
             lam = np.asarray(info["lam"])
-            flags = _sense(lam)
+            flags = self._sense(lam)
             ws["u"] = flags[:nf]
             _keep_rate_flags(ws, di, flags[nf:nf + nd])
             lr, rf = lam[nf + nd:], flags[nf + nd:]  # the side rows'
@@ -534,7 +534,7 @@ class SqpSolver:
             if flag not in DAQP_OK or not np.all(np.isfinite(z)):
                 return None, 0.0, f"QP_failed_daqp_{flag}", solves
             lam = np.asarray(info["lam"])
-            flags = _sense(lam)
+            flags = self._sense(lam)
             ws["u"] = flags[:nf]
             ws["s"][:] = 0
             ws["s"][steps] = flags[nf:nz]
@@ -591,12 +591,20 @@ class SqpSolver:
             scr = self.s.rate_screen_deg
             ws["din"] = (dlo >= -scr) | (dhi <= scr) | (ws["d"] != 0)
 
+    def _sense(self, lam: np.ndarray) -> np.ndarray:
+        return sqp_kernels.sense_flags(lam) if self.s.compiled else _sense(lam)
+
     def _rates_violated(self, rate, ws, dz) -> bool:
         """If the QP's solution violates a rate row left out of it, every rate row joins (one
         more solve, not one per row as they come: they chain along the horizon); True then."""
         if rate is None:
             return False
         D, dlo, dhi = rate
+        if self.s.compiled:
+            if not sqp_kernels.rate_rows_violated(D, dlo, dhi, ws["din"], dz, self.s.rate_tol_deg):
+                return False
+            ws["din"][:] = True
+            return True
         out = ~ws["din"]
         if not out.any():
             return False
@@ -737,7 +745,7 @@ class SqpSolver:
         if nfix:  # the first free control against the last one on its way: a bound
             lo[0] = max(lo[0], (u[nfix - 1] - du - u[nfix]) / DEG)
             hi[0] = min(hi[0], (u[nfix - 1] + du - u[nfix]) / DEG)
-        step_u = np.diff(u[nfix:])[:st["D"].shape[0]]
+        step_u = (u[nfix + 1:] - u[nfix:-1])[:st["D"].shape[0]]
         return st["D"], (-du - step_u) / DEG, (du - step_u) / DEG
 
 

@@ -416,3 +416,30 @@ def rate_feasible(u, start, du, umax, stop):
                 out[m] = min(max(out[m], out[m - 1] - du, -umax), out[m - 1] + du, umax)
             return out
     return u
+
+
+@njit(cache=True)
+def sense_flags(lam):
+    """``sqp._sense``: DAQP's working-set flags from its multipliers (1 active, 3 at the lower bound)."""
+    out = np.zeros(lam.size, np.int32)
+    for i in range(lam.size):
+        if lam[i] != 0.0:
+            out[i] = 3 if lam[i] < 0.0 else 1
+    return out
+
+
+@njit(cache=True)
+def rate_rows_violated(D, dlo, dhi, din, dz, tol):
+    """Whether a rate row left out of the QP (``din`` False) is violated by ``dz`` beyond ``tol``
+    (``sqp.SqpSolver._rates_violated``; D's rows have at most two nonzero entries, so the sum
+    is exact in any order)."""
+    for i in range(D.shape[0]):
+        if din[i]:
+            continue
+        step = 0.0
+        for j in range(D.shape[1]):
+            if D[i, j] != 0.0:
+                step += D[i, j] * dz[j]
+        if step < dlo[i] - tol or step > dhi[i] + tol:
+            return True
+    return False

@@ -374,3 +374,25 @@ def test_the_compiled_solver_solves_as_the_numpy_one(i):
     assert (sols[0].status, sols[0].iterations) == (sols[1].status, sols[1].iterations)
     np.testing.assert_allclose(sols[0].u, sols[1].u, rtol=0, atol=1e-6 * DEG)
     assert sols[0].cost == pytest.approx(sols[1].cost, rel=1e-8)
+
+
+def test_the_compiled_working_set_flags_and_rate_check_are_the_numpy_ones():
+    """sense_flags is _sense, and rate_rows_violated is _rates_violated's NumPy test, exactly,
+    on random multipliers and on rate rows near, at and beyond their limits."""
+    from agent import sqp, sqp_kernels
+
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        lam = rng.normal(size=int(rng.integers(0, 60))) * (rng.random() < 0.9)
+        lam[rng.random(lam.size) < 0.4] = 0.0
+        assert np.array_equal(sqp_kernels.sense_flags(lam), sqp._sense(lam))
+        n = int(rng.integers(2, 30))
+        D = np.diff(np.eye(n), axis=0)[:int(rng.integers(0, n))]
+        dz = rng.normal(size=n)
+        step = D @ dz
+        dlo = step - rng.choice([-1e-3, 0.0, 1e-9, 0.5], size=step.size)
+        dhi = step + rng.choice([-1e-3, 0.0, 1e-9, 0.5], size=step.size)
+        din = rng.random(step.size) < 0.5
+        out = ~din
+        want = bool(((D[out] @ dz < dlo[out] - 1e-6) | (D[out] @ dz > dhi[out] + 1e-6)).any())
+        assert sqp_kernels.rate_rows_violated(D, dlo, dhi, din, dz, 1e-6) == want
