@@ -165,7 +165,7 @@ class MpcLogic:
         i = lo + int(np.argmin(d))
         i = min(i, len(self.plan4d) - 2)
         a, b = self.plan4d[i, :2], self.plan4d[i + 1, :2]
-        f = float(np.clip(np.dot([pose.x - a[0], pose.y - a[1]], b - a) / max(np.dot(b - a, b - a), 1e-9), 0.0, 1.0))
+        f = float(min(max(np.dot([pose.x - a[0], pose.y - a[1]], b - a) / max(np.dot(b - a, b - a), 1e-9), 0.0), 1.0))
         s0 = i + f
         self._route_index = i
         ref = _interp_rows(self.plan4d, s0 + np.arange(N + 1))
@@ -250,7 +250,7 @@ class MpcLogic:
             plan_u, plan_states, info = self._solve(own, pose, ref_cost, ref_u, fixed, threats, preds, info, intents)
 
         k = 0 if self.cfg.policy == "common" else min(self.delay_steps, N - 1)
-        cmd = float(np.clip(plan_u[k], -p.max_turn_rate, p.max_turn_rate))
+        cmd = float(min(max(plan_u[k], -p.max_turn_rate), p.max_turn_rate))
         if self.delay_steps:
             self.queue.append(cmd)
             self.queue.popleft()

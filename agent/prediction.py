@@ -34,7 +34,7 @@ def intent_path(pose: Pose, waypoint: Pose | None, speed: float, max_turn_rate: 
     path = _path_to(pose, waypoint, speed, max_turn_rate)  # once: states and turn rates of one path
     states = sample_path(q0, path, speed, n_steps, dt)
     u = turn_rates_along(path, speed, n_steps, dt)
-    return states, np.clip(u, -max_turn_rate, max_turn_rate)
+    return states, np.minimum(np.maximum(u, -max_turn_rate), max_turn_rate)  # np.clip, cheaper
 
 
 def intent_turn_rates(pose: Pose, waypoint: Pose | None, speed: float, max_turn_rate: float, n_steps: int,
@@ -44,7 +44,7 @@ def intent_turn_rates(pose: Pose, waypoint: Pose | None, speed: float, max_turn_
     if waypoint is None:
         return np.zeros(n_steps)
     u = turn_rates_along(_path_to(pose, waypoint, speed, max_turn_rate), speed, n_steps, dt)
-    return np.clip(u, -max_turn_rate, max_turn_rate)
+    return np.minimum(np.maximum(u, -max_turn_rate), max_turn_rate)
 
 
 def _path_to(pose: Pose, waypoint: Pose, speed: float, max_turn_rate: float):
@@ -91,14 +91,14 @@ def plan_positions(t0: float, pdt: float, xy: np.ndarray, times: np.ndarray) -> 
     n = len(xy)
     k = s.astype(np.intp)
     if np.array_equal(k, s):  # on the plan's own samples (times on its grid): no interpolation needed,
-        out = xy[np.clip(k, 0, n - 1)]  # and the general form below gives these same numbers
+        out = xy[np.minimum(np.maximum(k, 0), n - 1)]  # and the general form below gives these same numbers
         beyond = k > n - 1
         if beyond.any():
             out[beyond] = xy[-1] + (s[beyond] - (n - 1))[:, None] * (xy[-1] - xy[-2])
         return out
     out = np.empty((len(times), 2))
     inside = s <= n - 1
-    si = np.clip(s, 0.0, n - 1)
+    si = np.minimum(np.maximum(s, 0.0), n - 1)
     i0 = np.minimum(np.floor(si).astype(int), n - 2)
     f = (si - i0)[:, None]
     out[:] = xy[i0] * (1 - f) + xy[i0 + 1] * f
