@@ -1,0 +1,104 @@
+"""Benchmark: CPU time of in-process runs (what a sweep worker spends) of this checkout against an
+older revision, interleaved in one run.
+
+The machines are noisy (a run's wall time moves by 50 % between repetitions minutes apart), so a
+change to the per-step code is judged by a ratio measured here: the baseline revision is checked
+out in a git worktree (its compiled loops warmed first), and both fly the same four encounters
+(two deterministic, two with sensor errors and lognormal delays) alternately, --reps times each,
+in fresh processes. Reports each encounter's CPU seconds (``time.process_time``), the median over
+repetitions of the four's sum, the ratio new / baseline, and whether the two fly the same
+trajectories (``trajectory_digest``).
+
+Usage: python benchmarks/ab_inprocess.py --baseline REV [--reps 3] [--out FILE]
+Writes benchmarks/results/ab_inprocess.json by default.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CASES = [  # (relative track deg, AC2 speed kt, equipage, paper_encounter keywords)
+    (90.0, 120.0, "partial", {"delay": "auto"}),
+    (45.0, 120.0, "all", {"delay": "slow"}),
+    (45.0, 120.0, "all", {"delay": "stoch", "sensor_errors": True, "seed": 2}),
+    (135.0, 60.0, "partial", {"delay": "stoch", "sensor_errors": True, "seed": 4}),
+]
+
+_ONE = """
+import json, sys, time
+sys.path.insert(0, sys.argv[1])
+from agent.sqp import warm_up_kernels
+warm_up_kernels()
+from daa.runner import run_inprocess
+from world.grid import paper_encounter
+from world.main import trajectory_digest
+out = []
+for h, v, eq, kw in json.loads(sys.argv[2]):
+    sc = paper_encounter(h, v, eq, **kw)
+    t = time.process_time()
+    res = run_inprocess(sc)
+    out.append({"cpu_s": time.process_time() - t, "digest": trajectory_digest(res), "afd_m": res.metrics.afd_m})
+print("RESULT " + json.dumps(out))
+"""
+
+
+def one_run(root: Path) -> list[dict]:
+    p = subprocess.run([sys.executable, "-c", _ONE, str(root), json.dumps(CASES)], cwd=root, capture_output=True,
+                       text=True, timeout=1800, env={**os.environ, "PYTHONPATH": str(root)})
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")]
+    if p.returncode != 0 or not lines:
+        raise RuntimeError(f"runs at {root} failed (exit {p.returncode}): {p.stderr[-2000:]}")
+    return json.loads(lines[-1][len("RESULT "):])
+
+
+def git(*args: str) -> str:
+    return subprocess.run(["git", *args], cwd=ROOT, check=True, capture_output=True, text=True).stdout.strip()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--baseline", required=True, help="git revision to compare against")
+    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "ab_inprocess.json"))
+    a = ap.parse_args()
+    base_rev = git("rev-parse", a.baseline)
+    new_rev = git("rev-parse", "HEAD") + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+    runs: dict[str, list[list[dict]]] = {"baseline": [], "new": []}
+    with tempfile.TemporaryDirectory(prefix="daa-ab-", dir=ROOT.parent) as tmp:
+        wt = Path(tmp) / "baseline"
+        git("worktree", "add", "--detach", str(wt), base_rev)
+        try:
+            for rep in range(a.reps):
+                for name, root in (("baseline", wt), ("new", ROOT)):
+                    r = one_run(root)
+                    runs[name].append(r)
+                    print(f"rep {rep + 1} {name:8s}: CPU " + " ".join(f"{x['cpu_s']:5.2f}" for x in r)
+                          + f" s, sum {sum(x['cpu_s'] for x in r):6.2f} s", flush=True)
+        finally:
+            git("worktree", "remove", "--force", str(wt))
+    sums = {name: statistics.median(sum(x["cpu_s"] for x in r) for r in rs) for name, rs in runs.items()}
+    same = [runs["baseline"][0][i]["digest"] == runs["new"][0][i]["digest"] for i in range(len(CASES))]
+    out = {"date": time.strftime("%Y-%m-%d"), "machine": {"python": platform.python_version(), "cores": os.cpu_count()},
+           "what": "CPU seconds of in-process 600 s runs (time.process_time), fresh process per repetition",
+           "cases": CASES, "baseline": base_rev, "new": new_rev, "reps": a.reps, "runs": runs,
+           "median_sum_cpu_s": sums, "ratio_new_over_baseline": sums["new"] / sums["baseline"],
+           "same_trajectories": same}
+    print(f"median CPU of the four: baseline {sums['baseline']:.2f} s, new {sums['new']:.2f} s, ratio "
+          f"{out['ratio_new_over_baseline']:.2f}; same trajectories: {same}")
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.out).write_text(json.dumps(out, indent=1))
+    print(f"written: {a.out}")
+
+
+if __name__ == "__main__":
+    main()
