@@ -15,10 +15,13 @@ answers on ``daa/{run}/join/{session}`` with the lowest aircraft that has no age
 exit code 3. With ``--secure DIR`` the id is the one aircraft certificate in DIR, since the world's
 access control admits that certificate on that aircraft's keys only.
 
-Threads. Zenoh calls the callbacks on its own threads; they only decode small messages and queue
-them. One worker thread handles configs and percepts in arrival order and runs the
-decision (the MPC solve), so Zenoh's threads -- and with them liveliness and keep-alives -- are
-never blocked by a solve.
+Threads. The bus's callbacks (its dispatcher thread; the percept's inline, on Zenoh's receive
+thread) only decode small messages and queue them. One worker thread handles configs and percepts
+in the order they reach it and runs the decision (the MPC solve), so Zenoh's threads -- and with
+them liveliness and keep-alives -- are never blocked by a solve. A percept can overtake a config
+sent just before it (the config goes through the dispatcher); it then finds the aircraft not yet
+configured and is dropped. That happens only at a rejoin: the world starts ticking only once
+every agent has acknowledged its config.
 
 Lock-step determinism (the agent's half; the world's half is in ``world.main``). ``AgentCore``
 decides at tick t with each neighbour's newest intent published *before* t, which in an in-process
