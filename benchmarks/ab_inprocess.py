@@ -19,13 +19,10 @@ import json
 import os
 import platform
 import statistics
-import subprocess
-import sys
-import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from ab_common import ROOT, child_result, interleaved, revisions
 
 CASES = [  # (relative track deg, AC2 speed kt, equipage, paper_encounter keywords)
     (90.0, 120.0, "partial", {"delay": "auto"}),
@@ -53,16 +50,7 @@ print("RESULT " + json.dumps(out))
 
 
 def one_run(root: Path) -> list[dict]:
-    p = subprocess.run([sys.executable, "-c", _ONE, str(root), json.dumps(CASES)], cwd=root, capture_output=True,
-                       text=True, timeout=1800, env={**os.environ, "PYTHONPATH": str(root)})
-    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")]
-    if p.returncode != 0 or not lines:
-        raise RuntimeError(f"runs at {root} failed (exit {p.returncode}): {p.stderr[-2000:]}")
-    return json.loads(lines[-1][len("RESULT "):])
-
-
-def git(*args: str) -> str:
-    return subprocess.run(["git", *args], cwd=ROOT, check=True, capture_output=True, text=True).stdout.strip()
+    return child_result(_ONE, root, json.dumps(CASES), env={**os.environ, "PYTHONPATH": str(root)})
 
 
 def main() -> None:
@@ -71,21 +59,10 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "ab_inprocess.json"))
     a = ap.parse_args()
-    base_rev = git("rev-parse", a.baseline)
-    new_rev = git("rev-parse", "HEAD") + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
-    runs: dict[str, list[list[dict]]] = {"baseline": [], "new": []}
-    with tempfile.TemporaryDirectory(prefix="daa-ab-", dir=ROOT.parent) as tmp:
-        wt = Path(tmp) / "baseline"
-        git("worktree", "add", "--detach", str(wt), base_rev)
-        try:
-            for rep in range(a.reps):
-                for name, root in (("baseline", wt), ("new", ROOT)):
-                    r = one_run(root)
-                    runs[name].append(r)
-                    print(f"rep {rep + 1} {name:8s}: CPU " + " ".join(f"{x['cpu_s']:5.2f}" for x in r)
-                          + f" s, sum {sum(x['cpu_s'] for x in r):6.2f} s", flush=True)
-        finally:
-            git("worktree", "remove", "--force", str(wt))
+    base_rev, new_rev = revisions(a.baseline)
+    runs = interleaved(base_rev, a.reps, one_run,
+                       lambda rep, name, r: print(f"rep {rep + 1} {name:8s}: CPU " + " ".join(f"{x['cpu_s']:5.2f}" for x in r)
+                                                  + f" s, sum {sum(x['cpu_s'] for x in r):6.2f} s", flush=True))
     sums = {name: statistics.median(sum(x["cpu_s"] for x in r) for r in rs) for name, rs in runs.items()}
     same = [runs["baseline"][0][i]["digest"] == runs["new"][0][i]["digest"] for i in range(len(CASES))]
     out = {"date": time.strftime("%Y-%m-%d"), "machine": {"python": platform.python_version(), "cores": os.cpu_count()},

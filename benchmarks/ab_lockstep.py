@@ -16,13 +16,10 @@ import json
 import os
 import platform
 import statistics
-import subprocess
-import sys
-import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from ab_common import ROOT, child_result, interleaved, revisions
 
 _ONE = """
 import json, os, sys
@@ -37,16 +34,9 @@ print("RESULT " + json.dumps(r))
 
 def one_run(root: Path, seconds: float) -> dict[str, float]:
     """Both agent counts on the code at ``root`` (its agents are started from there too)."""
-    p = subprocess.run([sys.executable, "-c", _ONE, str(root), str(seconds)], capture_output=True, text=True,
-                       timeout=1800)
-    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")]
-    if p.returncode != 0 or not lines:
-        raise RuntimeError(f"benchmark at {root} failed (exit {p.returncode}): {p.stderr[-2000:]}")
-    return json.loads(lines[-1][len("RESULT "):])
-
-
-def git(*args: str) -> str:
-    return subprocess.run(["git", *args], cwd=ROOT, check=True, capture_output=True, text=True).stdout.strip()
+    r = child_result(_ONE, root, str(seconds))
+    r["load_avg_1min"] = os.getloadavg()[0]
+    return r
 
 
 def main() -> None:
@@ -56,21 +46,10 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0, help="simulated seconds of each run")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "ab_lockstep.json"))
     a = ap.parse_args()
-    base_rev = git("rev-parse", a.baseline)
-    new_rev = git("rev-parse", "HEAD") + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
-    runs: dict[str, list[dict]] = {"baseline": [], "new": []}
-    with tempfile.TemporaryDirectory(prefix="daa-ab-", dir=ROOT.parent) as tmp:
-        wt = Path(tmp) / "baseline"
-        git("worktree", "add", "--detach", str(wt), base_rev)
-        try:
-            for rep in range(a.reps):
-                for name, root in (("baseline", wt), ("new", ROOT)):
-                    r = one_run(root, a.seconds)
-                    r["load_avg_1min"] = os.getloadavg()[0]
-                    runs[name].append(r)
-                    print(f"rep {rep + 1} {name:8s}: 2 agents {r['2']:6.2f} ms, 10 agents {r['10']:6.2f} ms", flush=True)
-        finally:
-            git("worktree", "remove", "--force", str(wt))
+    base_rev, new_rev = revisions(a.baseline)
+    runs = interleaved(base_rev, a.reps, lambda root: one_run(root, a.seconds),
+                       lambda rep, name, r: print(f"rep {rep + 1} {name:8s}: 2 agents {r['2']:6.2f} ms, "
+                                                  f"10 agents {r['10']:6.2f} ms", flush=True))
     med = {name: {n: statistics.median(r[n] for r in rs) for n in ("2", "10")} for name, rs in runs.items()}
     out = {"date": time.strftime("%Y-%m-%d"), "machine": {"python": platform.python_version(), "cores": os.cpu_count()},
            "what": "lock-step overhead per tick (tick time minus slowest solve; route following: no solve), "
