@@ -201,7 +201,9 @@ class AgentCore:
         plan = None
         if d.plan_states is not None and cfg.equipped and cfg.logic == "mpc" and \
                 cfg.params.get("variant", "sided") == "sided":
-            plan = msg.Plan(state.t, 1.0, list(map(tuple, np.asarray(d.plan_states[:, :2], dtype=float).tolist())))
+            xy = np.array(d.plan_states[:, :2], dtype=float)  # a copy: the message is immutable
+            xy.flags.writeable = False
+            plan = msg.Plan(state.t, 1.0, xy)
         route_tracker = getattr(self.logic, "route", None)
         next_wp = route_tracker.index if route_tracker is not None else 0
         queued = [float(u) for u in getattr(self.logic, "queue", [])]

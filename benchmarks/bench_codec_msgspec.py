@@ -26,6 +26,7 @@ from typing import Annotated, Optional
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import msgpack  # noqa: E402
+import numpy as np  # noqa: E402
 
 from bus_schemas import codec  # noqa: E402
 from bus_schemas import messages as m  # noqa: E402
@@ -59,7 +60,14 @@ class SWaypoint(Struct, forbid_unknown_fields=True):
 class SPlan(Struct, forbid_unknown_fields=True):
     t0: Time
     dt: Step
-    xy: Annotated[list[tuple[XY, XY]], Meta(min_length=1, max_length=m.MAX_PLAN_POINTS)]
+    xy: Annotated[bytes, Meta(min_length=16, max_length=16 * m.MAX_PLAN_POINTS)]  # packed (wire format 4)
+
+    def __post_init__(self):
+        if len(self.xy) % 16:
+            raise ValueError("Plan.xy: not whole points")
+        a = np.frombuffer(self.xy, dtype="<f8")
+        if not (-m.MAX_ABS_XY <= a.min() and a.max() <= m.MAX_ABS_XY):  # NaN fails both
+            raise ValueError("Plan.xy: not finite or out of range")
 
 
 class SIntent(Struct, forbid_unknown_fields=True):
@@ -131,7 +139,8 @@ class SPercept(Struct, forbid_unknown_fields=True):
 
 
 def _to_intent(s: SIntent) -> m.Intent:
-    plan = None if s.plan is None else m.Plan(s.plan.t0, s.plan.dt, s.plan.xy)
+    plan = None if s.plan is None else m.Plan(s.plan.t0, s.plan.dt,
+                                              np.frombuffer(s.plan.xy, dtype="<f8").reshape(-1, 2))
     return m.Intent(s.run, s.ac_id, s.t, s.speed, [m.Waypoint(w.x, w.y, w.sigma) for w in s.route], s.next_wp,
                     plan, s.queued_turn_rates)
 
@@ -165,7 +174,9 @@ def corrupt(payload: bytes, path: tuple, value) -> bytes:
 
 
 def agree_on_rejections(intent_b: bytes, percept_b: bytes, dec_i, dec_p) -> list[dict]:
-    cases = [("intent", ("speed",), math.nan), ("intent", ("plan", "xy", 5, 0), math.inf),
+    xy = np.frombuffer(msgpack.unpackb(intent_b, raw=False)["plan"]["xy"], dtype="<f8").copy()
+    xy[10] = math.inf  # point 5's x
+    cases = [("intent", ("speed",), math.nan), ("intent", ("plan", "xy"), xy.tobytes()),
              ("intent", ("queued_turn_rates", 0), 2.0), ("intent", ("next_wp",), 5),
              ("intent", ("run",), "bad id!"), ("intent", ("route",), KeyError),
              ("percept", ("state", "ac_id"), 4), ("percept", ("observations", 1, "target"), 1),
@@ -189,7 +200,8 @@ def agree_on_rejections(intent_b: bytes, percept_b: bytes, dec_i, dec_p) -> list
             (dec_i if which == "intent" else dec_p)(raw)
         except (msgspec.ValidationError, msgspec.DecodeError, ValueError):
             theirs = False
-        out.append({"case": f"{which}.{'.'.join(map(str, path))} = {value!r}", "codec_accepts": ours,
+        shown = f"<{len(value)} packed bytes, an inf>" if isinstance(value, bytes) else repr(value)
+        out.append({"case": f"{which}.{'.'.join(map(str, path))} = {shown}", "codec_accepts": ours,
                     "msgspec_accepts": theirs})
     return out
 

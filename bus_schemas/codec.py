@@ -2,7 +2,8 @@
 
 Wire format: a msgpack map ``{"v": SCHEMA_VERSION, "type": <class name>, <field>: <value>, ...}``.
 Nested messages (``Waypoint``, ``Plan``) are maps of their fields; lists are arrays; floats are
-float64, so values round-trip bit-exactly.
+float64, so values round-trip bit-exactly; a plan's points (``messages.PackedXY``) are one bin of
+little-endian float64.
 
 Validation is not written per message: at import, a spec tree is built for every class in
 ``messages.MESSAGE_TYPES`` from its dataclass field types plus ``messages.RULES`` (ranges, lengths,
@@ -32,7 +33,7 @@ import msgpack
 import numpy as np
 
 from .fastpath import Unfit, compile_encoder, compile_struct
-from .messages import CHECKS, MAX_STR_LEN, MESSAGE_TYPES, RULES, SCHEMA_VERSION, Rule
+from .messages import CHECKS, MAX_STR_LEN, MESSAGE_TYPES, RULES, SCHEMA_VERSION, PackedXY, Rule
 
 __all__ = [
     "MAX_PAYLOAD_BYTES",
@@ -374,6 +375,69 @@ class _Tuple(_Node):
         return [node.to_wire(v) for node, v in zip(self.items, value)]
 
 
+class _Packed(_Node):
+    """Points of ``width`` float64 coordinates packed in one bin (``messages.PackedXY``): decoded to a
+    read-only (n, width) array, checked in bulk; a rejection names the first offending value as the
+    list form did (``Plan.xy[7][1]: not finite``)."""
+    kind = "packed"  # for the fast path (bus_schemas.fastpath): check() is already bulk
+    _DTYPE = np.dtype("<f8")
+
+    def __init__(self, rule: Rule, coord: Rule, width: int = 2):
+        self.rule, self.coord, self.width = rule, coord, width
+        self._lo = -_INF if coord.lo is None else coord.lo
+        self._hi = _INF if coord.hi is None else coord.hi
+
+    def check(self, value: Any, path: str) -> np.ndarray:
+        if not isinstance(value, (bytes, bytearray)):
+            raise DecodeError(f"{path}: expected packed float64", f"got {_tname(value)}")
+        point = 8 * self.width
+        if len(value) % point:
+            raise DecodeError(f"{path}: not whole points", f"{len(value)} bytes, {point} a point")
+        n = len(value) // point
+        _check_len(n, self.rule, path)
+        arr = np.frombuffer(bytes(value), dtype=self._DTYPE).reshape(n, self.width)
+        if arr.dtype != np.float64:  # a big-endian machine: native order, still read-only
+            arr = arr.astype(np.float64)
+            arr.flags.writeable = False
+        if n and self._lo < arr.min() and arr.max() < self._hi:  # two reductions (NaN fails both)
+            return arr
+        finite = np.isfinite(arr)
+        if not finite.all():
+            i, j = np.argwhere(~finite)[0]
+            raise DecodeError(f"{path}[{i}][{j}]: not finite", _short(float(arr[i, j])))
+        r = self.coord
+        bad = (arr <= self._lo if r.lo_open else arr < self._lo) | (arr >= self._hi if r.hi_open else arr > self._hi)
+        if bad.any():
+            i, j = np.argwhere(bad)[0]
+            raise DecodeError(f"{path}[{i}][{j}]: out of range", f"{_short(float(arr[i, j]))} {_interval(r)}")
+        return arr
+
+    def pack(self, value: Any) -> bytes:
+        """The wire bytes of an (n, width) array or list of points; raises (TypeError, ValueError)
+        for anything else. Not checked: ``check`` does that on the bytes."""
+        if isinstance(value, np.ndarray):
+            arr = value
+            if arr.dtype.kind not in "fiu":  # bools and objects are not coordinates
+                raise TypeError(f"dtype {arr.dtype}")
+        elif isinstance(value, (list, tuple)):
+            if value and not all(type(p) in (tuple, list) for p in value):
+                raise TypeError("points must be pairs")
+            if any(type(c) is bool for p in value for c in p):
+                raise TypeError("bool coordinate")
+            arr = np.array(value, dtype=np.float64) if value else np.zeros((0, self.width))
+        else:
+            raise TypeError(type(value).__name__)
+        if arr.ndim != 2 or arr.shape[1] != self.width:
+            raise ValueError(f"shape {arr.shape}")
+        return np.ascontiguousarray(arr, dtype=self._DTYPE).tobytes()
+
+    def to_wire(self, value: Any) -> Any:
+        try:
+            return self.pack(value)
+        except (TypeError, ValueError, OverflowError):
+            return value  # left for check() to reject ("expected packed float64")
+
+
 class _Dict(_Node):
     kind = "dict"  # for the fast path (bus_schemas.fastpath)
     def __init__(self, key: _Str, value: _Node, rule: Rule):
@@ -448,6 +512,11 @@ def _build(hint: Any, cls_name: str, field: str, suffix: str = "") -> _Node:
     where = f"{cls_name}.{field}{suffix}"
     if hint in _SCALARS:
         return _SCALARS[hint](_rule(cls_name, field, suffix))
+    if hint is PackedXY:
+        rule = _rule(cls_name, field, suffix)
+        if rule.max_len is None:
+            raise TypeError(f"{where}: packed points need a max_len rule in messages.RULES")
+        return _Packed(rule, _rule(cls_name, field, suffix + "[][]"))
     if dataclasses.is_dataclass(hint):
         return _build_struct(hint)
     if origin in (typing.Union, types.UnionType):

@@ -84,6 +84,8 @@ def compile_node(node) -> Callable[[Any], Any]:
     if kind == "optional":
         inner = compile_node(node.inner)
         return lambda v: None if v is None else inner(v)
+    if kind == "packed":  # packed points: the node's own check is already one bulk pass
+        return lambda v: node.check(v, "")
     if kind == "list":
         rule = node.rule
         lo, hi = rule.min_len, rule.max_len
@@ -181,6 +183,12 @@ def compile_encoder_node(node) -> Callable[[Any], Any]:
     if kind == "optional":
         inner = compile_encoder_node(node.inner)
         return lambda v: None if v is None else inner(v)
+    if kind == "packed":
+        def packed(v):
+            w = node.pack(v)
+            node.check(w, "")
+            return w
+        return packed
     if kind == "list":
         lo, hi = node.rule.min_len, node.rule.max_len
         if node._rows:  # e.g. Plan.xy: tuples of floats, on the wire lists; checked in bulk

@@ -18,7 +18,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Mapping
 
-SCHEMA_VERSION = 3  # 2: one Percept per aircraft and tick; 3: JoinRequest / Assignment, SitlConfig / SitlStep / SitlState
+import numpy as np
+
+SCHEMA_VERSION = 4  # 2: one Percept per aircraft and tick; 3: JoinRequest / Assignment, SitlConfig / SitlStep / SitlState;
+# 4: Plan.xy packed (PackedXY)
 
 # --- limits ------------------------------------------------------------------------------------
 AC_ID_MAX = 65535  # ac_id is in 0..AC_ID_MAX
@@ -73,13 +76,35 @@ class Waypoint:
     sigma: float
 
 
-@dataclass(frozen=True, slots=True)
+class PackedXY:
+    """Field type of a plan's positions: n points (x, y), m. On the wire one msgpack bin of n * 16
+    bytes, x0 y0 x1 y1 ... as little-endian IEEE 754 float64 (wire format 4; before, an array of n
+    [x, y] arrays). Decoded to a read-only numpy array of shape (n, 2); encoded from such an array
+    or from a list of (x, y) pairs. Why: a 121-point plan took ~200 us to check and ~200 us to
+    build as 242 msgpack floats, on every intent an aircraft sends and each neighbour receives;
+    packed, a few microseconds, with the same checks (point count, finite, within range)."""
+
+
+@dataclass(frozen=True, slots=True, eq=False)
 class Plan:
     """Planned positions (m) at t0, t0+dt, t0+2dt, ... (s); at most MAX_PLAN_POINTS points."""
 
     t0: float
     dt: float
-    xy: list[tuple[float, float]]
+    xy: PackedXY  # (n, 2): a read-only float64 array when decoded
+
+    def __eq__(self, other: object) -> bool:  # xy is an array: compared by value, not element-wise
+        if not isinstance(other, Plan):
+            return NotImplemented
+        if self.t0 != other.t0 or self.dt != other.dt:
+            return False
+        a, b = self.xy, other.xy
+        if a is b:
+            return True
+        try:
+            return bool(np.array_equal(np.asarray(a, dtype=float), np.asarray(b, dtype=float)))
+        except (TypeError, ValueError):  # a malformed xy (never decoded): equal only to itself
+            return False
 
 
 @dataclass(frozen=True, slots=True)

@@ -176,6 +176,25 @@ def test_constants_and_file_names():
             network_filename(*bad)
 
 
+def test_banks_share_a_parsed_network_until_its_bytes_change(tmp_path, acas_dir):
+    """Each run builds its own bank; a network file is parsed once per process, not once per run
+    (the cache is keyed by the file and the SHA-256 of its bytes)."""
+    data = (acas_dir / NET_1_1).read_bytes()
+    (tmp_path / NET_1_1).write_bytes(data)
+    first = NetworkBank(tmp_path, verify=False).get(0, 0)
+    assert NetworkBank(tmp_path, verify=False).get(0, 0) is first
+    assert not first.weights[0].flags.writeable  # shared: it must be read-only
+    # the same file with other bytes (the last weight line's first value changed) is parsed again
+    lines = data.decode().splitlines(keepends=True)
+    last = lines[-1]
+    head, rest = last.split(",", 1)
+    lines[-1] = repr(float(head) + 1.0) + "," + rest
+    (tmp_path / NET_1_1).write_text("".join(lines))
+    changed = NetworkBank(tmp_path, verify=False).get(0, 0)
+    assert changed is not first
+    assert changed.biases[-1][-1] == pytest.approx(first.biases[-1][-1] + 1.0)  # the last line: the last bias
+
+
 def test_bank_missing_file_names_it(tmp_path):
     bank = NetworkBank(tmp_path)
     with pytest.raises(FileNotFoundError, match="ACASXU_run2a_3_2_batch_2000.nnet"):

@@ -91,6 +91,9 @@ def float_bits(obj) -> list:
     elif isinstance(obj, (list, tuple)):
         for v in obj:
             out += float_bits(v)
+    elif isinstance(obj, np.ndarray):  # packed points (wire format 4)
+        for v in obj.tolist():
+            out += float_bits(v)
     elif isinstance(obj, dict):
         for k, v in obj.items():
             out += [k] + float_bits(v)
@@ -125,13 +128,17 @@ def test_wire_layout_is_a_map_with_version_and_type():
     intent = msgpack.unpackb(encode(Intent("r", 1, 0.0, 50.0, [Waypoint(1.0, 2.0, 0.0)], 0,
                                            Plan(0.0, 1.0, [(1.0, 2.0)]), [])))
     assert intent["route"] == [{"x": 1.0, "y": 2.0, "sigma": 0.0}]
-    assert intent["plan"] == {"t0": 0.0, "dt": 1.0, "xy": [[1.0, 2.0]]}
+    # wire format 4: a plan's points are one bin of little-endian float64, x0 y0 x1 y1 ...
+    assert intent["plan"] == {"t0": 0.0, "dt": 1.0, "xy": struct.pack("<2d", 1.0, 2.0)}
 
 
 def test_decoded_types_are_plain_python():
     back = decode(encode(examples()[4]))
     assert isinstance(back.route, list) and all(type(w) is Waypoint for w in back.route)
-    assert all(type(p) is tuple and len(p) == 2 for p in back.plan.xy)
+    xy = back.plan.xy  # packed points come back as a read-only float64 array
+    assert type(xy) is np.ndarray and xy.shape == (1000, 2) and xy.dtype == np.float64
+    assert not xy.flags.writeable
+    assert xy[999].tolist() == [99.9, -333.0] and xy.tolist() == [list(p) for p in examples()[1].xy]
     cfg = decode(encode(examples()[9]))
     assert [type(v) for v in cfg.params.values()] == [int, float, str, bool, float]
 
@@ -152,7 +159,7 @@ def test_numpy_values_are_converted_on_encode():
                     Plan(np.float64(0.0), np.float64(0.5), xy), np.array([0.1, -0.2]))
     back = decode(encode(intent))
     assert back.ac_id == 4 and type(back.ac_id) is int
-    assert back.plan.xy == [tuple(row) for row in xy.tolist()]
+    assert np.array_equal(back.plan.xy, xy) and back.plan == Plan(0.0, 0.5, [tuple(r) for r in xy.tolist()])
     assert back.queued_turn_rates == [0.1, -0.2]
     assert type(back.queued_turn_rates[0]) is float
     cfg = AgentConfig("r", 1, 50.0, 0.0, Waypoint(0, 0, 0), [], np.bool_(True), "m", "p", 1.0, 0.1,
@@ -195,6 +202,11 @@ def mutated(msg, **changes) -> bytes:
 
 
 DELETE = object()
+
+
+def packed_xy(points) -> bytes:
+    """Points as wire format 4 puts them: one bin of little-endian float64."""
+    return b"".join(struct.pack("<2d", x, y) for x, y in points)
 
 
 def nested(msg, path, value) -> bytes:
@@ -251,8 +263,10 @@ REJECTIONS = [
     ("str for bool", mutated(CFG, equipped="yes"), "AgentConfig.equipped: expected bool"),
     ("int for bool", mutated(CFG, equipped=1), "AgentConfig.equipped: expected bool"),
     ("nil for struct", mutated(CFG, initial=None), "AgentConfig.initial: expected map"),
-    ("point of 3", nested(INTENT, ["plan", "xy", 4], [0.0, 0.0, 0.0]), "Intent.plan.xy[4]: expected list of 2"),
-    ("point not list", nested(INTENT, ["plan", "xy", 4], 0.0), "Intent.plan.xy[4]: expected list of 2"),
+    ("points not whole", nested(INTENT, ["plan", "xy"], bytes(24)), "Intent.plan.xy: not whole points"),
+    ("points as lists (wire format 3)", nested(INTENT, ["plan", "xy"], [[0.0, 0.0]] * 10),
+     "Intent.plan.xy: expected packed float64"),
+    ("points as str", nested(INTENT, ["plan", "xy"], "\0" * 32), "Intent.plan.xy: expected packed float64"),
     ("param list", nested(CFG, ["params", "k"], [1]), "AgentConfig.params['k']: expected float | int | str | bool"),
     ("ext type", mutated(CMD, t=msgpack.ExtType(5, b"x")), "Command.t: expected float"),
     # non-finite floats, everywhere
@@ -260,7 +274,9 @@ REJECTIONS = [
     ("inf", mutated(CMD, t=INF), "Command.t: not finite"),
     ("-inf", mutated(CMD, solve_time_s=-INF), "Command.solve_time_s: not finite"),
     ("nan waypoint", nested(INTENT, ["route", 2, "sigma"], NAN), "Intent.route[2].sigma: not finite"),
-    ("inf plan", nested(INTENT, ["plan", "xy", 7, 1], INF), "Intent.plan.xy[7][1]: not finite"),
+    ("inf plan", nested(INTENT, ["plan", "xy"], packed_xy([(0.0, 0.0)] * 7 + [(0.0, INF)] + [(0.0, 0.0)] * 2)),
+     "Intent.plan.xy[7][1]: not finite"),
+    ("nan plan", nested(INTENT, ["plan", "xy"], packed_xy([(NAN, 0.0)] * 3)), "Intent.plan.xy[0][0]: not finite"),
     ("nan queued", nested(INTENT, ["queued_turn_rates", 0], NAN), "Intent.queued_turn_rates[0]: not finite"),
     ("nan param", nested(CFG, ["params", "k"], NAN), "AgentConfig.params['k']: not finite"),
     ("nan initial", nested(CFG, ["initial", "x"], NAN), "AgentConfig.initial.x: not finite"),
@@ -277,6 +293,9 @@ REJECTIONS = [
     ("queued > 1", nested(INTENT, ["queued_turn_rates", 2], 2.0), "Intent.queued_turn_rates[2]: out of range"),
     ("max_turn_rate 0", mutated(CFG, max_turn_rate=0.0), "AgentConfig.max_turn_rate: out of range"),
     ("plan dt 0", nested(INTENT, ["plan", "dt"], 0.0), "Intent.plan.dt: out of range"),
+    ("plan x beyond 1e7 m", nested(INTENT, ["plan", "xy"], packed_xy([(0.0, 0.0)] * 3 + [(1.0000001e7, 0.0)])),
+     "Intent.plan.xy[3][0]: out of range"),
+    ("plan y below -1e7 m", nested(INTENT, ["plan", "xy"], packed_xy([(0.0, -1e300)])), "Intent.plan.xy[0][1]: out of range"),
     ("run dt < 0", mutated(RunControl("r", "start", 10.0, 0.1, 1), dt=-0.1), "RunControl.dt: out of range"),
     ("huge x", mutated(AircraftState("r", 1, 0, 0, 0, 0, 0, 1, 0), x=1e300), "AircraftState.x: out of range"),
     ("huge int", mutated(Tick("r", 0.0, 0), t=2**64 - 1), None),  # finite, t has no upper bound: accepted
@@ -294,8 +313,8 @@ REJECTIONS = [
      "Percept.observations[0].target: equals observer"),
     ("self-observation", mutated(Observation("r", 1, 2, 0, 0, 0, 0, 0, 0), target=1), "Observation.target: equals observer"),
     # lengths
-    ("plan 1001", nested(INTENT, ["plan", "xy"], [[0.0, 0.0]] * 1001), "Intent.plan.xy: too long"),
-    ("plan empty", nested(INTENT, ["plan", "xy"], []), "Intent.plan.xy: too short"),
+    ("plan 1001", nested(INTENT, ["plan", "xy"], bytes(16 * 1001)), "Intent.plan.xy: too long"),
+    ("plan empty", nested(INTENT, ["plan", "xy"], b""), "Intent.plan.xy: too short"),
     ("route 101", mutated(INTENT, route=[{"x": 0.0, "y": 0.0, "sigma": 0.0}] * 101), "Intent.route: too long"),
     ("queued 101", mutated(INTENT, queued_turn_rates=[0.0] * 101), "Intent.queued_turn_rates: too long"),
     ("params 65", mutated(CFG, params={f"k{i}": i for i in range(65)}), "AgentConfig.params: too long"),
@@ -380,7 +399,11 @@ def test_reasons_are_stable_and_details_carry_the_value():
         (Intent("r", 1, 0.0, 50.0, [(0.0, 0.0, 0.0)], 0, None, []), "Intent.route[0]: expected map"),
         (Tick("r", 10**400, 0), "Tick.t: out of range"),
         (Plan(0.0, 1.0, np.zeros((1001, 2))), "Plan.xy: too long"),
-        (Plan(0.0, 1.0, np.zeros((5, 3))), "Plan.xy[0]: expected list of 2"),
+        (Plan(0.0, 1.0, np.zeros((5, 3))), "Plan.xy: expected packed float64"),
+        (Plan(0.0, 1.0, [(0.0, 1.0), (2.0,)]), "Plan.xy: expected packed float64"),
+        (Plan(0.0, 1.0, np.array([[0.0, 1.0], [np.nan, 0.0]])), "Plan.xy[1][0]: not finite"),
+        (Plan(0.0, 1.0, [(0.0, 2e7)]), "Plan.xy[0][1]: out of range"),
+        (Plan(0.0, 1.0, np.zeros((3, 2), dtype=bool)), "Plan.xy: expected packed float64"),
     ],
 )
 def test_encode_validates(msg, reason):

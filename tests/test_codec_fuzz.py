@@ -129,6 +129,8 @@ def bits(obj):
         return [(k, bits(v)) for k, v in obj.items()]
     if isinstance(obj, float):
         return struct.pack("<d", obj)
+    if type(obj).__name__ == "ndarray":  # packed points (wire format 4), point by point
+        return [bits(v) for v in obj.tolist()]
     return obj
 
 

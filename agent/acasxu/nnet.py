@@ -425,6 +425,20 @@ def _read_sha256sums(path: Path) -> dict[str, str]:
     return sums
 
 
+# Parsed networks by (file, SHA-256 of its bytes), for the life of the process: every run builds
+# its own bank, and parsing the text was about a fifth of an ACAS Xu run in a sweep worker. A file
+# whose bytes changed is parsed again; its bytes are read (and checked against SHA256SUMS) each time.
+_PARSED: dict[tuple[str, str], "NNet"] = {}
+
+
+def _parse_cached(data: bytes, digest: str, path: Path) -> "NNet":
+    key = (str(path.resolve()), digest)
+    net = _PARSED.get(key)
+    if net is None:
+        net = _PARSED[key] = _parse_nnet(_decode(data, path), path)  # read-only arrays: safe to share
+    return net
+
+
 class NetworkBank:
     """The 45 networks of one folder, loaded lazily and cached.
 
@@ -464,6 +478,7 @@ class NetworkBank:
         if not path.is_file():
             raise FileNotFoundError(f"ACAS Xu network file {path} not found. " + _SOURCE_HINT)
         data = path.read_bytes()
+        digest = hashlib.sha256(data).hexdigest()
         sums = self._checksums() if self.verify else None
         if sums is not None:
             expected = sums.get(path.name)
@@ -471,13 +486,13 @@ class NetworkBank:
                 raise NNetFormatError(
                     f"{path}: not listed in {self.directory / SHA256SUMS_NAME}; cannot verify it"
                 )
-            actual = hashlib.sha256(data).hexdigest()
+            actual = digest
             if actual != expected:
                 raise NNetFormatError(
                     f"{path}: SHA256 {actual} does not match {expected} in "
                     f"{self.directory / SHA256SUMS_NAME}"
                 )
-        net = _parse_nnet(_decode(data, path), path)
+        net = _parse_cached(data, digest, path)
         if net.num_inputs != NUM_INPUTS or net.num_outputs != NUM_OUTPUTS:
             raise NNetFormatError(
                 f"{path}: expected {NUM_INPUTS} inputs and {NUM_OUTPUTS} outputs, "
