@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from agent.mpc_logic import MpcLogic, MpcLogicConfig
+from agent.passing_side import FUNNEL
 from agent.prediction import intent_turn_rates, plan_positions
 from agent.route import RouteTracker
 from agent.types import Decision, OwnState, Pose, Track, TrackPlan
@@ -73,6 +74,7 @@ def mpc_config(cfg: msg.AgentConfig) -> MpcLogicConfig:
     return MpcLogicConfig(variant=variant, policy=cfg.policy, nominal_delay_s=cfg.nominal_delay_s,
                           reference=str(prm.get("reference", "route" if sided else "intent")), mpc=mpc,
                           solver=str(prm.get("solver", default_solver(variant))),
+                          funnel_rho=float(prm.get("funnel_rho", FUNNEL)),
                           sqp=_sqp_settings(prm))
 
 

@@ -49,8 +49,13 @@ class MpcLogicConfig:
     mpc: MpcParams = field(default_factory=MpcParams)
     solver: str = "sqp"
     sqp: SqpSettings = field(default_factory=SqpSettings)
+    # length of the side rows' entry funnel, in rho (agent.passing_side.FUNNEL; logic parameter
+    # funnel_rho): longer starts the avoidance earlier and more gently
+    funnel_rho: float = ps.FUNNEL
 
     def __post_init__(self):
+        if not (math.isfinite(self.funnel_rho) and self.funnel_rho > 0.0):
+            raise ValueError(f"funnel_rho must be a positive number of rho, got {self.funnel_rho!r}")
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
         if self.solver == "sqp" and self.variant != "sided":
@@ -299,7 +304,7 @@ class MpcLogic:
                     ns.append(np.zeros(2))
                     hs.append(np.full(p.horizon + 1, np.nan))
                 else:
-                    n, h = ps.side_rows(window, q_j, choice, p.rho, required=required)
+                    n, h = ps.side_rows(window, q_j, choice, p.rho, funnel=self.cfg.funnel_rho, required=required)
                     ns.append(n)
                     hs.append(h)
         q = np.stack(qs) if qs else np.zeros((0, p.horizon + 1, 2))
@@ -312,7 +317,8 @@ class MpcLogic:
                 and threats[0].ac_id in self.sides.choices and threats[0].plan is None:
             # The kept side is infeasible: switch only if the other side is feasible.
             kept = self.sides.choices[threats[0].ac_id]
-            flipped_n, flipped_h = ps.side_rows(ref, q[0], ps.SideChoice(-kept.orientation, own.t, kept.t_hat), p.rho)
+            flipped_n, flipped_h = ps.side_rows(ref, q[0], ps.SideChoice(-kept.orientation, own.t, kept.t_hat), p.rho,
+                                                funnel=self.cfg.funnel_rho)
             saved = solver.save_warm()
             solver.reset()
             alt = solver.solve(pose.as_array(), ref, q, flipped_n[None], flipped_h[None], fixed_u=fixed, init_u=ref_u)

@@ -37,6 +37,16 @@ def intent_path(pose: Pose, waypoint: Pose | None, speed: float, max_turn_rate: 
     return states, np.minimum(np.maximum(u, -max_turn_rate), max_turn_rate)  # np.clip, cheaper
 
 
+def intent_states(pose: Pose, waypoint: Pose | None, speed: float, max_turn_rate: float, n_steps: int,
+                  dt: float = 1.0) -> np.ndarray:
+    """The states (n+1, 3) of ``intent_path`` alone, the same numbers, without its turn rates
+    (what a prediction needs)."""
+    if waypoint is None:
+        return straight(pose.x, pose.y, pose.sigma, speed, n_steps, dt)
+    return sample_path((pose.x, pose.y, pose.sigma), _path_to(pose, waypoint, speed, max_turn_rate), speed,
+                       n_steps, dt)
+
+
 def intent_turn_rates(pose: Pose, waypoint: Pose | None, speed: float, max_turn_rate: float, n_steps: int,
                       dt: float = 1.0) -> np.ndarray:
     """The turn rates (n,) of ``intent_path`` alone, the same numbers, without sampling the states
@@ -80,8 +90,7 @@ def predict_track(track: Track, t: float, max_turn_rate: float, n_steps: int, dt
             speed, sigma = float(np.hypot(d[0], d[1]) / dt), float(np.arctan2(d[1], d[0]))
     lead = max(0.0, t - track.t)
     nlead = int(round(lead / dt))
-    states, _ = intent_path(Pose(track.x, track.y, sigma), track.waypoint, speed, max_turn_rate,
-                            n_steps + nlead, dt)
+    states = intent_states(Pose(track.x, track.y, sigma), track.waypoint, speed, max_turn_rate, n_steps + nlead, dt)
     return states[nlead:, :2]
 
 

@@ -330,8 +330,8 @@ def test_route_reference_interpolation_is_numpys():
             np.testing.assert_array_equal(_interp_rows(P, idx), ref)
 
 
-def test_intent_turn_rates_are_intent_paths_turn_rates_bit_for_bit():
-    from agent.prediction import intent_path, intent_turn_rates
+def test_intent_turn_rates_and_states_are_intent_paths_bit_for_bit():
+    from agent.prediction import intent_path, intent_states, intent_turn_rates
     from agent.types import Pose
 
     rng = np.random.default_rng(7)
@@ -339,8 +339,9 @@ def test_intent_turn_rates_are_intent_paths_turn_rates_bit_for_bit():
         pose = Pose(*rng.uniform(-8000, 8000, 2), rng.uniform(-4, 4))
         wp = None if rng.random() < 0.1 else Pose(*rng.uniform(-8000, 8000, 2), rng.uniform(-4, 4))
         n = int(rng.integers(1, 130))
-        _, u = intent_path(pose, wp, 61.7, math.radians(2.0), n)
+        states, u = intent_path(pose, wp, 61.7, math.radians(2.0), n)
         assert np.array_equal(intent_turn_rates(pose, wp, 61.7, math.radians(2.0), n), u)
+        assert np.array_equal(intent_states(pose, wp, 61.7, math.radians(2.0), n), states)
 
 
 def _plan_positions_interpolated(t0, pdt, xy, times):

@@ -34,3 +34,27 @@ def test_equipped_pair_in_conflict_from_the_first_tick_keeps_separation(track, d
     m = run_inprocess(sc).metrics
     assert not m.ldwc and not m.nmac
     assert m.hmd_m >= 0.98 * RHO
+
+
+def test_a_longer_entry_funnel_starts_the_avoidance_earlier():
+    # logic parameter funnel_rho (agent.passing_side.FUNNEL, default 1): the side rows' required
+    # offset ramps up over funnel_rho * rho of relative approach before the band around the CPA
+    import numpy as np
+
+    first, afd = {}, {}
+    for f in (1.0, 5.0):
+        sc = paper_encounter(90, 120, "partial", delay="auto", logic_params={"funnel_rho": f})
+        res = run_inprocess(sc)
+        m = res.metrics
+        assert not m.ldwc and not m.nmac and m.hmd_m >= 0.98 * RHO
+        turning = np.nonzero(np.abs(res.applied[2]) > 1e-9)[0]  # AC2, the equipped one
+        first[f], afd[f] = int(turning[0]), m.afd_m
+    assert first[5.0] < first[1.0] - 20  # seconds earlier
+    assert afd[5.0] < afd[1.0]
+
+
+def test_a_bad_funnel_is_refused_by_name():
+    from daa.runner import RunFailed
+
+    with pytest.raises(RunFailed, match="funnel_rho"):
+        run_inprocess(paper_encounter(90, 120, "partial", duration=5.0, logic_params={"funnel_rho": -1.0}))

@@ -52,7 +52,7 @@ import numpy as np
 
 from agent.acasxu.geometry import M_PER_FT, acas_inputs
 from agent.acasxu.nnet import ADVISORIES, TAUS_S, TURN_RATES_DEG, NetworkBank, network_dir
-from agent.prediction import intent_path
+from agent.prediction import intent_turn_rates
 from agent.route import RouteTracker
 from agent.types import Decision, OwnState, Pose, Track
 
@@ -176,7 +176,7 @@ class AcasXuLogic:
         else:
             advisory = COC
         if advisory == COC:
-            _, u = intent_path(own.pose, waypoint, self.speed, umax, 1)
+            u = intent_turn_rates(own.pose, waypoint, self.speed, umax, 1)  # intent_path's, without the states
             turn_rate = float(np.clip(u[0], -umax, umax))
         else:
             turn_rate = advisory_turn_rate(advisory, umax)
