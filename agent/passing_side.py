@@ -32,7 +32,10 @@ RELEASE_MARGIN = 600.0  # m: conflict ends when the reference stays beyond rho +
 WINDOW_MARGIN = 0.5  # fraction of rho added to the along-track band of active side rows (ours)
 SIDE_BUFFER = 30.0  # m beyond rho: absorbs 1 s discretisation between samples (ours)
 HEAD_ON_DEG = 160.0  # track difference above which a conflict is treated as head-on (ours)
-FUNNEL = 1.0  # length of the entry funnel, in rho, before the band (ours)
+# Length of the entry funnel, in rho, before the band (ours; logic parameter funnel_rho). 1 until
+# 2026-12-17; 5 took the deterministic rows' mean AFD down 7-8 % (one aircraft equipped) and 1-4 %
+# (both), the same smallest HMD, with 3 and 8 worse than 5 (benchmarks/funnel.py, docs/results/funnel).
+FUNNEL = 5.0
 DETECT_HORIZON_FACTOR = 2.0  # conflicts are detected on predictions extended straight to this x N (ours)
 INFEASIBLE_SLACK = 50.0  # m of side slack above which the kept side counts as infeasible (ours)
 

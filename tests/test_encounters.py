@@ -37,7 +37,7 @@ def test_equipped_pair_in_conflict_from_the_first_tick_keeps_separation(track, d
 
 
 def test_a_longer_entry_funnel_starts_the_avoidance_earlier():
-    # logic parameter funnel_rho (agent.passing_side.FUNNEL, default 1): the side rows' required
+    # logic parameter funnel_rho (agent.passing_side.FUNNEL, default 5; 1 before): the side rows' required
     # offset ramps up over funnel_rho * rho of relative approach before the band around the CPA
     import numpy as np
 
