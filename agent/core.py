@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from agent.mpc_logic import MpcLogic, MpcLogicConfig
-from agent.passing_side import FUNNEL
+from agent.passing_side import FUNNEL, FUNNEL_EQUIPPED
 from agent.prediction import intent_turn_rates, plan_positions
 from agent.route import RouteTracker
 from agent.types import Decision, OwnState, Pose, Track, TrackPlan
@@ -75,6 +75,7 @@ def mpc_config(cfg: msg.AgentConfig) -> MpcLogicConfig:
                           reference=str(prm.get("reference", "route" if sided else "intent")), mpc=mpc,
                           solver=str(prm.get("solver", default_solver(variant))),
                           funnel_rho=float(prm.get("funnel_rho", FUNNEL)),
+                          funnel_rho_equipped=float(prm.get("funnel_rho_equipped", FUNNEL_EQUIPPED)),
                           sqp=_sqp_settings(prm))
 
 

@@ -49,13 +49,17 @@ class MpcLogicConfig:
     mpc: MpcParams = field(default_factory=MpcParams)
     solver: str = "sqp"
     sqp: SqpSettings = field(default_factory=SqpSettings)
-    # length of the side rows' entry funnel, in rho (agent.passing_side.FUNNEL; logic parameter
-    # funnel_rho): longer starts the avoidance earlier and more gently
+    # length of the side rows' entry funnel, in rho, against an intruder without a plan and against
+    # one that publishes its plan (agent.passing_side.FUNNEL, FUNNEL_EQUIPPED; logic parameters
+    # funnel_rho, funnel_rho_equipped): longer starts the avoidance earlier and more gently
     funnel_rho: float = ps.FUNNEL
+    funnel_rho_equipped: float = ps.FUNNEL_EQUIPPED
 
     def __post_init__(self):
-        if not (math.isfinite(self.funnel_rho) and self.funnel_rho > 0.0):
-            raise ValueError(f"funnel_rho must be a positive number of rho, got {self.funnel_rho!r}")
+        for name in ("funnel_rho", "funnel_rho_equipped"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"{name} must be a positive number of rho, got {v!r}")
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
         if self.solver == "sqp" and self.variant != "sided":
@@ -295,6 +299,7 @@ class MpcLogic:
         qs, ns, hs = [], [], []
         for tr in threats:
             choice = self._side(own, tr, ref, intents)
+            funnel = self.cfg.funnel_rho if tr.plan is None else self.cfg.funnel_rho_equipped
             slots = [(preds[tr.ac_id], p.rho)]
             if tr.plan is not None:
                 slots.append((intents[tr.ac_id], SHARE * p.rho))
@@ -304,7 +309,7 @@ class MpcLogic:
                     ns.append(np.zeros(2))
                     hs.append(np.full(p.horizon + 1, np.nan))
                 else:
-                    n, h = ps.side_rows(window, q_j, choice, p.rho, funnel=self.cfg.funnel_rho, required=required)
+                    n, h = ps.side_rows(window, q_j, choice, p.rho, funnel=funnel, required=required)
                     ns.append(n)
                     hs.append(h)
         q = np.stack(qs) if qs else np.zeros((0, p.horizon + 1, 2))
@@ -318,7 +323,7 @@ class MpcLogic:
             # The kept side is infeasible: switch only if the other side is feasible.
             kept = self.sides.choices[threats[0].ac_id]
             flipped_n, flipped_h = ps.side_rows(ref, q[0], ps.SideChoice(-kept.orientation, own.t, kept.t_hat), p.rho,
-                                                funnel=self.cfg.funnel_rho)
+                                                funnel=self.cfg.funnel_rho)  # only without a plan (above)
             saved = solver.save_warm()
             solver.reset()
             alt = solver.solve(pose.as_array(), ref, q, flipped_n[None], flipped_h[None], fixed_u=fixed, init_u=ref_u)

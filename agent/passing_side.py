@@ -32,10 +32,16 @@ RELEASE_MARGIN = 600.0  # m: conflict ends when the reference stays beyond rho +
 WINDOW_MARGIN = 0.5  # fraction of rho added to the along-track band of active side rows (ours)
 SIDE_BUFFER = 30.0  # m beyond rho: absorbs 1 s discretisation between samples (ours)
 HEAD_ON_DEG = 160.0  # track difference above which a conflict is treated as head-on (ours)
-# Length of the entry funnel, in rho, before the band (ours; logic parameter funnel_rho). 1 until
-# 2026-12-17; 5 took the deterministic rows' mean AFD down 7-8 % (one aircraft equipped) and 1-4 %
-# (both), the same smallest HMD, with 3 and 8 worse than 5 (benchmarks/funnel.py, docs/results/funnel).
-FUNNEL = 5.0
+# Length of the entry funnel, in rho, before the band (ours), against an intruder that publishes no
+# plan (logic parameter funnel_rho) and against one that does (funnel_rho_equipped). Measured on
+# 2026-12-17 (benchmarks/funnel.py, docs/results/funnel, docs/results/table-2026-12-17c): 5 against
+# every intruder took the deterministic rows' mean AFD down 7-8 % (one aircraft equipped) and 1-4 %
+# (both), but with sensor errors and both equipped it cost 8 % and more; 5 against an unequipped
+# intruder only lowered 7 of the 8 partial rows' mean AFD (-2 to -8 %) but raised stoch/sens/partial
+# (1631 against 1627 m, MVP heading-only's figure) and the spread (the 90 deg / 120 kt crossing lost
+# up to 2.5 km in some noisy seeds). Kept at 1 for both, as before, until that is understood.
+FUNNEL = 1.0
+FUNNEL_EQUIPPED = 1.0
 DETECT_HORIZON_FACTOR = 2.0  # conflicts are detected on predictions extended straight to this x N (ours)
 INFEASIBLE_SLACK = 50.0  # m of side slack above which the kept side counts as infeasible (ours)
 

@@ -1,8 +1,9 @@
-"""The side rows' entry funnel (logic parameter ``funnel_rho``, default ``agent.passing_side.FUNNEL``
-= 1) against the full-information bound: every deterministic row of the grid (3 delays x partial /
-all x 8 encounters) at each funnel length, LDWC, NMAC, HMD, AFD and AFD / bound per run, and per
-row the mean AFD and the mean ratio. The bound is read from ``docs/results/bound/bounds.json``
-(``daa bound``; it does not depend on the delay).
+"""The side rows' entry funnel (logic parameters ``funnel_rho`` and ``funnel_rho_equipped``, both set
+to the same length here: against every intruder) against the full-information bound: every
+deterministic row of the grid (3 delays x partial / all x 8 encounters) at each funnel length,
+LDWC, NMAC, HMD, AFD and AFD / bound per run, and per row the mean AFD and the mean ratio. The
+bound is read from ``docs/results/bound/bounds.json`` (``daa bound``; it does not depend on the
+delay). The runs in docs/results/funnel were made when one parameter (``funnel_rho``) set both.
 
 Runs go one per line to ``OUT_DIR/runs.jsonl`` as they finish (a rerun skips those already there)
 and the summary to ``OUT_DIR/summary.json`` and ``summary.md``.
@@ -35,7 +36,8 @@ def _one(job: tuple) -> dict:
     from daa.runner import run_inprocess
 
     funnel, delay, eq, track, speed = job
-    sc = paper_encounter(track, speed, eq, delay=delay, logic_params={"funnel_rho": funnel})
+    sc = paper_encounter(track, speed, eq, delay=delay,
+                         logic_params={"funnel_rho": funnel, "funnel_rho_equipped": funnel})
     m = run_inprocess(sc).metrics
     return {"funnel_rho": funnel, "delay": delay, "equipage": eq, "track_deg": track, "speed_kt": speed,
             "ldwc": bool(m.ldwc), "nmac": bool(m.nmac), "hmd_m": round(m.hmd_m, 1), "afd_m": round(m.afd_m, 1)}

@@ -37,8 +37,9 @@ def test_equipped_pair_in_conflict_from_the_first_tick_keeps_separation(track, d
 
 
 def test_a_longer_entry_funnel_starts_the_avoidance_earlier():
-    # logic parameter funnel_rho (agent.passing_side.FUNNEL, default 5; 1 before): the side rows' required
-    # offset ramps up over funnel_rho * rho of relative approach before the band around the CPA
+    # logic parameter funnel_rho (agent.passing_side.FUNNEL, default 1), against an intruder
+    # without a plan: the side rows' required offset ramps up over funnel_rho * rho of relative
+    # approach before the band around the CPA
     import numpy as np
 
     first, afd = {}, {}
@@ -51,6 +52,19 @@ def test_a_longer_entry_funnel_starts_the_avoidance_earlier():
         first[f], afd[f] = int(turning[0]), m.afd_m
     assert first[5.0] < first[1.0] - 20  # seconds earlier
     assert afd[5.0] < afd[1.0]
+
+
+def test_the_funnel_against_an_equipped_intruder_is_its_own_parameter():
+    # funnel_rho binds against an intruder that publishes no plan, funnel_rho_equipped against one
+    # that does. Both aircraft equipped, closest approach 300 s ahead: the plans are exchanged long
+    # before the conflict is detected (240 s ahead), so funnel_rho never binds.
+    def afd(params):
+        return run_inprocess(paper_encounter(90, 120, "all", delay="auto", duration=420.0,
+                                             logic_params=params)).metrics.afd_m
+
+    base = afd({})
+    assert afd({"funnel_rho": 8.0}) == base
+    assert afd({"funnel_rho_equipped": 5.0}) != base
 
 
 def test_a_bad_funnel_is_refused_by_name():
