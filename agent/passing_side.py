@@ -37,7 +37,7 @@ HEAD_ON_DEG = 160.0  # track difference above which a conflict is treated as hea
 # 2026-12-17 (benchmarks/funnel.py, docs/results/funnel, docs/results/table-2026-12-17c): 5 against
 # every intruder took the deterministic rows' mean AFD down 7-8 % (one aircraft equipped) and 1-4 %
 # (both), but with sensor errors and both equipped it cost 8 % and more; 5 against an unequipped
-# intruder only lowered 7 of the 8 partial rows' mean AFD (-2 to -8 %) but raised stoch/sens/partial
+# intruder only lowered 7 of the 8 partial rows' mean AFD (-1.6 to -8.2 %) but raised stoch/sens/partial
 # (1631 against 1627 m, MVP heading-only's figure) and the spread (the 90 deg / 120 kt crossing lost
 # up to 2.5 km in some noisy seeds). Kept at 1 for both, as before, until that is understood.
 FUNNEL = 1.0

@@ -1,0 +1,80 @@
+"""Benchmark: the codec of this checkout against an older revision's, interleaved in one run, on the
+messages an agent handles every tick: an ``Intent`` with a 121-point plan (encoded by its sender,
+decoded by each neighbour) and a 10-aircraft ``Percept``.
+
+Each side builds the same messages with its own ``bus_schemas`` (fresh process per repetition,
+``--reps`` each, alternately) and times ``codec.encode`` and ``codec.decode`` per call; medians
+over repetitions, and the ratios new / baseline.
+
+Usage: python benchmarks/ab_codec.py --baseline REV [--reps 5] [--out FILE]
+Writes benchmarks/results/ab_codec.json by default.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+from ab_common import ROOT, child_result, interleaved, revisions
+
+_ONE = """
+import json, sys, time
+sys.path.insert(0, sys.argv[1])
+from bus_schemas import codec, messages as m
+n = int(sys.argv[2])
+plan = m.Plan(120.0, 1.0, [(100.0 + 61.7 * k, -9000.0 + 3.1 * k * k / 100) for k in range(121)])
+intent = m.Intent("dist", 3, 120.0, 61.73, [m.Waypoint(18000.0, 9000.0, 0.5)], 0, plan, [0.01] * 12)
+state = m.AircraftState("dist", 3, 120.0, 1500.0, -200.0, 2438.4, 1.2, 61.73, 0.0)
+obs = [m.Observation("dist", 3, j, 120.0, 100.0 * j, -50.0 * j, 2438.4, 60.0, -5.0) for j in range(1, 11) if j != 3]
+percept = m.Percept("dist", 3, 120.0, state, obs)
+intent = codec.decode(codec.encode(intent))  # as a sender holds it after its own round trip
+out = {}
+for name, msg in (("Intent", intent), ("Percept", percept)):
+    data = codec.encode(msg)
+    for what, fn, arg in (("encode", codec.encode, msg), ("decode", codec.decode, data)):
+        fn(arg)
+        t = time.perf_counter()
+        for _ in range(n):
+            fn(arg)
+        out[f"{name} {what}"] = (time.perf_counter() - t) / n * 1e6
+    out[f"{name} bytes"] = len(data)
+print("RESULT " + json.dumps(out))
+"""
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--baseline", required=True, help="git revision to compare against")
+    ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--n", type=int, default=3000, help="calls per timing")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "ab_codec.json"))
+    a = ap.parse_args()
+    base_rev, new_rev = revisions(a.baseline)
+
+    def one(root: Path) -> dict:
+        return child_result(_ONE, root, str(a.n), env={**os.environ, "PYTHONPATH": str(root)})
+
+    runs = interleaved(base_rev, a.reps, one,
+                       lambda rep, name, r: print(f"rep {rep + 1} {name:8s}: " + ", ".join(
+                           f"{k} {v:.1f}" for k, v in r.items() if not k.endswith("bytes")) + " us", flush=True))
+    keys = [k for k in runs["new"][0] if not k.endswith("bytes")]
+    med = {name: {k: statistics.median(r[k] for r in rs) for k in keys} for name, rs in runs.items()}
+    ratio = {k: med["new"][k] / med["baseline"][k] for k in keys}
+    out = {"date": time.strftime("%Y-%m-%d"), "machine": {"python": platform.python_version(), "cores": os.cpu_count()},
+           "what": "microseconds per codec.encode / codec.decode call, fresh process per repetition",
+           "baseline": base_rev, "new": new_rev, "reps": a.reps, "n": a.n, "runs": runs,
+           "bytes": {name: {k: rs[0][k] for k in rs[0] if k.endswith("bytes")} for name, rs in runs.items()},
+           "median_us": med, "ratio_new_over_baseline": ratio}
+    for k in keys:
+        print(f"{k:16s}: baseline {med['baseline'][k]:7.1f} us, new {med['new'][k]:7.1f} us, ratio {ratio[k]:.2f}")
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.out).write_text(json.dumps(out, indent=1))
+    print(f"written: {a.out}")
+
+
+if __name__ == "__main__":
+    main()
