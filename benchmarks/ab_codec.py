@@ -2,9 +2,9 @@
 messages an agent handles every tick: an ``Intent`` with a 121-point plan (encoded by its sender,
 decoded by each neighbour) and a 10-aircraft ``Percept``.
 
-Each side builds the same messages with its own ``bus_schemas`` (fresh process per repetition,
-``--reps`` each, alternately) and times ``codec.encode`` and ``codec.decode`` per call; medians
-over repetitions, and the ratios new / baseline.
+Each side builds the same messages with its own ``bus_schemas`` (a fresh process per message and
+repetition, ``--reps`` each, alternately) and times ``codec.encode`` and ``codec.decode`` per call;
+medians over repetitions, and the ratios new / baseline.
 
 Usage: python benchmarks/ab_codec.py --baseline REV [--reps 5] [--out FILE]
 Writes benchmarks/results/ab_codec.json by default.
@@ -24,8 +24,13 @@ from ab_common import ROOT, child_result, interleaved, revisions
 _ONE = """
 import json, sys, time
 sys.path.insert(0, sys.argv[1])
+import numpy as np
 from bus_schemas import codec, messages as m
 n = int(sys.argv[2])
+# one numpy reduction first, as every agent and world process has run many: in a process that has
+# run none, pure-Python code timed here 1.2-1.5x faster than after one (seen on the Percept, whose
+# path did not change), which made the older tree (no numpy on its decode path) look faster
+np.zeros((4, 2)).min()
 plan = m.Plan(120.0, 1.0, [(100.0 + 61.7 * k, -9000.0 + 3.1 * k * k / 100) for k in range(121)])
 intent = m.Intent("dist", 3, 120.0, 61.73, [m.Waypoint(18000.0, 9000.0, 0.5)], 0, plan, [0.01] * 12)
 state = m.AircraftState("dist", 3, 120.0, 1500.0, -200.0, 2438.4, 1.2, 61.73, 0.0)
@@ -34,6 +39,8 @@ percept = m.Percept("dist", 3, 120.0, state, obs)
 intent = codec.decode(codec.encode(intent))  # as a sender holds it after its own round trip
 out = {}
 for name, msg in (("Intent", intent), ("Percept", percept)):
+    if name != sys.argv[3]:
+        continue
     data = codec.encode(msg)
     for what, fn, arg in (("encode", codec.encode, msg), ("decode", codec.decode, data)):
         fn(arg)
@@ -55,8 +62,11 @@ def main() -> None:
     a = ap.parse_args()
     base_rev, new_rev = revisions(a.baseline)
 
-    def one(root: Path) -> dict:
-        return child_result(_ONE, root, str(a.n), env={**os.environ, "PYTHONPATH": str(root)})
+    def one(root: Path) -> dict:  # one fresh process per message: what ran before in a process moved
+        out = {}                    # the next message's timing by up to 1.5x here
+        for name in ("Intent", "Percept"):
+            out.update(child_result(_ONE, root, str(a.n), name, env={**os.environ, "PYTHONPATH": str(root)}))
+        return out
 
     runs = interleaved(base_rev, a.reps, one,
                        lambda rep, name, r: print(f"rep {rep + 1} {name:8s}: " + ", ".join(

@@ -60,9 +60,12 @@ def run_distributed(sc, clock: str, speed_factor: float = 1.0, deadline_s: float
         if not dw.wait_for_agents(300):
             raise RuntimeError(f"agents missing: {dw.missing_agents()}")
         load = os.getloadavg()[0]
+        pids = [os.getpid()] + [p.pid for p in procs]
+        th0 = [_thread_cpu_s(pid) for pid in pids]
         t0 = time.perf_counter()
         res = dw.run()
         wall = time.perf_counter() - t0
+        dw.thread_cpu_s = [_diff(a, b) for a, b in zip(th0, [_thread_cpu_s(pid) for pid in pids])]  # world, agents
     finally:
         dw.close("stop")
         bus.close()
@@ -86,10 +89,19 @@ def lockstep_overhead(n: int, equipped: bool, duration: float) -> dict:
            "max_solve_median_ms": 1e3 * float(np.median(solves.max(axis=0))),
            "overhead_median_ms": 1e3 * float(np.median(over)), "overhead_p95_ms": 1e3 * float(np.percentile(over, 95)),
            "overhead_mean_ms": 1e3 * float(over.mean()), "run_wall_s": wall, "load_avg_1min": load,
+           "cpu_ms_per_tick": {  # by process and thread kind: what the two cores spend on a tick
+               "world": {k: 1e3 * v / ticks.size for k, v in dw.thread_cpu_s[0].items()},
+               "agent_mean": {k: 1e3 * sum(c[k] for c in dw.thread_cpu_s[1:]) / n / ticks.size
+                              for k in ("python", "zenoh")},
+               "all_processes": 1e3 * sum(sum(c.values()) for c in dw.thread_cpu_s) / ticks.size},
            "hmd_m": float(res.metrics.hmd_m)}
     print(f"lock-step {n:2d} agents, {row['logic']:22s}: tick {row['tick_median_ms']:7.1f} ms median, "
           f"overhead {row['overhead_median_ms']:6.1f} ms median / {row['overhead_p95_ms']:6.1f} ms p95 "
           f"(load {load:.1f})", flush=True)
+    c = row["cpu_ms_per_tick"]
+    print(f"  CPU a tick: {c['all_processes']:.1f} ms in all; world {c['world']['python']:.2f} Python + "
+          f"{c['world']['zenoh']:.2f} Zenoh, each agent {c['agent_mean']['python']:.2f} + {c['agent_mean']['zenoh']:.2f}",
+          flush=True)
     return row
 
 
@@ -173,6 +185,30 @@ def transport_floor(n: int, ticks: int = 1200, warmup: int = 200) -> dict:
           f"(world CPU {row['world_cpu_ms_per_tick']:.2f} ms/tick, each echo {row['agent_cpu_ms_per_tick']:.2f})",
           flush=True)
     return row
+
+
+def _thread_cpu_s(pid: int) -> dict[str, float]:
+    """User + system CPU seconds of a process so far, summed by thread name: "python" is the
+    interpreter's threads, the others Zenoh's runtime (rx-*, tx-*, acc-*, app-*). Linux /proc."""
+    hz, out = os.sysconf("SC_CLK_TCK"), {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            text = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
+        except FileNotFoundError:  # a thread that ended meanwhile
+            continue
+        name = text.split("(", 1)[1].rsplit(")", 1)[0]
+        fields = text.rsplit(")", 1)[1].split()
+        out[f"{tid}:{name}"] = (int(fields[11]) + int(fields[12])) / hz
+    return out
+
+
+def _diff(before: dict[str, float], after: dict[str, float]) -> dict[str, float]:
+    """CPU seconds between two _thread_cpu_s samples, by thread name (python / zenoh)."""
+    out = {"python": 0.0, "zenoh": 0.0}
+    for k, v in after.items():
+        name = k.split(":", 1)[1]
+        out["python" if name.startswith("python") else "zenoh"] += v - before.get(k, 0.0)
+    return out
 
 
 def _cpu_s(pids: list[int]) -> list[float]:
