@@ -11,15 +11,13 @@ Writes benchmarks/results/ab_codec.json by default.
 """
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import platform
 import statistics
 import time
 from pathlib import Path
 
-from ab_common import ROOT, child_result, interleaved, revisions
+from ab_common import ab_parser, child_result, interleaved, revisions, write_json
 
 _ONE = """
 import json, sys, time
@@ -54,11 +52,8 @@ print("RESULT " + json.dumps(out))
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--baseline", required=True, help="git revision to compare against")
-    ap.add_argument("--reps", type=int, default=5)
+    ap = ab_parser(__doc__, "ab_codec.json", reps=5)
     ap.add_argument("--n", type=int, default=3000, help="calls per timing")
-    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "ab_codec.json"))
     a = ap.parse_args()
     base_rev, new_rev = revisions(a.baseline)
 
@@ -81,9 +76,7 @@ def main() -> None:
            "median_us": med, "ratio_new_over_baseline": ratio}
     for k in keys:
         print(f"{k:16s}: baseline {med['baseline'][k]:7.1f} us, new {med['new'][k]:7.1f} us, ratio {ratio[k]:.2f}")
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps(out, indent=1))
-    print(f"written: {a.out}")
+    write_json(a.out, out)
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@ revision in a git worktree beside the repository, both trees run alternately, an
 process's result read from its last ``RESULT <json>`` line."""
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
@@ -50,3 +51,20 @@ def interleaved(base_rev: str, reps: int, one: Callable[[Path], dict | list],
         finally:
             git("worktree", "remove", "--force", str(wt))
     return runs
+
+
+def ab_parser(doc: str, default_out: str, reps: int) -> argparse.ArgumentParser:
+    """The options every interleaved A/B benchmark takes: --baseline, --reps and --out (a file in
+    benchmarks/results by default)."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--baseline", required=True, help="git revision to compare against")
+    ap.add_argument("--reps", type=int, default=reps)
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / default_out))
+    return ap
+
+
+def write_json(path: str | Path, doc: dict) -> None:
+    """Write a benchmark's result file (folders made as needed) and say where."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(doc, indent=1))
+    print(f"written: {path}")

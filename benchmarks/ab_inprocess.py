@@ -14,7 +14,6 @@ Writes benchmarks/results/ab_inprocess.json by default.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -22,7 +21,7 @@ import statistics
 import time
 from pathlib import Path
 
-from ab_common import ROOT, child_result, interleaved, revisions
+from ab_common import ab_parser, child_result, interleaved, revisions, write_json
 
 CASES = [  # (relative track deg, AC2 speed kt, equipage, paper_encounter keywords)
     (90.0, 120.0, "partial", {"delay": "auto"}),
@@ -54,10 +53,7 @@ def one_run(root: Path) -> list[dict]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--baseline", required=True, help="git revision to compare against")
-    ap.add_argument("--reps", type=int, default=3)
-    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "ab_inprocess.json"))
+    ap = ab_parser(__doc__, "ab_inprocess.json", reps=3)
     a = ap.parse_args()
     base_rev, new_rev = revisions(a.baseline)
     runs = interleaved(base_rev, a.reps, one_run,
@@ -72,9 +68,7 @@ def main() -> None:
            "same_trajectories": same}
     print(f"median CPU of the four: baseline {sums['baseline']:.2f} s, new {sums['new']:.2f} s, ratio "
           f"{out['ratio_new_over_baseline']:.2f}; same trajectories: {same}")
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps(out, indent=1))
-    print(f"written: {a.out}")
+    write_json(a.out, out)
 
 
 if __name__ == "__main__":

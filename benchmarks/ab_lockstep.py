@@ -11,15 +11,13 @@ Writes benchmarks/results/ab_lockstep.json by default.
 """
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import platform
 import statistics
 import time
 from pathlib import Path
 
-from ab_common import ROOT, child_result, interleaved, revisions
+from ab_common import ab_parser, child_result, interleaved, revisions, write_json
 
 _ONE = """
 import json, os, sys
@@ -40,11 +38,8 @@ def one_run(root: Path, seconds: float) -> dict[str, float]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--baseline", required=True, help="git revision to compare against")
-    ap.add_argument("--reps", type=int, default=3)
+    ap = ab_parser(__doc__, "ab_lockstep.json", reps=3)
     ap.add_argument("--seconds", type=float, default=60.0, help="simulated seconds of each run")
-    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "ab_lockstep.json"))
     a = ap.parse_args()
     base_rev, new_rev = revisions(a.baseline)
     runs = interleaved(base_rev, a.reps, lambda root: one_run(root, a.seconds),
@@ -57,12 +52,10 @@ def main() -> None:
            "baseline": base_rev, "new": new_rev, "reps": a.reps, "seconds": a.seconds, "runs": runs,
            "median_overhead_ms": med,
            "ratio_new_over_baseline": {n: med["new"][n] / med["baseline"][n] for n in ("2", "10")}}
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps(out, indent=1))
     for n in ("2", "10"):
         print(f"{n:>2} agents: baseline {med['baseline'][n]:.2f} ms, new {med['new'][n]:.2f} ms, "
               f"ratio {out['ratio_new_over_baseline'][n]:.2f}")
-    print(f"written: {a.out}")
+    write_json(a.out, out)
 
 
 if __name__ == "__main__":
