@@ -21,7 +21,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from itertools import chain
 import re
 import threading
 import types
@@ -285,46 +284,11 @@ class _List(_Node):
     def __init__(self, elem: _Node, rule: Rule):
         self.elem = elem
         self.rule = rule
-        # rows of floats (a plan's points): validated in bulk when every value is a plain float;
-        # anything else takes the element-wise path, which names the offending element
-        self._rows = isinstance(elem, _Tuple) and all(isinstance(n, _Float) for n in elem.items)
-
-    def _check_rows(self, value: list) -> list | None:
-        """The bulk check of a list of float rows, or None to fall back to the element-wise one."""
-        k = len(self.elem.items)
-        # type scans in C (map/set): every row a list of k plain floats
-        if set(map(type, value)) != {list} or set(map(len, value)) != {k}:
-            return None
-        flat = list(chain.from_iterable(value))
-        if set(map(type, flat)) != {float}:
-            return None
-        # a NaN or an infinity makes the sum non-finite (finite values in range cannot overflow it:
-        # MAX_PLAN_POINTS * 1e7); with every value finite, min and max are exact
-        if not math.isfinite(math.fsum(flat)):
-            return None
-        for j, node in enumerate(self.elem.items):
-            r = node.rule
-            if r.lo is None and r.hi is None:
-                continue
-            col = flat[j::k]
-            if r.lo is not None:
-                lo = min(col)
-                if lo < r.lo or (r.lo_open and lo == r.lo):
-                    return None
-            if r.hi is not None:
-                hi = max(col)
-                if hi > r.hi or (r.hi_open and hi == r.hi):
-                    return None
-        return list(map(tuple, value))
 
     def check(self, value: Any, path: str) -> list:
         if not isinstance(value, list):
             raise DecodeError(f"{path}: expected list", f"got {_tname(value)}")
         _check_len(len(value), self.rule, path)
-        if self._rows and value:
-            out = self._check_rows(value)
-            if out is not None:
-                return out
         check = self.elem.check
         elem_path = path + "[]"  # the index is filled in only on error (keeps big lists fast)
         out: list = []
@@ -339,9 +303,6 @@ class _List(_Node):
         value = _as_sequence(value)
         if not isinstance(value, list):
             return value
-        if self._rows and value and set(map(type, value)) == {tuple} and \
-                set(map(type, chain.from_iterable(value))) == {float}:
-            return list(map(list, value))  # rows of plain floats: nothing to convert
         to_wire = self.elem.to_wire
         return [to_wire(v) for v in value]
 

@@ -89,15 +89,6 @@ def compile_node(node) -> Callable[[Any], Any]:
     if kind == "list":
         rule = node.rule
         lo, hi = rule.min_len, rule.max_len
-        if node._rows:
-            def rows(v):
-                if type(v) is not list or not lo <= len(v) <= hi:
-                    raise Unfit
-                out = node._check_rows(v) if v else []
-                if out is None:
-                    raise Unfit
-                return out
-            return rows
         return _list_of(compile_node(node.elem), lo, hi)
     if kind == "tuple":
         fns = [compile_node(n) for n in node.items]
@@ -191,15 +182,6 @@ def compile_encoder_node(node) -> Callable[[Any], Any]:
         return packed
     if kind == "list":
         lo, hi = node.rule.min_len, node.rule.max_len
-        if node._rows:  # e.g. Plan.xy: tuples of floats, on the wire lists; checked in bulk
-            def rows(v):
-                if type(v) is not list or not lo <= len(v) <= hi:
-                    raise Unfit
-                w = list(map(list, v))
-                if w and node._check_rows(w) is None:
-                    raise Unfit
-                return w
-            return rows
         return _list_of(compile_encoder_node(node.elem), lo, hi)
 
     def tree(v):  # tuples, maps, scalar unions (AgentConfig.params): rare messages, left to the tree

@@ -486,10 +486,9 @@ class NetworkBank:
                 raise NNetFormatError(
                     f"{path}: not listed in {self.directory / SHA256SUMS_NAME}; cannot verify it"
                 )
-            actual = digest
-            if actual != expected:
+            if digest != expected:
                 raise NNetFormatError(
-                    f"{path}: SHA256 {actual} does not match {expected} in "
+                    f"{path}: SHA256 {digest} does not match {expected} in "
                     f"{self.directory / SHA256SUMS_NAME}"
                 )
         net = _parse_cached(data, digest, path)
