@@ -5,9 +5,11 @@
    (world.grid.circle_encounter, 15 km, 120 kt), with unequipped agents (route following: the solve
    time is ~0, so this is the transport and bookkeeping alone) and with MPC agents.
    Beside each route-following figure, the transport's floor: the same pattern of messages with
-   no work at all (``transport_floor``: n echo processes, each answering a 1 KB message with a
-   134-byte and a 68-byte one, through the same ZenohBus and its inline subscriptions), so the
-   share of the overhead that is ours can be told from Zenoh's and the machine's.
+   no work at all (``transport_floor``: n echo processes, each answering a message of a route
+   follower's percept size with one of its intent's and one of its command's, sizes taken from the
+   encounter's own messages (``message_sizes``), through the same ZenohBus and its inline
+   subscriptions), so the share of the overhead that is ours can be told from Zenoh's and the
+   machine's.
 2. Real time at 1 Hz: the real-time clock at speed factor 1 on the circle encounter with N MPC
    agents, N = 2, 4, 6, ... (--ns); N keeps real time when, after a warm-up (the first solves build the
    NLPs), no agent misses a tick (its command for t arrived before t + 1 s). Reports the largest N.
@@ -37,6 +39,7 @@ from bus_schemas.zenoh_bus import ZenohBus  # noqa: E402
 from tests.dist_util import free_port  # noqa: E402
 from world.grid import circle_encounter  # noqa: E402
 from world.main import DistributedWorld  # noqa: E402
+from world.provenance import machine  # noqa: E402
 
 WARMUP_S = 10.0
 _RUNS = 0  # runs started by this process
@@ -123,19 +126,32 @@ while True:
         while not q:
             cv.wait()
         p = q.popleft()
-    bus.publish(f"echo/i/{i}", bytes(134))  # an intent's size, then a command's
-    bus.publish(f"echo/c/{i}", p[:8] + bytes(60))
+    bus.publish(f"echo/i/{i}", bytes(int(sys.argv[4])))  # an intent's size, then a command's
+    bus.publish(f"echo/c/{i}", p[:8] + bytes(int(sys.argv[5]) - 8))
 """
+
+
+def message_sizes(n: int) -> dict[str, int]:
+    """Encoded sizes of a route follower's percept, intent and command in the n-aircraft circle."""
+    from agent.core import AgentCore
+    from bus_schemas import codec
+    from world.engine import World
+
+    w = World(circle_encounter(n, duration=60.0, equipped=False))
+    p = w.percept(1)
+    cmd, intent = AgentCore(w.agent_config(1)).step(p.state, p.observations)
+    return {"percept": len(codec.encode(p)), "intent": len(codec.encode(intent)), "command": len(codec.encode(cmd))}
 
 
 def transport_floor(n: int, ticks: int = 1200, warmup: int = 200) -> dict:
     """Lock-step ticks of n echo processes (module docstring): tick time and CPU per tick."""
     import threading
 
+    size = message_sizes(n)
     port = free_port()
     bus = ZenohBus(mode="router", listen=[f"tcp/127.0.0.1:{port}"])
-    procs = [subprocess.Popen([sys.executable, "-c", _ECHO, f"tcp/127.0.0.1:{port}", str(i), str(ROOT)])
-             for i in range(n)]
+    procs = [subprocess.Popen([sys.executable, "-c", _ECHO, f"tcp/127.0.0.1:{port}", str(i), str(ROOT),
+                               str(size["intent"]), str(size["command"])]) for i in range(n)]
     cv, got, alive = threading.Condition(), set(), set()
 
     def on_cmd(key: str, payload: bytes) -> None:
@@ -164,7 +180,7 @@ def transport_floor(n: int, ticks: int = 1200, warmup: int = 200) -> dict:
             with cv:
                 got.clear()
             for i in range(n):
-                bus.publish(f"echo/p/{i}", b"%08d" % k + bytes(1000))
+                bus.publish(f"echo/p/{i}", b"%08d" % k + bytes(size["percept"] - 8))
             with cv:
                 if not cv.wait_for(lambda: len(got) == n, 30):
                     raise RuntimeError(f"tick {k}: an echo did not answer")
@@ -176,7 +192,7 @@ def transport_floor(n: int, ticks: int = 1200, warmup: int = 200) -> dict:
             p.wait()
         bus.close()
     tick_ms = 1e3 * np.asarray(tick[warmup:])
-    row = {"agents": n, "logic": "echo (transport only)", "ticks": ticks,
+    row = {"agents": n, "logic": "echo (transport only)", "ticks": ticks, "message_bytes": size,
            "tick_median_ms": float(np.median(tick_ms)), "tick_p95_ms": float(np.percentile(tick_ms, 95)),
            "world_cpu_ms_per_tick": 1e3 * (cpu1[0] - cpu0[0]) / ticks,
            "agent_cpu_ms_per_tick": 1e3 * (sum(cpu1[1:]) - sum(cpu0[1:])) / ticks / n,
@@ -246,8 +262,7 @@ def main() -> None:
                     help="aircraft counts of the real-time runs, tried in order until one misses a tick")
     ap.add_argument("--skip-realtime", action="store_true")
     a = ap.parse_args()
-    out = {"machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine(),
-                       "cores": os.cpu_count()},
+    out = {"machine": {"python": platform.python_version(), **machine(), "cores": os.cpu_count()},
            "scenario": "world.grid.circle_encounter(n, radius 15 km, 120 kt): n aircraft toward their antipodes",
            "lockstep": [], "transport_floor": [], "realtime": {"warmup_s": WARMUP_S, "runs": []}}
     for n in (2, 10):

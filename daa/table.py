@@ -18,7 +18,7 @@ from daa.paper_table import PAPER, ROWS_ALL, ROWS_DETERMINISTIC
 from daa.sweep import RUNS_FILE, load_done, run_sweep  # noqa: F401  (load_done: kept importable here)
 from world.grid import AC2_SPEEDS_KT, DURATION_S, RELATIVE_TRACKS_DEG, T_CPA_S, paper_encounter
 from world.metrics import RunMetrics, aggregate_row
-from world.provenance import code_fingerprint, networks_fingerprint
+from world.provenance import code_fingerprint, machine, networks_fingerprint
 from world.streams import STREAM_SCHEME
 
 MAX_HORIZON = 600  # steps (agent.mpc_logic.MAX_HORIZON): the whole of a paper encounter
@@ -121,14 +121,14 @@ def _round_xy(a) -> list:
 
 
 def run_one(spec: RunSpec, trajectory: bool = False) -> dict:
-    """One run: its key, spec, seed, settings (the whole scenario), metrics and solve-time stats;
-    with ``trajectory``, also the true and planned horizontal positions (m, 0.1 m) at every step."""
+    """One run: its key, spec, seed, settings (the whole scenario), metrics, solve-time stats and
+    the machine it ran on (a sweep's workers may differ: ``world.provenance.machine``); with ``trajectory``, also the true and planned horizontal positions (m, 0.1 m) at every step."""
     from daa.runner import run_inprocess
 
     t0 = time.perf_counter()
     res = run_inprocess(spec.scenario())
     out = {"key": spec.key, "spec": asdict(spec), **res.summary(), "settings": res.scenario,
-           "wall_s": time.perf_counter() - t0}
+           "wall_s": time.perf_counter() - t0, "machine": machine()}
     if trajectory:
         out["traj"] = {"dt": float(res.times[1] - res.times[0]) if len(res.times) > 1 else 1.0,
                        "states": {str(i): _round_xy(st) for i, st in res.states.items()},

@@ -140,6 +140,10 @@ def test_run_results_say_what_made_them(tmp_path):
     assert p["libraries"]["casadi"] and p["libraries"]["numpy"]
     assert len(p["acasxu_sha256sums_sha256"]) == 64  # the network set in use is pinned
     assert p["git"]["commit"] is None or len(p["git"]["commit"]) == 40
+    # the machine too: the same code and seed differ in the last bits on another CPU or BLAS kernel
+    m = p["machine"]
+    assert m["cpu"] and m["arch"] and isinstance(m["numpy_simd"], list)
+    assert m["blas"] and all(b["internal_api"] and b["architecture"] for b in m["blas"]), m
 
 
 def test_run_out_with_trajectories_recomputes_the_metrics(tmp_path):

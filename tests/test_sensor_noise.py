@@ -139,3 +139,24 @@ def test_no_sensor_errors_interface():
     np.testing.assert_array_equal(dp, np.zeros(2))
     np.testing.assert_array_equal(dv, np.zeros(2))
     assert model.pairs == [(1, 2)]
+
+
+def test_an_aircraft_without_a_daa_logic_is_told_no_observations_and_changes_no_others_draws():
+    """Percepts: an unequipped aircraft has no surveillance (no observations); an equipped one
+    observes every other aircraft, with the same error draws whether or not the others observe."""
+    from world.engine import World
+    from world.grid import paper_encounter
+
+    sc = paper_encounter(90.0, 120.0, "partial", delay="auto", sensor_errors=True, seed=4, logic="mpc")
+    sc_all = sc.model_copy(update={"aircraft": [a.model_copy(update={"equipped": True}) for a in sc.aircraft]})
+    blind = next(a.id for a in sc.aircraft if not a.equipped)
+    seer = next(a.id for a in sc.aircraft if a.equipped)
+    w, w_all = World(sc), World(sc_all)
+    for _ in range(5):
+        assert w.percept(blind).observations == []
+        got, want = w.percept(seer).observations, w_all.percept(seer).observations
+        assert [o.target for o in got] == [blind] and got == want  # the same noisy observation
+        assert got[0].x != w.own_state(blind).x  # and it is noisy
+        assert w_all.percept(blind).observations  # equipped, the same aircraft observes
+        for world in (w, w_all):
+            world.step({})

@@ -210,6 +210,7 @@ def test_interrupted_sweep_resumes_without_loss_or_duplicates(tmp_path):
     for s in specs:
         got, want = by_key[s.key], ref[s.key]
         assert got["seed"] == s.seed and got["spec"]["seed"] == s.seed and got["settings"]["seed"] == s.seed
+        assert got["machine"]["cpu"] and got["machine"]["blas"]  # each run says where it ran
         assert {m: got[m] for m in METRICS} == {m: want[m] for m in METRICS}, s.key
 
 

@@ -191,6 +191,7 @@ class World:
             self.ac[spec.id] = AircraftTruth(spec.id, spec.x_m, spec.y_m, spec.z, spec.sigma, spec.speed, d,
                                              steps, deque([0.0] * steps))
         ids = sorted(self.ac)
+        self._daa = {a.id: scenario.aircraft_logic(a) != "none" for a in scenario.aircraft}
         pairs = [(i, j) for i in ids for j in ids if i != j]
         self.noise = (SensorErrorModel(scenario.seed, pairs, encounter=enc) if scenario.sensor_errors
                       else NoSensorErrors(None, pairs))
@@ -223,6 +224,11 @@ class World:
             logic=s.aircraft_logic(spec), policy=s.policy, nominal_delay_s=nominal_delay(s.aircraft_delay(spec)),
             max_turn_rate=self.ac[ac_id].max_turn_rate, params={**s.logic_params, "variant": s.variant},
         )
+
+    def has_daa(self, ac_id: int) -> bool:
+        """Whether the aircraft has a DAA logic (not "none"): it is told observations, and it may
+        publish a plan, which it flies if its commands stop."""
+        return self._daa[ac_id]
 
     def own_state(self, ac_id: int) -> msg.AircraftState:
         a = self.ac[ac_id]
@@ -284,8 +290,13 @@ class World:
         return 0.0, f"{WINGS_LEVEL} (no plan left)"
 
     def percept(self, ac_id: int) -> msg.Percept:
-        """Everything ``ac_id`` is told at this tick: its own state and its observations."""
-        return msg.Percept(self.run_id, ac_id, self.t, self.own_state(ac_id), self.observations(ac_id))
+        """Everything ``ac_id`` is told at this tick: its own state and its observations. An aircraft
+        without a DAA logic (logic "none": unequipped, or flying its route blind) has no surveillance
+        and is told no observations: with 10 such aircraft a tick's percepts are 90 observations
+        shorter. Every observer-target pair has its own error stream (``SensorErrorModel``), so the
+        others' observations are the same draws either way."""
+        seen = self.observations(ac_id) if self._daa[ac_id] else []
+        return msg.Percept(self.run_id, ac_id, self.t, self.own_state(ac_id), seen)
 
     # -- advancing the truth --------------------------------------------------------------------
     def step(self, commands: dict[int, float], solve_times: dict[int, float] | None = None) -> None:

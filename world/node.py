@@ -26,10 +26,13 @@ class WorldNode:
         # inline (on the transport's thread): both only decode and record, and the main thread,
         # which waits for the commands, is woken one hand-off sooner
         self._sub = bus.subscribe(keys.cmd_all(self.run), self._on_cmd, inline=True)
-        # the agents' plans: what an aircraft flies if its commands stop (World.fallback_command)
+        # the agents' plans: what an aircraft flies if its commands stop (World.fallback_command);
+        # only of aircraft with a DAA logic: one without (a route follower) publishes no plan, and
+        # its intents (for its neighbours) need not reach the world at all
         self._intents: dict[int, bytes] = {}
         world.plan_source = self._load_plan
-        self._intent_sub = bus.subscribe(keys.intent_all(self.run), self._on_intent, inline=True)
+        self._intent_subs = [bus.subscribe(keys.intent(self.run, i), self._on_intent, inline=True)
+                             for i in sorted(world.ac) if world.has_daa(i)]
 
     def send_configs(self) -> None:
         for i in sorted(self.world.ac):
@@ -106,4 +109,5 @@ class WorldNode:
 
     def close(self) -> None:
         self._sub.undeclare()
-        self._intent_sub.undeclare()
+        for sub in self._intent_subs:
+            sub.undeclare()

@@ -15,7 +15,7 @@ from importlib import metadata
 from pathlib import Path
 
 PACKAGE = "daa-mpc"
-LIBRARIES = ("numpy", "casadi", "daqp", "eclipse-zenoh", "msgpack", "pydantic")
+LIBRARIES = ("numpy", "casadi", "daqp", "numba", "eclipse-zenoh", "msgpack", "pydantic")
 ACASXU_ENV = "DAA_ACASXU_DIR"  # the network folder setting (agent/acasxu/nnet.py reads the same)
 _REPO = Path(__file__).resolve().parents[1]
 
@@ -87,8 +87,41 @@ def networks_fingerprint(folder: str | os.PathLike | None = None) -> str:
     return _networks_fingerprint(str(folder.resolve()) if folder.is_dir() else str(folder), stamp)
 
 
+# The CPU features that change floating-point results: NumPy's SIMD loops (AVX-512 has its own
+# sin/cos/exp) and the BLAS kernel (OpenBLAS picks one per CPU family, each summing in its own order).
+SIMD_FEATURES = ("SSE42", "AVX2", "FMA3", "AVX512F", "AVX512_SKX")
+
+
+@functools.lru_cache(maxsize=None)
+def machine() -> dict:
+    """What the same code, libraries and seed can still differ by: the CPU, the SIMD features NumPy
+    uses on it and the BLAS kernel chosen for it. The MPC amplifies a last-bit difference of one
+    step into another trajectory, so a run is reproducible bit for bit only on a like machine
+    (README, *Reproducibility*)."""
+    import numpy  # noqa: F401  (loads the BLAS that threadpoolctl then reports)
+    from threadpoolctl import threadpool_info
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__ as feats
+        simd = [f for f in SIMD_FEATURES if feats.get(f)]
+    except ImportError:  # another NumPy layout: say so rather than guess
+        simd = None
+    blas = [{k: b.get(k) for k in ("internal_api", "version", "architecture")}
+            for b in threadpool_info() if b.get("user_api") == "blas"]
+    return {"cpu": cpu, "arch": platform.machine(), "numpy_simd": simd, "blas": blas}
+
+
 def provenance() -> dict:
     return {"package": PACKAGE, "version": package_version(), "git": git_state(),
             "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
             "python": platform.python_version(), "libraries": {d: _version(d) for d in LIBRARIES},
-            "acasxu_sha256sums_sha256": acasxu_checksum(), "code_fingerprint": code_fingerprint()}
+            "acasxu_sha256sums_sha256": acasxu_checksum(), "code_fingerprint": code_fingerprint(),
+            "machine": machine()}
