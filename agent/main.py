@@ -165,6 +165,7 @@ class DistributedAgentNode(AgentNode):
         self._autopilot_up = True
         self._own_intent_key = keys.intent(run, ac_id)
         self._cv = threading.Condition()
+        self._handling = threading.Lock()  # held while a message is handled (worker, or inline: _decide_inline)
         self._queue: deque = deque()
         self._state_seq = 0
         self._pending: list[msg.Intent] = []
@@ -220,7 +221,27 @@ class DistributedAgentNode(AgentNode):
             return
         if self.core is None and self._unconfigured_since is None:
             self._unconfigured_since = time.monotonic()  # the run goes on without us: see duplicate_suspected
+        if self._decide_inline(p):
+            return
         self._enqueue(self._decide_queued, "", p, True)
+
+    def _decide_inline(self, p: msg.Percept) -> bool:
+        """A logic that reads nothing of the neighbours (a route follower: a few microseconds, no
+        waiting) decides here, on Zenoh's thread, with no hand-off to the worker; only while the
+        worker is idle with nothing queued, so the order of configs and percepts is kept, and never
+        with an autopilot (its link may block). True if it decided."""
+        core = self.core
+        if core is None or core.reads_tracks or self.autopilot is not None or self._queue:
+            return False
+        if not self._handling.acquire(blocking=False):  # the worker is handling a message
+            return False
+        try:
+            if self._queue or self.core is not core:
+                return False
+            self.decide(p)
+            return True
+        finally:
+            self._handling.release()
 
     def duplicate_suspected(self) -> bool:
         """Percepts for this aircraft for DUPLICATE_AFTER_S and still no config: the world configured
@@ -311,7 +332,8 @@ class DistributedAgentNode(AgentNode):
                     self.skipped_states += 1  # a newer percept is queued: decide on that one
                     continue
             try:
-                callback(key, payload)
+                with self._handling:
+                    callback(key, payload)
             except Exception:
                 log.exception("aircraft %d: handler failed on %s", self.ac_id, key)
 

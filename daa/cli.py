@@ -555,12 +555,22 @@ def merge_recordings_cmd(
     typer.echo(f"merged {len(inputs)} file(s) into {out}")
 
 
+EXIT_SIGINT, EXIT_SIGTERM = 130, 143  # 128 + the signal's number, as a shell reports it
+
+
 def main() -> None:
+    import signal
+
+    from daa.sweep import Terminated, raise_terminated
+
+    # SIGTERM stops a sweep as Ctrl-C does (cancel, close the cluster, keep every finished run):
+    # a sweep started in the background has SIGINT ignored, so kill is how it is stopped
+    signal.signal(signal.SIGTERM, raise_terminated)
     try:
         app()
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
         typer.echo("interrupted: finished runs are kept in runs.jsonl", err=True)
-        sys.exit(130)
+        sys.exit(EXIT_SIGTERM if isinstance(err, Terminated) else EXIT_SIGINT)
 
 
 if __name__ == "__main__":

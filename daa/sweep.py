@@ -5,12 +5,14 @@
 each) or on the user's cluster at ``scheduler`` (``tcp://host:8786``; its workers need this package
 installed, and the ACAS Xu networks for that logic). Results come back to this process and are
 appended one JSON object per line, in the order they finish (``as_completed``); each line is written
-in one ``write`` with SIGINT held off, then flushed to disk (``fsync``). So:
+in one ``write`` with SIGINT and SIGTERM held off, then flushed to disk (``fsync``). So:
 
 - an interrupted sweep (Ctrl-C, a kill, a crash) keeps every finished run, and a rerun skips the
   keys already in the file and does only the rest;
 - a last line cut by a hard kill is dropped when the file is next opened (its run is redone);
-- Ctrl-C cancels the pending futures and closes the client and the cluster before it returns;
+- Ctrl-C, or SIGTERM (``kill``, ``docker stop``, a batch scheduler's limit: ``daa`` turns it into a
+  ``Terminated`` interrupt, since a sweep started in the background inherits SIGINT ignored),
+  cancels the pending futures and closes the client and the cluster before it returns;
 - a run that raises is not written (a rerun retries it); the sweep finishes the others, then raises
   ``SweepError`` naming the failed keys.
 
@@ -85,13 +87,22 @@ def repair_tail(path: Path) -> int:
     return dropped
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C's KeyboardInterrupt so that a sweep stops the same way."""
+
+
+def raise_terminated(signum, frame) -> None:
+    """A SIGTERM handler (``daa.cli.main`` installs it): stop as on Ctrl-C."""
+    raise Terminated()
+
+
 @contextlib.contextmanager
 def _sigint_held():
-    """Defer SIGINT (Ctrl-C) until the block is done, so a line is never half written by us."""
+    """Defer SIGINT (Ctrl-C) and SIGTERM until the block is done, so a line is never half written by us."""
     if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "pthread_sigmask"):
         yield
         return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
     try:
         yield
     finally:

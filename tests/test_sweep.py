@@ -296,3 +296,26 @@ def test_ctrl_c_while_the_cluster_starts_stops_the_sweep_and_says_so(tmp_path):
     assert proc.returncode == 130, log
     assert "interrupted" in log and "Traceback" not in log, log
     _group_gone(proc, "interrupted")
+
+
+def test_sigterm_stops_a_sweep_like_ctrl_c(tmp_path):
+    """`kill PID` (SIGTERM; a sweep started in the background has SIGINT ignored, and docker stop or
+    a batch scheduler sends SIGTERM): the sweep cancels, closes its cluster, keeps every finished
+    run as a complete line and exits 143; a rerun resumes."""
+    out = tmp_path / "table"
+    path = out / "runs.jsonl"
+    proc = _daa_table(out)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None and not (path.exists() and _lines(path)):
+        time.sleep(0.01)
+    os.kill(proc.pid, signal.SIGTERM)  # the sweep's own process only, as kill PID does
+    log = proc.communicate(timeout=60)[0].decode(errors="replace")
+    assert proc.returncode == 143, log
+    assert "interrupted:" in log and "Traceback" not in log, log
+    first = [json.loads(ln) for ln in _lines(path)]  # every line is a complete record
+    assert 1 <= len(first) < 2 * SEEDS, log
+    _group_gone(proc, "terminated")  # the cluster's workers are stopped too
+    proc = _daa_table(out)
+    log = proc.communicate(timeout=120)[0].decode(errors="replace")
+    assert proc.returncode == 0, log
+    assert len(_lines(path)) == 2 * SEEDS and {r["key"] for r in first} <= set(load_done(path))
