@@ -561,16 +561,20 @@ EXIT_SIGINT, EXIT_SIGTERM = 130, 143  # 128 + the signal's number, as a shell re
 def main() -> None:
     import signal
 
-    from daa.sweep import Terminated, raise_terminated
+    from daa.sweep import TERMINATED, raise_terminated
 
     # SIGTERM stops a sweep as Ctrl-C does (cancel, close the cluster, keep every finished run):
     # a sweep started in the background has SIGINT ignored, so kill is how it is stopped
     signal.signal(signal.SIGTERM, raise_terminated)
     try:
         app()
-    except KeyboardInterrupt as err:
+    except KeyboardInterrupt:
         typer.echo("interrupted: finished runs are kept in runs.jsonl", err=True)
-        sys.exit(EXIT_SIGTERM if isinstance(err, Terminated) else EXIT_SIGINT)
+        sys.exit(EXIT_SIGTERM if TERMINATED.is_set() else EXIT_SIGINT)
+    except SystemExit as done:  # typer ends an interrupted command with exit code 130 itself
+        if done.code == EXIT_SIGINT and TERMINATED.is_set():
+            sys.exit(EXIT_SIGTERM)
+        raise
 
 
 if __name__ == "__main__":

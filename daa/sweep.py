@@ -91,8 +91,12 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM, raised like Ctrl-C's KeyboardInterrupt so that a sweep stops the same way."""
 
 
+TERMINATED = threading.Event()  # set by raise_terminated: the exit code says SIGTERM, not SIGINT
+
+
 def raise_terminated(signum, frame) -> None:
     """A SIGTERM handler (``daa.cli.main`` installs it): stop as on Ctrl-C."""
+    TERMINATED.set()
     raise Terminated()
 
 
@@ -406,6 +410,10 @@ def run_sweep(specs: Iterable, path: Path, fn: Callable, *, workers: int = 2, sc
                     client.cancel([f for f in futures if not f.done()], force=True)
                 if isinstance(err, KeyboardInterrupt):
                     bar.close()
+                    # counted in the file: the interrupt, held off during a write, is raised as the
+                    # write ends, before ``done`` has the run just written
+                    with contextlib.suppress(Exception):
+                        done = load_done(path)
                     print(f"interrupted: {len(done)} of {total} runs are in {path}; run the same command again "
                           "to resume", file=sys.stderr, flush=True)
                 raise
