@@ -227,7 +227,9 @@ def test_circle6_file_is_the_circle_encounter_and_toml_round_trips(tmp_path):
 def test_a_second_agent_for_an_aircraft_is_refused_and_the_first_keeps_it(procs, tmp_path):
     """Two `daa-agent --id 2` at once: the world keeps the session that commanded first, refuses the
     other's commands, records it, and tells it (it exits 1); the run is the in-process run."""
-    scenario = ["--track", "90", "--speed", "120", "--equipage", "partial"]  # 600 s: long enough to notice
+    # 2400 s simulated: several times the 3 s (agent.main.DUPLICATE_AFTER_S) a twin that never got a
+    # config takes to give up, on a fast machine too (600 s ran in 2.9 s here, and both twins exited 0)
+    scenario = ["--track", "90", "--speed", "120", "--equipage", "partial", "--duration", "2400"]
     port, out, ref = free_port(), tmp_path / "dist.json", tmp_path / "ref.json"
     r = procs.reference(ref, scenario)
     w = procs.world(port, out, scenario, run="dup")
