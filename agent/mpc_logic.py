@@ -237,10 +237,15 @@ class MpcLogic:
                               if sided and tr.plan is not None else preds[tr.ac_id]) for tr in near}
         f = self._detect_factor if sided else 1.0
         ext_ref = ps.extend_straight(ref, f)
+        ext_int = {i: ps.extend_straight(q, f) for i, q in intents.items()}  # also the passing side's
         threats = [tr for tr in near
-                   if min(ps.closest_approach(ext_ref, ps.extend_straight(preds[tr.ac_id], f))[1],
-                          ps.closest_approach(ext_ref, ps.extend_straight(intents[tr.ac_id], f))[1])
+                   if min(ps.closest_approach(ext_ref, ext_int[tr.ac_id] if preds[tr.ac_id] is intents[tr.ac_id]
+                                              else ps.extend_straight(preds[tr.ac_id], f))[1],
+                          ps.closest_approach(ext_ref, ext_int[tr.ac_id])[1])
                    < p.rho + SKIP_MARGIN or tr.ac_id in self.sides.choices]
+        if f != self._detect_factor:  # the passing side looks as far as detection does
+            ext_ref = ps.extend_straight(ref, self._detect_factor)
+            ext_int = {i: ps.extend_straight(q, self._detect_factor) for i, q in intents.items()}
 
         info: dict = {"solve_time_s": 0.0, "status": "reference", "threats": [t.ac_id for t in threats],
                       "predictions": preds}  # neighbour id -> predicted positions (N+1, 2), for recording
@@ -253,10 +258,11 @@ class MpcLogic:
             for sol in self._solvers.values():
                 sol.reset()
             for tr in near:
-                self._side(own, tr, ref, intents)
+                self._side(own, tr, ext_ref, ext_int[tr.ac_id])
             plan_u, plan_states = ref_u, ref
         else:
-            plan_u, plan_states, info = self._solve(own, pose, ref_cost, ref_u, fixed, threats, preds, info, intents)
+            plan_u, plan_states, info = self._solve(own, pose, ref_cost, ref_u, fixed, threats, preds, info, intents,
+                                                    ext_ref, ext_int)
 
         k = 0 if self.cfg.policy == "common" else min(self.delay_steps, N - 1)
         cmd = float(min(max(plan_u[k], -p.max_turn_rate), p.max_turn_rate))
@@ -267,18 +273,18 @@ class MpcLogic:
         self._last_u = np.asarray(plan_u, dtype=float)
         return Decision(turn_rate=cmd, plan_u=plan_u, plan_states=plan_states, info=info)
 
-    def _side(self, own, tr, ref, intents) -> ps.SideChoice | None:
-        """Start, keep, re-choose or end the passing side against one neighbour. One that publishes
+    def _side(self, own, tr, ext_ref, ext_intent) -> ps.SideChoice | None:
+        """Start, keep, re-choose or end the passing side against one neighbour, from the own
+        reference and its intent path, both extended to the detection length. One that publishes
         its plan is equipped: the pair rule says who gives way. One that does not is given way to."""
         cooperative = tr.plan is not None
         give_way = not cooperative or ps.gives_way(
             (own.x, own.y), (math.cos(own.sigma), math.sin(own.sigma)), (tr.x, tr.y), (tr.vx, tr.vy),
             self.ac_id, tr.ac_id)
-        return self.sides.update(own.t, tr.ac_id, ps.extend_straight(ref, self._detect_factor),
-                                 ps.extend_straight(intents[tr.ac_id], self._detect_factor), give_way,
+        return self.sides.update(own.t, tr.ac_id, ext_ref, ext_intent, give_way,
                                  np.array([own.x - tr.x, own.y - tr.y]), cooperative)
 
-    def _solve(self, own, pose, ref, ref_u, fixed, threats, preds, info, intents):
+    def _solve(self, own, pose, ref, ref_u, fixed, threats, preds, info, intents, ext_ref, ext_int):
         """Solve eq. (2) against the threats.
 
         Sided variant, one or two rows sets ("slots") per threat. An intruder without a plan gets
@@ -298,7 +304,7 @@ class MpcLogic:
         window = ref if window is None else window
         qs, ns, hs = [], [], []
         for tr in threats:
-            choice = self._side(own, tr, ref, intents)
+            choice = self._side(own, tr, ext_ref, ext_int[tr.ac_id])
             funnel = self.cfg.funnel_rho if tr.plan is None else self.cfg.funnel_rho_equipped
             slots = [(preds[tr.ac_id], p.rho)]
             if tr.plan is not None:

@@ -20,6 +20,7 @@ Zenoh's canonical form (no ``**/**``, write ``*/**`` rather than ``**/*``); the 
 from __future__ import annotations
 
 import logging
+import functools
 import threading
 from collections import deque
 from collections.abc import Callable
@@ -90,6 +91,13 @@ def validate_key_expr(key_expr: str, *, concrete: bool = False) -> tuple[str, ..
     return chunks
 
 
+@functools.lru_cache(maxsize=4096)
+def _published_key(key: str) -> tuple[str, ...]:
+    """``validate_key_expr(key, concrete=True)``, once per key: the same keys are published every
+    tick (an invalid one raises, and is not cached)."""
+    return validate_key_expr(key, concrete=True)
+
+
 def _matches(expr: tuple[str, ...], key: tuple[str, ...]) -> bool:
     # Dynamic programming over (expr chunk, key chunk): reach[j] = expr[:i] can match key[:j].
     reach = [True] + [False] * len(key)
@@ -149,7 +157,7 @@ class InMemoryBus:
         self.published = 0
 
     def publish(self, key: str, payload: bytes) -> None:
-        chunks = validate_key_expr(key, concrete=True)
+        chunks = _published_key(key) if isinstance(key, str) else validate_key_expr(key, concrete=True)
         if not isinstance(payload, (bytes, bytearray, memoryview)):
             raise TypeError(f"payload must be bytes, not {type(payload).__name__}")
         with self._lock:
