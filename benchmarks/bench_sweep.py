@@ -26,6 +26,7 @@ from pathlib import Path
 from daa import table as tb
 from daa.paper_table import ROWS_ALL
 from daa.sweep import close_client, open_client, run_sweep
+from world.provenance import machine
 
 
 def _solve_total(rec: dict) -> float:
@@ -81,7 +82,7 @@ def main() -> None:
     full = tb.specs_for(ROWS_ALL, logics, 10)
     proj = sum(per_logic[s.logic]["run_wall_s_mean"] for s in full if s.logic in per_logic) / max(1, n_workers)
     out = {
-        "machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine(),
+        "machine": {"python": platform.python_version(), **machine(),
                     "cores": os.cpu_count(), "load_avg_1min_before": load_before,
                     "load_avg_1min_after": os.getloadavg()[0] if hasattr(os, "getloadavg") else None},
         "config": {"rows": args.rows, "logics": logics, "encounters": args.encounters or "all 8", "seeds": args.seeds,
