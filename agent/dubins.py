@@ -193,9 +193,39 @@ def dubins_trajectory(q0: Sequence[float], q1: Sequence[float], radius: float, s
 
 def turn_rates_along(path: DubinsPath, speed: float, n_steps: int, dt: float = 1.0) -> np.ndarray:
     """Mean turn rate (rad/s) over each step; integrating it reproduces the sampled headings."""
+    if n_steps == 1:  # a route follower's command, every tick: the same numbers in scalar arithmetic
+        return np.array([_first_turn_rate(path, speed, dt)])
     # Heading changes do not depend on where the path starts, so take them from the origin; the
     # heading is the one of _poses (h + k u on each segment), without the positions.
     tab = _segment_table((0.0, 0.0, 0.0), path)
     s = speed * dt * np.arange(n_steps + 1, dtype=float)
     seg = tab[np.searchsorted(tab[1:, 0], s, side="right")]
     return np.diff(seg[:, 3] + seg[:, 4] * (s - seg[:, 0])) / dt
+
+
+def _first_turn_rate(path: DubinsPath, speed: float, dt: float) -> float:
+    """``turn_rates_along(path, speed, 1, dt)[0]`` without arrays: the same segment table (its
+    headings and curvatures, from the origin), the same segment for each of the two samples
+    (``searchsorted(..., side="right")``: the last segment starting at or before s), the same
+    operations in the same order."""
+    starts, heads, curvs = [], [], []
+    x = y = h = s0 = 0.0
+    for ch, ell in zip(path.word, path.lengths):
+        k = _CURV[ch] / path.radius
+        starts.append(s0)
+        heads.append(h)
+        curvs.append(k)
+        half = 0.5 * k * ell
+        chord = ell * math.sin(half) / half if half else ell
+        x, y, h = x + chord * math.cos(h + half), y + chord * math.sin(h + half), h + 2.0 * half
+        s0 += ell
+    starts.append(s0)
+    heads.append(h)
+    curvs.append(0.0)
+
+    def heading(s: float) -> float:
+        i = sum(1 for b in starts[1:] if b <= s)
+        return heads[i] + curvs[i] * (s - starts[i])
+
+    s1 = speed * dt * 1.0  # as np.arange(2, dtype=float) scaled: 0 and speed * dt * 1.0
+    return (heading(s1) - heading(speed * dt * 0.0)) / dt

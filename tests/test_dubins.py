@@ -307,6 +307,24 @@ def test_turn_rates_are_the_sampled_headings_differences():
         np.testing.assert_array_equal(turn_rates_along(path, SPEED, 150, 1.0), sampled)
 
 
+def test_the_first_turn_rate_alone_is_the_first_of_the_sampled_ones_bit_for_bit():
+    """A route follower's command (``turn_rates_along(..., 1)``, scalar arithmetic) is the first
+    element of the array form, to the last bit: random paths, paths straight ahead (zero arcs),
+    a first arc ending exactly at the first sample, and CCC words at short range."""
+    rng = np.random.default_rng(5)
+    paths = [dubins_shortest(q0, q1, r) for q0, q1, r in CASES]
+    for _ in range(300):
+        q0 = (*rng.uniform(-5e3, 5e3, 2), rng.uniform(-4, 4))
+        ahead = (q0[0] + 2e4 * math.cos(q0[2]), q0[1] + 2e4 * math.sin(q0[2]), q0[2])
+        paths.append(dubins_shortest(q0, ahead, R))
+    paths.append(DubinsPath("LSR", (SPEED, 100.0, 50.0), R))  # the first arc ends at s = SPEED * 1 s
+    paths.append(DubinsPath("RLR", (0.0, 0.0, 0.0), R))
+    for path in paths:
+        for speed, dt in ((SPEED, 1.0), (72.0, 0.5), (SPEED, 30.0)):
+            one = turn_rates_along(path, speed, 1, dt)
+            assert one.shape == (1,) and one[0] == turn_rates_along(path, speed, 2, dt)[0], (path, speed, dt)
+
+
 def test_the_shortest_path_is_the_shortest_word():
     rng = np.random.default_rng(4)
     for _ in range(100):
