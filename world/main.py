@@ -180,7 +180,7 @@ class _DistWorldNode(WorldNode):
             self.commands = {}
         w = self.world
         for i in sorted(w.ac):  # as WorldNode.tick, outside the lock (commands may arrive meanwhile)
-            self.bus.publish(keys.percept(self.run, i), codec.encode(w.percept(i)))
+            self.bus.publish(self.percept_keys[i], codec.encode(w.percept(i)))
 
     def advance(self, live: set[int]) -> int:
         """Step the world with the commands received; return how many live agents missed."""

@@ -33,6 +33,7 @@ class WorldNode:
         world.plan_source = self._load_plan
         self._intent_subs = [bus.subscribe(keys.intent(self.run, i), self._on_intent, inline=True)
                              for i in sorted(world.ac) if world.has_daa(i)]
+        self.percept_keys = {i: keys.percept(self.run, i) for i in sorted(world.ac)}  # built once, used every tick
 
     def send_configs(self) -> None:
         for i in sorted(self.world.ac):
@@ -95,7 +96,7 @@ class WorldNode:
         self.commands = {}
         w = self.world
         for i in sorted(w.ac):
-            self.bus.publish(keys.percept(self.run, i), codec.encode(w.percept(i)))
+            self.bus.publish(self.percept_keys[i], codec.encode(w.percept(i)))
 
     def advance(self) -> None:
         w = self.world
