@@ -22,12 +22,25 @@ METRICS = ("ldwc", "nmac", "hmd_m", "afd_m")
 _FINGERPRINTS = re.compile(r"\|(code|nets)=[^|]*")
 
 
+def run_key(key: str) -> str:
+    """A run's key without the code and network fingerprints: the same run on other code."""
+    return _FINGERPRINTS.sub("", key)
+
+
+def this_codes_runs(path: Path, code: str) -> list[dict]:
+    """The records of ``path`` (a resumable runs file, one JSON object a line) made by ``code``."""
+    if not Path(path).is_file():
+        return []
+    recs = [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
+    return [r for r in recs if r.get("code") == code]
+
+
 def load(path: Path) -> dict[str, dict]:
     out = {}
     for line in Path(path).read_text().splitlines():
         if line.strip():
             rec = json.loads(line)
-            out[_FINGERPRINTS.sub("", rec["key"])] = rec
+            out[run_key(rec["key"])] = rec
     return out
 
 

@@ -27,6 +27,8 @@ sys.path.insert(0, str(ROOT))
 from world.grid import AC2_SPEEDS_KT, RELATIVE_TRACKS_DEG, paper_encounter  # noqa: E402
 from world.provenance import code_fingerprint  # noqa: E402
 
+from compare_runs import this_codes_runs  # noqa: E402  (benchmarks/, the script's folder)
+
 DELAYS = ("auto", "quick", "slow")
 EQUIPAGES = ("partial", "all")
 RHO_M = 1.8 * 1852.0  # sided variant's horizontal separation (paper §III, 1.8 NM)
@@ -63,12 +65,8 @@ def main() -> int:
     a.out_dir.mkdir(parents=True, exist_ok=True)
     runs_path = a.out_dir / "runs.jsonl"
     code = code_fingerprint()
-    done = {}
-    if runs_path.is_file():
-        for line in runs_path.read_text().splitlines():
-            r = json.loads(line)
-            if r.get("code") == code:
-                done[(r["funnel_rho"], r["delay"], r["equipage"], r["track_deg"], r["speed_kt"])] = r
+    done = {(r["funnel_rho"], r["delay"], r["equipage"], r["track_deg"], r["speed_kt"]): r
+            for r in this_codes_runs(runs_path, code)}
     jobs = [j for j in itertools.product(funnels, DELAYS, EQUIPAGES, RELATIVE_TRACKS_DEG, AC2_SPEEDS_KT)
             if j not in done]
     t0 = time.time()

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import statistics
 import sys
 import time
@@ -30,8 +29,9 @@ from daa import table as tb  # noqa: E402
 from daa.paper_table import ROWS_ALL  # noqa: E402
 from world.provenance import code_fingerprint, machine  # noqa: E402
 
+from compare_runs import load, run_key, this_codes_runs  # noqa: E402  (benchmarks/, the script's folder)
+
 RHO_M = 1.8 * 1852.0  # the sided variant's horizontal separation (paper §III, 1.8 NM)
-_FP = re.compile(r"\|(code|nets)=[^|]*")
 
 
 def _one(job: tuple) -> dict:
@@ -42,7 +42,7 @@ def _one(job: tuple) -> dict:
     sc = sc.model_copy(update={"logic_params": {**sc.logic_params, "funnel_rho": funnel}})
     res = run_inprocess(sc)
     s = res.summary()
-    return {"key": _FP.sub("", spec.key), "funnel_rho": funnel, "row": tb.row_id((spec.delay, spec.sensor_errors,
+    return {"key": run_key(spec.key), "funnel_rho": funnel, "row": tb.row_id((spec.delay, spec.sensor_errors,
                                                                                    spec.equipage)),
             "ldwc": s["ldwc"], "nmac": s["nmac"], "hmd_m": s["hmd_m"], "afd_m": s["afd_m"],
             "degraded": s["degraded"], "solver_fallbacks": s["solver_fallbacks"]}
@@ -63,26 +63,17 @@ def main() -> int:
     a = ap.parse_args()
     if not a.baseline.is_file():
         sys.exit(f"error: no baseline runs file {a.baseline}")
-    base = {}
-    for line in a.baseline.read_text().splitlines():
-        if line.strip():
-            r = json.loads(line)
-            base[_FP.sub("", r["key"])] = r
+    base = load(a.baseline)
     rows = [r for r in ROWS_ALL if r[2] == "partial"]
     specs = tb.specs_for(rows, ["mpc"], 10)
-    missing = [s.key for s in specs if _FP.sub("", s.key) not in base]
+    missing = [s.key for s in specs if run_key(s.key) not in base]
     if missing:
         sys.exit(f"error: {len(missing)} of the {len(specs)} runs are not in {a.baseline} (first: {missing[0]})")
     a.out_dir.mkdir(parents=True, exist_ok=True)
     runs_path = a.out_dir / "runs.jsonl"
     code = code_fingerprint()
-    done = {}
-    if runs_path.is_file():
-        for line in runs_path.read_text().splitlines():
-            r = json.loads(line)
-            if r.get("code") == code and r["funnel_rho"] == a.funnel:
-                done[r["key"]] = r
-    jobs = [(s, a.funnel) for s in specs if _FP.sub("", s.key) not in done]
+    done = {r["key"]: r for r in this_codes_runs(runs_path, code) if r["funnel_rho"] == a.funnel}
+    jobs = [(s, a.funnel) for s in specs if run_key(s.key) not in done]
     t0 = time.time()
     with open(runs_path, "a") as out, ProcessPoolExecutor(a.workers, initializer=_warm) as pool:
         for n, r in enumerate(pool.map(_one, jobs), 1):
