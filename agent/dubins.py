@@ -209,15 +209,13 @@ def _first_turn_rate(path: DubinsPath, speed: float, dt: float) -> float:
     (``searchsorted(..., side="right")``: the last segment starting at or before s), the same
     operations in the same order."""
     starts, heads, curvs = [], [], []
-    x = y = h = s0 = 0.0
+    h = s0 = 0.0
     for ch, ell in zip(path.word, path.lengths):
         k = _CURV[ch] / path.radius
         starts.append(s0)
         heads.append(h)
         curvs.append(k)
-        half = 0.5 * k * ell
-        chord = ell * math.sin(half) / half if half else ell
-        x, y, h = x + chord * math.cos(h + half), y + chord * math.sin(h + half), h + 2.0 * half
+        h += 2.0 * (0.5 * k * ell)  # the table's heading update; its positions are not needed here
         s0 += ell
     starts.append(s0)
     heads.append(h)

@@ -238,9 +238,9 @@ class MpcLogic:
         f = self._detect_factor if sided else 1.0
         ext_ref = ps.extend_straight(ref, f)
         ext_int = {i: ps.extend_straight(q, f) for i, q in intents.items()}  # also the passing side's
+        ext_pred = {i: ext_int[i] if q is intents[i] else ps.extend_straight(q, f) for i, q in preds.items()}
         threats = [tr for tr in near
-                   if min(ps.closest_approach(ext_ref, ext_int[tr.ac_id] if preds[tr.ac_id] is intents[tr.ac_id]
-                                              else ps.extend_straight(preds[tr.ac_id], f))[1],
+                   if min(ps.closest_approach(ext_ref, ext_pred[tr.ac_id])[1],
                           ps.closest_approach(ext_ref, ext_int[tr.ac_id])[1])
                    < p.rho + SKIP_MARGIN or tr.ac_id in self.sides.choices]
         if f != self._detect_factor:  # the passing side looks as far as detection does

@@ -19,8 +19,8 @@ Zenoh's canonical form (no ``**/**``, write ``*/**`` rather than ``**/*``); the 
 """
 from __future__ import annotations
 
-import logging
 import functools
+import logging
 import threading
 from collections import deque
 from collections.abc import Callable

@@ -10,8 +10,8 @@ in one ``write`` with SIGINT and SIGTERM held off, then flushed to disk (``fsync
 - an interrupted sweep (Ctrl-C, a kill, a crash) keeps every finished run, and a rerun skips the
   keys already in the file and does only the rest;
 - a last line cut by a hard kill is dropped when the file is next opened (its run is redone);
-- Ctrl-C, or SIGTERM (``kill``, ``docker stop``, a batch scheduler's limit: ``daa`` turns it into a
-  ``Terminated`` interrupt, since a sweep started in the background inherits SIGINT ignored),
+- Ctrl-C, or SIGTERM (``kill``, ``docker stop``, a batch scheduler's limit: ``daa`` turns it into the same
+  KeyboardInterrupt, since a sweep started in the background inherits SIGINT ignored),
   cancels the pending futures and closes the client and the cluster before it returns;
 - a run that raises is not written (a rerun retries it); the sweep finishes the others, then raises
   ``SweepError`` naming the failed keys.
@@ -87,17 +87,14 @@ def repair_tail(path: Path) -> int:
     return dropped
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised like Ctrl-C's KeyboardInterrupt so that a sweep stops the same way."""
-
-
 TERMINATED = threading.Event()  # set by raise_terminated: the exit code says SIGTERM, not SIGINT
 
 
 def raise_terminated(signum, frame) -> None:
-    """A SIGTERM handler (``daa.cli.main`` installs it): stop as on Ctrl-C."""
+    """A SIGTERM handler (``daa.cli.main`` installs it): stop as on Ctrl-C, by the same
+    KeyboardInterrupt, and note it was SIGTERM."""
     TERMINATED.set()
-    raise Terminated()
+    raise KeyboardInterrupt()
 
 
 @contextlib.contextmanager

@@ -122,7 +122,8 @@ def _round_xy(a) -> list:
 
 def run_one(spec: RunSpec, trajectory: bool = False) -> dict:
     """One run: its key, spec, seed, settings (the whole scenario), metrics, solve-time stats and
-    the machine it ran on (a sweep's workers may differ: ``world.provenance.machine``); with ``trajectory``, also the true and planned horizontal positions (m, 0.1 m) at every step."""
+    the machine it ran on (a sweep's workers may differ: ``world.provenance.machine``); with
+    ``trajectory``, also the true and planned horizontal positions (m, 0.1 m) at every step."""
     from daa.runner import run_inprocess
 
     t0 = time.perf_counter()
