@@ -525,6 +525,7 @@ for _cls in MESSAGE_TYPES:
     _build_struct(_cls)
 _FAST = {cls: compile_struct(node) for cls, node in _STRUCTS.items()}  # after every struct is built
 _FAST_ENC = {cls: compile_encoder(node) for cls, node in _STRUCTS.items()}
+_EXACT_ENC = {cls: compile_encoder(node, exact=True) for cls, node in _STRUCTS.items()}
 
 TYPES_BY_NAME: dict[str, type] = {cls.__name__: cls for cls in MESSAGE_TYPES}
 
@@ -542,12 +543,15 @@ def encode(msg: Any, *, validate: bool = True, fast: bool = True) -> bytes:
     spec = _STRUCTS.get(type(msg))
     if spec is None:
         raise TypeError(f"not a bus message: {type(msg).__name__}")
-    wire = None
+    wire, exact = None, False
     if validate and fast:  # plain values within their rules: checked and put on the wire in one pass
         try:
-            wire = _FAST_ENC[spec.cls](msg)
+            wire, exact = _EXACT_ENC[spec.cls](msg), True  # ... and already in decoded form
         except Unfit:
-            pass
+            try:
+                wire = _FAST_ENC[spec.cls](msg)
+            except Unfit:
+                pass
     if wire is None:
         wire = spec.to_wire(msg)
         if validate:
@@ -566,7 +570,39 @@ def encode(msg: Any, *, validate: bool = True, fast: bool = True) -> bytes:
         raise EncodeError("payload: cannot pack", str(e)) from None
     if len(data) > MAX_PAYLOAD_BYTES:
         raise EncodeError("payload: too large", f"{len(data)} > {MAX_PAYLOAD_BYTES} bytes")
+    if exact:
+        _ENCODED.remember(data, msg)
     return data
+
+
+class _Encoded:
+    """The last ``size`` payloads this process encoded from messages already in decoded form, with
+    those messages, so that ``decode`` of the very same bytes object (an in-process bus passes it
+    on unchanged) returns the message instead of unpacking and building it again: the same value,
+    type for type (``fastpath.compile_encoder``'s ``exact``), checked by the same rules when it was
+    encoded. Bytes from anywhere else (a socket, a copy, a corrupted payload) are other objects and
+    are decoded in full. Messages are immutable and no receiver changes their lists. Holding each
+    payload keeps its ``id`` from being reused while it is here. In-process runs spent 9-11 % (MPC)
+    and 25-29 % (ACAS Xu) of their time in the codec, about half of it decoding."""
+
+    def __init__(self, size: int = 256):
+        self._lock = threading.Lock()
+        self._size = size
+        self._by_id: dict[int, tuple[bytes, Any]] = {}
+
+    def remember(self, data: bytes, msg: Any) -> None:
+        with self._lock:
+            by_id = self._by_id
+            by_id[id(data)] = (data, msg)
+            if len(by_id) > self._size:  # dicts keep insertion order: drop the oldest
+                del by_id[next(iter(by_id))]
+
+    def get(self, data: Any) -> Any | None:
+        entry = self._by_id.get(id(data))
+        return entry[1] if entry is not None and entry[0] is data else None
+
+
+_ENCODED = _Encoded()
 
 
 class _DuplicateKey(Exception):
@@ -585,7 +621,12 @@ def decode(data: bytes | bytearray | memoryview, expected: type[T] | None = None
 
     ``expected``: the message class the caller accepts (any class in MESSAGE_TYPES otherwise).
     Nothing but ``DecodeError`` escapes for any payload (``TypeError`` only for a bad ``expected``).
+    The payload of a message this process encoded moments ago is that message (``_Encoded``).
     """
+    if type(data) is bytes:
+        m = _ENCODED.get(data)
+        if m is not None and (expected is None or type(m) is expected):
+            return m
     return _decode(data, expected, fast=True)
 
 

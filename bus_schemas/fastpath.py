@@ -20,10 +20,12 @@ INF = math.inf
 
 
 try:  # numpy float64 values, converted exactly (optional: bus_schemas needs numpy only for this)
-    from numpy import float64 as _F64
+    from numpy import dtype as _dtype, float64 as _F64, ndarray as _NDARRAY
+    _F64_DTYPE = _dtype(_F64)
 except ImportError:  # pragma: no cover
     class _F64:  # matches nothing
         pass
+    _NDARRAY = _F64_DTYPE = _F64
 
 
 class Unfit(Exception):
@@ -159,42 +161,58 @@ def compile_struct(node) -> Callable[..., Any]:
 
 
 # --- encoding ------------------------------------------------------------------------------------
-def compile_encoder_node(node) -> Callable[[Any], Any]:
+def compile_encoder_node(node, exact: bool = False) -> Callable[[Any], Any]:
     """A function field value -> wire value for a value the tree would put on the wire unchanged
-    (plain Python types, exactly the field's), with the decode checks inline; Unfit otherwise."""
+    (plain Python types, exactly the field's), with the decode checks inline; Unfit otherwise.
+    ``exact``: only a value already in the form ``decode`` gives (``compile_encoder``)."""
     kind = node.kind
     if kind == "struct":
-        return compile_encoder(node)
+        return compile_encoder(node, exact)
     ns: dict = {"Unfit": Unfit, "INF": INF, "F64": _F64}
     test = _scalar_test(node, "v", ns, "0")
     if test is not None:
-        conv = "    if type(v) is F64:\n        v = float(v)\n" if kind == "float" else ""
+        conv = "    if type(v) is F64:\n        v = float(v)\n" if kind == "float" and not exact else ""
         exec(f"def f(v):\n{conv}    if {test}:\n        return v\n    raise Unfit\n", ns)
         return ns["f"]
     if kind == "optional":
-        inner = compile_encoder_node(node.inner)
+        inner = compile_encoder_node(node.inner, exact)
         return lambda v: None if v is None else inner(v)
     if kind == "packed":
         def packed(v):
+            if exact and not _decoded_points(v, node.width):
+                raise Unfit
             w = node.pack(v)
             node.check(w, "")
             return w
         return packed
     if kind == "list":
         lo, hi = node.rule.min_len, node.rule.max_len
-        return _list_of(compile_encoder_node(node.elem), lo, hi)
+        return _list_of(compile_encoder_node(node.elem, exact), lo, hi)
 
     def tree(v):  # tuples, maps, scalar unions (AgentConfig.params): rare messages, left to the tree
         raise Unfit
     return tree
 
 
-def compile_encoder(node) -> Callable[[Any], dict]:
+def _decoded_points(v, width: int) -> bool:
+    """Whether ``v`` has the form a packed field decodes to: a read-only, C-contiguous float64
+    array of shape (n, width)."""
+    return (type(v) is _NDARRAY and v.dtype == _F64_DTYPE and v.ndim == 2 and v.shape[1] == width
+            and v.flags.c_contiguous and not v.flags.writeable)
+
+
+def compile_encoder(node, exact: bool = False) -> Callable[[Any], dict]:
     """``e(msg)``: the wire map of a message of exactly ``node.cls`` (header not included), checked
     as ``compile_struct`` checks a decoded one, without building the message again; Unfit for
     anything else (a subclass, a numpy value, an int in a float field, a value out of its rules),
-    and the caller takes the tree's path, which converts or rejects with the reason."""
-    cached = getattr(node, "_fast_enc", None)
+    and the caller takes the tree's path, which converts or rejects with the reason.
+
+    ``exact``: Unfit also for a value that is valid but not in the form ``decode`` would give
+    (a numpy float64 in a float field, a plan's points as a list or a writeable array), so a
+    message it accepts equals, type for type, what a receiver decodes from its bytes (the codec
+    hands such a message to a receiver in the same process: ``codec.encode``)."""
+    attr = "_fast_enc_exact" if exact else "_fast_enc"
+    cached = getattr(node, attr, None)
     if cached is not None:
         return cached
     ns: dict = {"Unfit": Unfit, "INF": INF, "CLS": node.cls, "F64": _F64}
@@ -203,7 +221,7 @@ def compile_encoder(node) -> Callable[[Any], dict]:
     for i, (name, sub) in enumerate(node.fields.items()):
         v = f"x{i}"
         lines.append(f"    {v} = m.{name}")
-        if sub.kind == "float":  # numpy's float64 (the world's arithmetic) goes on the wire as a float
+        if sub.kind == "float" and not exact:  # numpy's float64 (the world's arithmetic) goes on the wire as a float
             lines += [f"    if type({v}) is F64:", f"        {v} = float({v})"]
         test = _scalar_test(sub, v, ns, str(i))
         if test is not None:
@@ -214,7 +232,7 @@ def compile_encoder(node) -> Callable[[Any], dict]:
                       "        raise Unfit"]
             lines.append(f"    w{i} = {v}")
         else:
-            ns[f"F{i}"] = compile_encoder_node(sub)
+            ns[f"F{i}"] = compile_encoder_node(sub, exact)
             lines.append(f"    w{i} = F{i}({v})")
     if node.checks:  # the cross-field checks see the message's own values, as after a decode
         ns["CHECKS"] = [ok for _, _, ok in node.checks]
@@ -232,5 +250,5 @@ def compile_encoder(node) -> Callable[[Any], dict]:
             raise
         except Exception:
             raise Unfit from None
-    node._fast_enc = guarded
+    setattr(node, attr, guarded)
     return guarded

@@ -43,6 +43,15 @@ from bus_schemas.messages import (
     Waypoint,
 )
 
+@pytest.fixture(autouse=True)
+def _full_decode(monkeypatch, request):
+    """These tests are of the decoder: every decode here unpacks and builds the message, as a
+    receiver in another process does (``codec._Encoded`` hands the sender's own message back to
+    a decode of the very bytes it just encoded; the ``shared_`` tests check that)."""
+    if "shared_" not in request.node.name:
+        monkeypatch.setattr(codec, "_ENCODED", codec._Encoded(size=0))
+
+
 # Floats chosen to catch any lossy path: negative zero, subnormal, non-terminating binary
 # fractions, values near the bounds.
 ODD = [-0.0, 5e-324, 0.1, 1.0 / 3.0, math.pi, -2.718281828459045, 123456.78901234567]
@@ -172,6 +181,73 @@ def test_numpy_values_are_converted_on_encode():
 def test_optional_fields_accept_nil():
     assert decode(encode(Event("r", 0.0, "info", None, "x"))).ac_id is None
     assert decode(encode(Intent("r", 1, 0.0, 1.0, [], 0, None, []))).plan is None
+
+
+# --- a payload decoded in the process that encoded it ----------------------------------------------
+def typed(obj):
+    """A message as nested (type, value) pairs: equal only if every value has the same type too
+    (a numpy float64 equals a float in value, not here); arrays by dtype, shape, flags, values."""
+    if dataclasses.is_dataclass(obj):
+        return (type(obj).__name__, [typed(getattr(obj, f.name)) for f in dataclasses.fields(obj)])
+    if isinstance(obj, (list, tuple)):
+        return (type(obj).__name__, [typed(v) for v in obj])
+    if isinstance(obj, dict):
+        return ("dict", [(k, typed(v)) for k, v in obj.items()])
+    if isinstance(obj, np.ndarray):
+        return ("ndarray", str(obj.dtype), obj.shape, obj.flags.writeable, obj.flags.c_contiguous,
+                float_bits(obj.tolist()))
+    return (type(obj).__name__, float_bits(obj) if isinstance(obj, float) else obj)
+
+
+def decoded_form(msg):
+    """``msg`` with its plan's points as decode gives them (a read-only float64 array)."""
+    if type(msg) is Plan:
+        xy = np.array(msg.xy, dtype=float).reshape(-1, 2)
+        xy.flags.writeable = False
+        return Plan(msg.t0, msg.dt, xy)
+    if type(msg) is Intent and msg.plan is not None:
+        return dataclasses.replace(msg, plan=decoded_form(msg.plan))
+    return msg
+
+
+@pytest.mark.parametrize("msg", [decoded_form(m) for m in examples()], ids=lambda m: type(m).__name__)
+def test_shared_a_payload_decoded_where_it_was_encoded_is_the_message_itself(msg):
+    data = encode(msg)
+    elsewhere = decode(bytes(bytearray(data)))  # the same bytes, another object: decoded in full
+    assert elsewhere is not msg and elsewhere == msg
+    if type(msg) is AgentConfig:  # its params map is left to the tree: never shared
+        assert decode(data) is not msg
+        return
+    assert decode(data) is msg and decode(data, type(msg)) is msg
+    assert typed(msg) == typed(elsewhere)  # ... which is exactly what a receiver elsewhere gets
+    other = Tick if type(msg) is not Tick else Command
+    with pytest.raises(DecodeError, match=f"type: expected {other.__name__}"):
+        decode(data, other)  # the expected type is still checked
+
+
+def test_shared_only_messages_already_in_decoded_form():
+    cmd = Command("r", 1, np.float64(2.0), 0.1, 0.0, "ok")  # a numpy float: a float on the wire
+    back = decode(encode(cmd))
+    assert back is not cmd and type(back.t) is float
+    xy = np.arange(8, dtype=float).reshape(4, 2)  # writeable, where a decoded plan's is read-only
+    for plan in (Plan(0.0, 1.0, xy), Plan(0.0, 1.0, xy.tolist()), Plan(0.0, 1.0, np.asfortranarray(xy))):
+        intent = Intent("r", 1, 0.0, 50.0, [], 0, plan, [])
+        back = decode(encode(intent))
+        assert back is not intent and not back.plan.xy.flags.writeable and back == intent
+    xy.flags.writeable = False
+    intent = Intent("r", 1, 0.0, 50.0, [], 0, Plan(0.0, 1.0, xy), [])
+    assert decode(encode(intent)) is intent
+    bad = encode(Command("r", 1, 2.0, 0.1, 0.0, "ok"), validate=False)  # what a test may put on the wire
+    assert decode(bad) is not None
+
+
+def test_shared_messages_are_forgotten_after_the_last_few_hundred():
+    first = Command("r", 1, 0.0, 0.0, 0.0, "ok")
+    data = encode(first)
+    for i in range(300):
+        encode(Command("r", 1, float(i), 0.0, 0.0, "ok"))
+    back = decode(data)
+    assert back == first and back is not first  # decoded in full: the registry stays small
 
 
 # --- rejections ---------------------------------------------------------------------------------

@@ -90,6 +90,13 @@ EXPECTED = st.sampled_from([None, *MESSAGE_TYPES])
 CHECKED = {"payloads": 0, "accepted": 0}
 
 
+@pytest.fixture(autouse=True)
+def _full_decode(monkeypatch):
+    """Fuzzing the decoder: every decode unpacks and checks (``codec._Encoded`` would hand the
+    sender's own message back for the bytes it just encoded)."""
+    monkeypatch.setattr(codec_module, "_ENCODED", codec_module._Encoded(size=0))
+
+
 def check_payload(data: bytes, expected=None):
     """The property: a valid message of a known (and the expected) type, or a DecodeError with a reason."""
     CHECKED["payloads"] += 1
@@ -407,6 +414,27 @@ def test_valid_messages_round_trip(msg):
     back = decode(encode(msg), type(msg))
     assert back == msg
     assert bits(back) == bits(msg)
+    # the exact encoder (the messages the codec hands back in-process) accepts only messages in the
+    # form decode gives: type for type, so its acceptance of the decoded message itself is expected
+    for m in (msg, back):
+        try:
+            codec_module._EXACT_ENC[type(m)](m)
+        except codec_module.Unfit:
+            assert m is not back or type(m) is AgentConfig
+            continue
+        assert typed(m) == typed(back)
+
+
+def typed(obj):
+    """Nested (type, value): equal only when every value has the same type too."""
+    if dataclasses.is_dataclass(obj):
+        return (type(obj).__name__, [typed(getattr(obj, f.name)) for f in dataclasses.fields(obj)])
+    if isinstance(obj, (list, tuple, dict)):
+        items = obj.items() if isinstance(obj, dict) else enumerate(obj)
+        return (type(obj).__name__, [(k, typed(v)) for k, v in items])
+    if type(obj).__name__ == "ndarray":
+        return ("ndarray", str(obj.dtype), obj.shape, obj.flags.writeable, obj.flags.c_contiguous, bits(obj))
+    return (type(obj).__name__, bits(obj))
 
 
 # --- random payloads -------------------------------------------------------------------------------
