@@ -324,9 +324,11 @@ class MpcLogic:
         sol = solver.solve(pose.as_array(), ref, q, normals, offsets, fixed_u=fixed, init_u=ref_u)
         # Switch sides only against an intruder that does not publish a plan: an equipped pair
         # agrees on its sides by the shared rule, and a one-sided switch would break the agreement.
-        if sol.side_slack_m.max() > ps.INFEASIBLE_SLACK and len(threats) == 1 \
-                and threats[0].ac_id in self.sides.choices and threats[0].plan is None:
-            # The kept side is infeasible: switch only if the other side is feasible.
+        # The kept side counts as infeasible by its band alone: a longer funnel often cannot be met
+        # at the tick the side is chosen, and switching there cost up to 2 km (docs/results/funnel_partial).
+        if len(threats) == 1 and threats[0].plan is None and threats[0].ac_id in self.sides.choices \
+                and ps.band_slack(sol.side_slack_m, hs[0], p.rho) > ps.INFEASIBLE_SLACK:
+            # The kept side is infeasible: switch only if the other side is feasible (all its rows).
             kept = self.sides.choices[threats[0].ac_id]
             flipped_n, flipped_h = ps.side_rows(ref, q[0], ps.SideChoice(-kept.orientation, own.t, kept.t_hat), p.rho,
                                                 funnel=self.cfg.funnel_rho)  # only without a plan (above)

@@ -39,11 +39,15 @@ HEAD_ON_DEG = 160.0  # track difference above which a conflict is treated as hea
 # (both), but with sensor errors and both equipped it cost 8 % and more; 5 against an unequipped
 # intruder only lowered 7 of the 8 partial rows' mean AFD (-1.6 to -8.2 %) but raised stoch/sens/partial
 # (1631 against 1627 m, MVP heading-only's figure) and the spread (the 90 deg / 120 kt crossing lost
-# up to 2.5 km in some noisy seeds). Kept at 1 for both, as before, until that is understood.
-FUNNEL = 1.0
+# up to 2.5 km in some noisy seeds). The cause (docs/results/funnel_partial): the kept side was
+# judged infeasible by all its rows, and a longer funnel often cannot be met at the tick the side is
+# chosen, so the side was switched at once. Judged by its band alone (band_slack), 3 against an
+# unequipped intruder lowered the mean AFD of all 8 partial rows, by 3.1-5.8 %, with LDWC 0
+# (docs/results/funnel_partial_band). 1 against an equipped one, as before.
+FUNNEL = 3.0
 FUNNEL_EQUIPPED = 1.0
 DETECT_HORIZON_FACTOR = 2.0  # conflicts are detected on predictions extended straight to this x N (ours)
-INFEASIBLE_SLACK = 50.0  # m of side slack above which the kept side counts as infeasible (ours)
+INFEASIBLE_SLACK = 50.0  # m of side slack in the band above which the kept side counts as infeasible (ours)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -146,6 +150,15 @@ def side_rows(plan: np.ndarray, other: np.ndarray, choice: SideChoice, rho: floa
     ramp = (along >= -band - funnel_len) & (along < -band)
     offsets[ramp] = need * (along[ramp] + band + funnel_len) / funnel_len
     return n, offsets
+
+
+def band_slack(side_slack_m: np.ndarray, offsets: np.ndarray, rho: float, buffer: float = SIDE_BUFFER) -> float:
+    """The largest side slack (m) of a plan at the steps of the band (``side_rows``: where the full
+    offset is asked, the only steps where the disk can be entered), 0 with no band step in the
+    horizon. ``side_slack_m``: per step 1..N, ``offsets``: per step 0..N. The funnel's rows before
+    the band only shape the approach: a plan that cannot meet them yet still keeps rho."""
+    band = offsets[1:] >= rho + buffer  # NaN (no row) compares False
+    return float(side_slack_m[band].max()) if band.any() else 0.0
 
 
 class PassingSideMemory:

@@ -37,7 +37,7 @@ def test_equipped_pair_in_conflict_from_the_first_tick_keeps_separation(track, d
 
 
 def test_a_longer_entry_funnel_starts_the_avoidance_earlier():
-    # logic parameter funnel_rho (agent.passing_side.FUNNEL, default 1), against an intruder
+    # logic parameter funnel_rho (agent.passing_side.FUNNEL, default 3), against an intruder
     # without a plan: the side rows' required offset ramps up over funnel_rho * rho of relative
     # approach before the band around the CPA
     import numpy as np
@@ -52,6 +52,25 @@ def test_a_longer_entry_funnel_starts_the_avoidance_earlier():
         first[f], afd[f] = int(turning[0]), m.afd_m
     assert first[5.0] < first[1.0] - 20  # seconds earlier
     assert afd[5.0] < afd[1.0]
+
+
+def test_a_side_the_funnel_cannot_meet_yet_is_not_switched():
+    # 90 deg / 120 kt, AC2 equipped, sensor errors, seed 8: at the tick AC2 chooses to pass behind,
+    # the 3-rho funnel's first rows cannot be met. Judged by all its rows, the side counted as
+    # infeasible and was switched at once (t = 87 s): AFD 4200 m instead of 2093. The band, where rho
+    # is kept, was within reach: by it, the side is kept.
+    switches = []
+
+    def on_step(world, decisions):
+        d = decisions.get(2)
+        if d is not None and d.info.get("side_switch"):
+            switches.append(world.t)
+
+    sc = paper_encounter(90, 120, "partial", delay="auto", sensor_errors=True, seed=8)
+    m = run_inprocess(sc, on_step=on_step).metrics
+    assert switches == []
+    assert not m.ldwc and not m.nmac and m.hmd_m >= 0.98 * RHO
+    assert m.afd_m < 3000.0
 
 
 def test_the_funnel_against_an_equipped_intruder_is_its_own_parameter():

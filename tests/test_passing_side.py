@@ -73,6 +73,23 @@ def test_side_rows_band_and_funnel():
     assert np.all(h_half[act] < h[act])
 
 
+def test_band_slack_sees_only_the_band_not_the_funnel():
+    a, b = _pair(180.0, t_before=100.0, n=120)
+    k, _ = ps.closest_approach(a, b)
+    choice = ps.SideChoice(-1, 0.0, ps.relative_track(a, b, k))
+    _, h = ps.side_rows(a, b, choice, RHO, funnel=3.0)
+    full = h >= RHO + ps.SIDE_BUFFER
+    ramp = np.isfinite(h) & ~full
+    assert full.any() and ramp.any() and not full[0]
+    slack = np.zeros(len(h) - 1)  # per step 1..N
+    slack[ramp[1:]] = 400.0  # a funnel the plan cannot meet yet
+    assert ps.band_slack(slack, h, RHO) == 0.0
+    i = int(np.nonzero(full)[0][3])
+    slack[i - 1] = 75.0  # step i of the band
+    assert ps.band_slack(slack, h, RHO) == 75.0
+    assert ps.band_slack(slack, np.full(len(h), np.nan), RHO) == 0.0  # no row at all
+
+
 def test_memory_keeps_side_then_releases_once_passed():
     a, b = _pair(90.0, t_before=150.0)
     mem = ps.PassingSideMemory(RHO)
