@@ -134,9 +134,6 @@ class AgentCore:
         self.reads_intents = isinstance(self.logic, MpcLogic)
         self.reads_tracks = not isinstance(self.logic, RouteFollower)  # it flies its route, blind
         self._intents: dict[int, list[msg.Intent]] = {}  # newest last, at most three kept
-        # each kept plan's points as an array, converted once (a plan is used on three ticks),
-        # keyed by the plan object's id while it is in _intents
-        self._plan_xy: dict[int, dict[int, np.ndarray]] = {}
         self.last_decision: Decision | None = None
 
     def on_intent(self, intent: msg.Intent) -> None:
@@ -146,18 +143,13 @@ class AgentCore:
         lst.append(intent)
         lst.sort(key=lambda m: m.t)
         del lst[:-3]  # the two before this tick, and one that may have come during it
-        kept = {id(m.plan) for m in lst if m.plan is not None}
-        cache = self._plan_xy.setdefault(intent.ac_id, {})
-        for k in [k for k in cache if k not in kept]:  # before a dropped plan's id can be reused
-            del cache[k]
 
-    def _xy(self, ac_id: int, plan: msg.Plan) -> np.ndarray:
-        """A kept plan's points (n, 2) as a read-only array."""
-        cache = self._plan_xy.setdefault(ac_id, {})
-        xy = cache.get(id(plan))
-        if xy is None:
-            xy = cache[id(plan)] = np.asarray(plan.xy, dtype=float)
-            xy.flags.writeable = False
+    @staticmethod
+    def _xy(plan: msg.Plan) -> np.ndarray:
+        """A plan's points (n, 2) as a read-only float array. A decoded plan's already are (wire
+        format 4; no copy), so only a plan built otherwise (points as a list) is converted."""
+        xy = np.asarray(plan.xy, dtype=float)
+        xy.flags.writeable = False
         return xy
 
     def _intents_before(self, ac_id: int, t: float) -> list[msg.Intent]:
@@ -168,13 +160,12 @@ class AgentCore:
         new = usable[-1].plan
         if new is None:
             return None
-        ac = usable[-1].ac_id
-        xy = self._xy(ac, new)
+        xy = self._xy(new)
         if len(usable) == 2 and usable[0].plan is not None and len(usable[0].plan.xy) >= 2 and \
                 len(xy) >= 2 and usable[1].t - usable[0].t <= PLAN_MEAN_MAX_GAP_S:
             old = usable[0].plan
             times = new.t0 + np.arange(len(xy)) * new.dt
-            xy = 0.5 * (xy + plan_positions(old.t0, old.dt, self._xy(ac, old), times))
+            xy = 0.5 * (xy + plan_positions(old.t0, old.dt, self._xy(old), times))
         return TrackPlan(new.t0, new.dt, xy)
 
     def tracks(self, t: float, observations: list[msg.Observation]) -> list[Track]:

@@ -74,14 +74,21 @@ def test_a_stale_older_plan_is_not_averaged_in():
     np.testing.assert_allclose(tr.plan.xy[:, 1], 40.0)
 
 
-def test_the_plans_points_are_converted_once_and_forgotten_with_their_intent():
-    """AgentCore keeps each kept plan's points as an array (read-only), and drops it with the intent."""
+def test_a_plans_points_are_a_read_only_array_and_a_decoded_plans_are_not_copied():
+    """AgentCore keeps the last three intents of a neighbour and reads their plans' points as a
+    read-only array: a decoded plan's as they are (wire format 4), a list of points converted."""
+    from bus_schemas import codec
+
     core = _core()
     for k in range(20):
         core.on_intent(_intent(10.0 + k, lambda t, k=k: (100.0 * t, float(k))))
         obs = [msg.Observation("r", 1, 2, 11.0 + k, 100.0 * (11 + k), float(k), 2438.4, 100.0, 0.0)]
         (tr,) = core.tracks(11.0 + k, obs)
         assert tr.plan.t0 == 10.0 + k and np.allclose(tr.plan.xy[:, 1], k - 0.5 if k else 0.0)
-        assert len(core._plan_xy[2]) <= 3  # one array per kept intent, never more
-    xy = core._xy(2, core._intents[2][-1].plan)
-    assert not xy.flags.writeable and xy is core._xy(2, core._intents[2][-1].plan)
+        assert len(core._intents[2]) <= 3
+    listed = core._intents[2][-1].plan
+    xy = core._xy(listed)
+    assert type(listed.xy) is list and not xy.flags.writeable and xy.tolist() == [list(p) for p in listed.xy]
+    wire = bytes(bytearray(codec.encode(core._intents[2][-1])))  # as from another process
+    decoded = codec.decode(wire, msg.Intent).plan
+    assert core._xy(decoded) is decoded.xy and not decoded.xy.flags.writeable
