@@ -9,7 +9,7 @@
 #  1. eight aircraft on a circle, aircraft 8 on ACAS Xu (networks mounted read-only), the scenario
 #     mounted from a folder, eight agent containers that take their ids at join; one agent
 #     container is killed mid-run: the world still completes and scores all 28 pairs, `degraded`
-#     (exit 4) with that aircraft's absent interval, and every other agent exits 0;
+#     (exit 3, degraded) with that aircraft's absent interval, and every other agent exits 0;
 #  2. compose.remote.yaml: the world in its container with mTLS on a published port, the two agents
 #     as processes on the host (as on another host), each with only its own certificate
 #     (`--id auto --secure DIR`): completed, and bit for bit the in-process run;
@@ -123,7 +123,7 @@ RC="$("${COMPOSE[@]}" ps -a world --format '{{.ExitCode}}')"
 "${COMPOSE[@]}" logs >"$WORK/run1.log" 2>&1
 "${COMPOSE[@]}" ps -a --format '{{.Service}} {{.ExitCode}}' >"$WORK/exits1.txt"
 grep '^world' "$WORK/run1.log" | tail -n 6
-[ "$RC" = 4 ] || { tail -n 60 "$WORK/run1.log"; echo "compose_test: world exited with '$RC', expected 4 (degraded)"; exit 1; }
+[ "$RC" = 3 ] || { tail -n 60 "$WORK/run1.log"; echo "compose_test: world exited with '$RC', expected 3 (degraded)"; exit 1; }
 "$PY" - "$VICTIM_AC" "$WORK/exits1.txt" <<'PYEOF'
 import json, sys
 victim, exits = int(sys.argv[1]), open(sys.argv[2]).read().splitlines()

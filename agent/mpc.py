@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from bus_schemas.vocabulary import MAX_TURN_RATE_RAD, PAPER_HORIZON
+
 NM = 1852.0
 KM = 1000.0
 DEG = math.pi / 180.0
@@ -31,17 +33,17 @@ SIDE_OFF_KM = -1e3  # h_jk for an inactive side-constraint row (a half-plane 100
 class MpcParams:
     """Weights and limits of eq. (2). Defaults are the paper's Section IV values."""
 
-    horizon: int = 120  # N: 2 min look-ahead at t_e = 1 s (paper §IV)
+    horizon: int = PAPER_HORIZON  # N: 2 min look-ahead at t_e = 1 s (paper §IV)
     dt: float = 1.0  # t_e (paper §II-A)
     rho: float = 1.8 * NM  # soft separation radius (paper §IV), 3333.6 m
     q: float = 500.0  # Q = 500 I on (x, y, sigma) (paper §IV)
     q_f: float = 500.0  # Q_f = 500 I (paper §IV)
     cross_ratio: float = 1.0  # cross-track share of Q on position; 1 = eq. (2)'s isotropic Q (ours)
     r: float = 1000.0  # R on successive control differences (paper §IV)
-    max_turn_rate: float = 2.0 * DEG  # |u| <= 2 deg/s (paper §IV)
+    max_turn_rate: float = MAX_TURN_RATE_RAD  # |u| <= 2 deg/s (paper §IV)
     # |u_k - u_{k-1}| <= max_turn_accel * dt for the first turn_accel_steps free controls, the first
     # one against the last command already on its way (rad/s per s). None: eq. (2) as printed, no
-    # limit. The sided variant sets agent.core.SIDED_TURN_ACCEL_DEG.
+    # limit. The sided variant sets bus_schemas.logic_settings.SIDED_TURN_ACCEL_DEG.
     max_turn_accel: float | None = None
     # The limit binds the first this many free controls (ours): the one issued next and the near
     # part of the plan. Over the whole horizon, up to 119 rows active at once made the QP's slowest

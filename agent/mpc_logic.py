@@ -27,16 +27,12 @@ from agent.prediction import intent_path, predict_track
 from agent.sqp import SqpSettings, SqpSolver
 from agent.route import RouteTracker
 from agent.types import Decision, OwnState, Pose, Track
-
-VARIANTS = ("sided", "paper")
-POLICIES = ("common", "delay", "predict")
-SOLVERS = ("sqp", "ipopt")  # sqp: the fast path (agent.sqp), sided variant only; ipopt: the reference build
+from bus_schemas.logic_settings import MpcSettings
+from bus_schemas.vocabulary import MAX_HORIZON, MIN_HORIZON, PAPER_HORIZON, POLICIES, SOLVERS, VARIANTS
 NEIGHBOUR_RANGE = 40_000.0  # m: neighbours beyond this cannot matter within N=120 s (2*72 m/s*120 s < 20 km, doubled)
 ON_REFERENCE_M = 1.0  # m: closer than this to the reference, with no threat, the reference is the plan
 ON_REFERENCE_RAD = 1e-4  # rad: same, for the heading
 SHARE = 0.5  # share of rho each of two equipped aircraft takes on (ours)
-PAPER_HORIZON = 120  # steps: the paper's N (§IV), on which the conflict detection was tuned
-MAX_HORIZON = 600  # steps: 10 min of look-ahead, the whole of a paper encounter (ours)
 SKIP_MARGIN = 2_000.0  # m beyond rho: no neighbour this close to the reference -> reference is the plan
 
 
@@ -67,14 +63,41 @@ class MpcLogicConfig:
                              f"{self.variant!r} (the disk of eq. (2c)) needs solver 'ipopt'")
         if self.solver == "sqp" and self.mpc.disk_constraints:
             raise ValueError("solver 'sqp' has no disk constraint (eq. (2c)); use solver 'ipopt' with disk = true")
-        if not (isinstance(self.mpc.horizon, int) and 10 <= self.mpc.horizon <= MAX_HORIZON):
-            raise ValueError(f"horizon must be a whole number of steps in [10, {MAX_HORIZON}], got {self.mpc.horizon!r}")
+        if not (isinstance(self.mpc.horizon, int) and MIN_HORIZON <= self.mpc.horizon <= MAX_HORIZON):
+            raise ValueError(f"horizon must be a whole number of steps in [{MIN_HORIZON}, {MAX_HORIZON}], "
+                             f"got {self.mpc.horizon!r}")
         if self.variant not in VARIANTS:
             raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
         if self.policy not in POLICIES:
             raise ValueError(f"policy must be one of {POLICIES}, got {self.policy!r}")
         if not (self.nominal_delay_s >= 0.0 and math.isfinite(self.nominal_delay_s)):
             raise ValueError(f"nominal_delay_s must be finite and >= 0, got {self.nominal_delay_s}")
+
+
+def logic_config(settings: MpcSettings, max_turn_rate: float, policy: str, nominal_delay_s: float
+                 ) -> MpcLogicConfig:
+    """The MPC's configuration from its validated settings (every variant default resolved there)."""
+    d = SqpSettings()
+    pick = lambda v, default: default if v is None else v  # noqa: E731  (None: the fast path's default)
+    sqp = replace(d, max_iter=pick(settings.sqp_max_iter, d.max_iter),
+                  step_tol_deg=float(pick(settings.sqp_step_tol_deg, d.step_tol_deg)),
+                  block_fine=pick(settings.sqp_block_fine, d.block_fine),
+                  block_len=pick(settings.sqp_block_len, d.block_len),
+                  compiled=pick(settings.sqp_compiled, d.compiled))
+    accel = float(settings.turn_accel_deg)
+    mpc = replace(MpcParams(), max_turn_rate=max_turn_rate, horizon=settings.horizon, r=float(settings.r),
+                  disk_constraints=bool(settings.disk), cross_ratio=float(settings.cross_ratio),
+                  max_turn_accel=math.radians(accel) if accel > 0.0 else None)
+    return MpcLogicConfig(variant=settings.variant, policy=policy, nominal_delay_s=nominal_delay_s,
+                          reference=settings.reference, mpc=mpc, solver=settings.solver,
+                          funnel_rho=float(settings.funnel_rho), funnel_rho_equipped=float(settings.funnel_rho_equipped),
+                          sqp=sqp)
+
+
+def build(setup, settings: MpcSettings) -> "MpcLogic":
+    """The factory of the logic ``mpc`` (bus_schemas.logics): ``setup`` is an agent.logic.LogicSetup."""
+    return MpcLogic(setup.ac_id, setup.speed, list(setup.route),
+                    logic_config(settings, setup.max_turn_rate, setup.policy, setup.nominal_delay_s), setup.initial)
 
 
 def flight_plan(initial: Pose, route: list[Pose], speed: float, max_turn_rate: float, dt: float = 1.0
@@ -115,11 +138,14 @@ def _interp_rows(P: np.ndarray, idx: np.ndarray) -> np.ndarray:
 class MpcLogic:
     """One aircraft's MPC: keeps its route, side memory, command queue and warm starts."""
 
+    reads_intents = True  # its neighbours' routes, plans and queued commands (agent.logic.Logic)
+
     def __init__(self, ac_id: int, speed: float, route: list[Pose], config: MpcLogicConfig,
                  initial: Pose | None = None):
         self.ac_id = ac_id
         self.speed = float(speed)
         self.cfg = config
+        self.publishes_plan = config.variant == "sided"  # plan exchange is the sided variant's
         self.p = config.mpc
         self.route = RouteTracker(route)
         self.delay_steps = int(round(config.nominal_delay_s / self.p.dt))

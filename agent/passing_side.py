@@ -27,25 +27,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bus_schemas.logic_settings import FUNNEL_RHO, FUNNEL_RHO_EQUIPPED
+
 DETECT_MARGIN = 300.0  # m: conflict starts when the reference comes within rho + this (domain-notes)
 RELEASE_MARGIN = 600.0  # m: conflict ends when the reference stays beyond rho + this (hysteresis)
 WINDOW_MARGIN = 0.5  # fraction of rho added to the along-track band of active side rows (ours)
 SIDE_BUFFER = 30.0  # m beyond rho: absorbs 1 s discretisation between samples (ours)
 HEAD_ON_DEG = 160.0  # track difference above which a conflict is treated as head-on (ours)
-# Length of the entry funnel, in rho, before the band (ours), against an intruder that publishes no
-# plan (logic parameter funnel_rho) and against one that does (funnel_rho_equipped). Measured on
-# 2026-12-17 (benchmarks/funnel.py, docs/results/funnel, docs/results/table-2026-12-17c): 5 against
-# every intruder took the deterministic rows' mean AFD down 7-8 % (one aircraft equipped) and 1-4 %
-# (both), but with sensor errors and both equipped it cost 8 % and more; 5 against an unequipped
-# intruder only lowered 7 of the 8 partial rows' mean AFD (-1.6 to -8.2 %) but raised stoch/sens/partial
-# (1631 against 1627 m, MVP heading-only's figure) and the spread (the 90 deg / 120 kt crossing lost
-# up to 2.5 km in some noisy seeds). The cause (docs/results/funnel_partial): the kept side was
-# judged infeasible by all its rows, and a longer funnel often cannot be met at the tick the side is
-# chosen, so the side was switched at once. Judged by its band alone (band_slack), 3 against an
-# unequipped intruder lowered the mean AFD of all 8 partial rows, by 3.1-5.8 %, with LDWC 0
-# (docs/results/funnel_partial_band). 1 against an equipped one, as before.
-FUNNEL = 3.0
-FUNNEL_EQUIPPED = 1.0
+# Length of the entry funnel, in rho, before the band, against an intruder that publishes no plan
+# and against one that does: the MPC settings funnel_rho / funnel_rho_equipped, whose defaults and
+# their measurements are in bus_schemas.logic_settings.
+FUNNEL = FUNNEL_RHO
+FUNNEL_EQUIPPED = FUNNEL_RHO_EQUIPPED
 DETECT_HORIZON_FACTOR = 2.0  # conflicts are detected on predictions extended straight to this x N (ours)
 INFEASIBLE_SLACK = 50.0  # m of side slack in the band above which the kept side counts as infeasible (ours)
 

@@ -37,7 +37,7 @@ from agent.sqp import warm_up_kernels
 warm_up_kernels()
 from daa.runner import run_inprocess
 from world.grid import paper_encounter
-from world.main import trajectory_digest
+from world.session import trajectory_digest
 out = []
 for h, v, eq, kw in json.loads(sys.argv[2]):
     sc = paper_encounter(h, v, eq, **kw)

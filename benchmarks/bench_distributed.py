@@ -38,7 +38,7 @@ sys.path.insert(0, str(ROOT))
 from bus_schemas.zenoh_bus import ZenohBus  # noqa: E402
 from tests.dist_util import free_port  # noqa: E402
 from world.grid import circle_encounter  # noqa: E402
-from world.main import DistributedWorld  # noqa: E402
+from world.session import DistributedWorld  # noqa: E402
 from world.provenance import machine  # noqa: E402
 
 WARMUP_S = 10.0

@@ -110,7 +110,7 @@ def compile_node(node) -> Callable[[Any], Any]:
                 raise Unfit
             return {key(k): val(x) for k, x in v.items()}
         return dic
-    # a scalar union (AgentConfig.params): rare, left to the tree
+    # a scalar union (AgentConfig.settings): rare, left to the tree
     def tree(v):
         raise Unfit
     return tree
@@ -189,7 +189,7 @@ def compile_encoder_node(node, exact: bool = False) -> Callable[[Any], Any]:
         lo, hi = node.rule.min_len, node.rule.max_len
         return _list_of(compile_encoder_node(node.elem, exact), lo, hi)
 
-    def tree(v):  # tuples, maps, scalar unions (AgentConfig.params): rare messages, left to the tree
+    def tree(v):  # tuples, maps, scalar unions (AgentConfig.settings): rare messages, left to the tree
         raise Unfit
     return tree
 

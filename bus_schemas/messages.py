@@ -20,8 +20,11 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-SCHEMA_VERSION = 4  # 2: one Percept per aircraft and tick; 3: JoinRequest / Assignment, SitlConfig / SitlStep / SitlState;
-# 4: Plan.xy packed (PackedXY)
+from bus_schemas.vocabulary import CLOCKS, POLICIES
+
+SCHEMA_VERSION = 5  # 2: one Percept per aircraft and tick; 3: JoinRequest / Assignment, SitlConfig / SitlStep / SitlState;
+# 4: Plan.xy packed (PackedXY); 5: AgentConfig.settings (the logic's, typed: bus_schemas.logic_settings),
+# AgentConfig.clock and AgentConfig.origin in fields of their own (were untyped "params")
 
 # --- limits ------------------------------------------------------------------------------------
 AC_ID_MAX = 65535  # ac_id is in 0..AC_ID_MAX
@@ -31,7 +34,7 @@ MAX_PLAN_POINTS = 1000
 MAX_WAYPOINTS = 100
 MAX_QUEUED = 100
 MAX_OBSERVATIONS = 1000  # neighbours in one Percept (~100 bytes each: well inside the payload limit)
-MAX_PARAMS = 64
+MAX_SETTINGS = 64  # entries of a logic's settings (AgentConfig.settings)
 MAX_SPEED = 400.0  # m/s
 MAX_TURN_RATE = 1.0  # rad/s
 MAX_ABS_XY = 1.0e7  # m: beyond this a local ENU frame is meaningless (Earth radius ~6.4e6 m)
@@ -194,8 +197,33 @@ class Tick:
 
 
 @dataclass(frozen=True, slots=True)
+class ClockSettings:
+    """The clock of a distributed run, for its agents (world/session.py): ``clock`` is one of
+    ``vocabulary.CLOCKS``; in lock-step an agent waits up to ``intent_wait_s`` for its neighbours'
+    intents of the tick before (agent/session.py)."""
+
+    clock: str
+    intent_wait_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class GeoOrigin:
+    """The geodetic point (WGS-84) of the run's local ENU frame: what an autopilot adapter needs to
+    turn its aircraft's latitude and longitude into the run's x, y."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
+@dataclass(frozen=True, slots=True)
 class AgentConfig:
-    """What the world tells an agent at the start of a run."""
+    """What the world tells an agent at the start of a run.
+
+    ``logic`` names a registered logic (``bus_schemas.logics``); ``settings`` are its settings,
+    defaults resolved (``LogicSettings.as_wire``), checked on decode by the logic's own model when
+    this process knows the logic. ``clock`` is set in a distributed run only; ``origin`` only for an
+    aircraft flown on an autopilot."""
 
     run: str
     ac_id: int
@@ -208,7 +236,9 @@ class AgentConfig:
     policy: str
     nominal_delay_s: float
     max_turn_rate: float
-    params: dict[str, float | int | str | bool]
+    settings: dict[str, float | int | str | bool]
+    clock: ClockSettings | None = None
+    origin: GeoOrigin | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -312,6 +342,8 @@ MESSAGE_TYPES: tuple[type, ...] = (
     Intent,
     Command,
     Tick,
+    ClockSettings,
+    GeoOrigin,
     AgentConfig,
     RunControl,
     Event,
@@ -380,13 +412,18 @@ RULES: Mapping[str, Rule] = {
     "Command.status": Rule(max_len=MAX_STR_LEN),
     "Command.session": Rule(pattern=r"[A-Za-z0-9_-]{0,32}"),
     "Tick.seq": Rule(lo=0, hi=SEQ_MAX),
-    "AgentConfig.logic": Rule(min_len=1, max_len=MAX_STR_LEN),
-    "AgentConfig.policy": Rule(min_len=1, max_len=MAX_STR_LEN),
+    "AgentConfig.logic": Rule(pattern=r"[a-z][a-z0-9_-]{0,31}"),  # bus_schemas.logics.LOGIC_NAME_PATTERN
+    "AgentConfig.policy": Rule(choices=frozenset(POLICIES)),
     "AgentConfig.nominal_delay_s": Rule(lo=0.0),
     "AgentConfig.max_turn_rate": Rule(lo=0.0, lo_open=True, hi=MAX_TURN_RATE),
-    "AgentConfig.params": Rule(max_len=MAX_PARAMS),
-    "AgentConfig.params.key": Rule(pattern=r"[A-Za-z_][A-Za-z0-9_.]{0,63}"),
-    "AgentConfig.params[]": Rule(max_len=MAX_STR_LEN),
+    "AgentConfig.settings": Rule(max_len=MAX_SETTINGS),
+    "AgentConfig.settings.key": Rule(pattern=r"[A-Za-z_][A-Za-z0-9_]{0,63}"),
+    "AgentConfig.settings[]": Rule(max_len=MAX_STR_LEN),
+    "ClockSettings.clock": Rule(choices=frozenset(CLOCKS)),
+    "ClockSettings.intent_wait_s": Rule(lo=0.0, lo_open=True, hi=3600.0),
+    "GeoOrigin.lat_deg": Rule(lo=-89.0, hi=89.0),  # as the scenario's origin (world.scenario)
+    "GeoOrigin.lon_deg": Rule(lo=-180.0, hi=180.0),
+    "GeoOrigin.alt_m": Rule(lo=-1000.0, hi=20000.0),
     "RunControl.kind": Rule(choices=RUN_CONTROL_KINDS),
     "RunControl.t_end": Rule(lo=0.0),
     "RunControl.seed": Rule(lo=0, hi=SEED_MAX),
@@ -408,7 +445,22 @@ RULES: Mapping[str, Rule] = {
 
 # Cross-field checks, run after every field has passed: (field named in the reason, problem,
 # predicate over the decoded field values).
+def _settings_valid(f: Mapping[str, object]) -> bool:
+    """The settings pass their logic's own model, when this process knows the logic (an unknown
+    one is refused, named, by the agent that is asked to build it: agent.logic.build_logic)."""
+    from bus_schemas.logics import LogicError, validate_settings
+
+    try:
+        validate_settings(f["logic"], f["settings"])
+    except LogicError as err:
+        return "unknown logic" in str(err) or "cannot be loaded" in str(err)
+    return True
+
+
 CHECKS: Mapping[str, tuple[tuple[str, str, Callable[[Mapping[str, object]], bool]], ...]] = {
+    "AgentConfig": (
+        ("settings", "not valid for its logic (bus_schemas.logic_settings)", _settings_valid),
+    ),
     "Intent": (
         ("next_wp", "beyond end of route", lambda f: f["next_wp"] <= len(f["route"])),
     ),

@@ -1,8 +1,7 @@
 """`daa`: the user's command. Runs one encounter or the paper's Table 1, in this process.
 
-Exit codes: 0 ok, 1 a run failed, 2 bad input (scenario file, option value, missing data),
-3 finished but degraded (the world clipped or refused commands, or an MPC flew a fallback plan:
-the results are written, and say so, but are not a clean run of the logic).
+Exit codes: the table of ``bus_schemas.exit_codes``, shared by every command of the project
+(0 ok, 1 failed, 2 bad input, 3 degraded, 130 / 143 interrupted).
 """
 from __future__ import annotations
 
@@ -16,13 +15,16 @@ from typing import Optional
 
 import typer
 
+from bus_schemas import cli_options as opt
+from bus_schemas import exit_codes
 from bus_schemas.cli_app import App
+from world.encounter import EncounterOptions, build_scenario, describe_logic
 
 app = App(no_args_is_help=True,
           help="Intent-aware MPC detect-and-avoid vs ACAS Xu: encounters, Table 1, figures.")
 
-EXIT_BAD_INPUT = 2
-EXIT_DEGRADED = 3
+EXIT_BAD_INPUT = exit_codes.BAD_INPUT
+EXIT_DEGRADED = exit_codes.DEGRADED
 
 
 def _version_cb(value: bool) -> None:
@@ -44,18 +46,6 @@ def _fail(message: str) -> None:
     raise typer.Exit(EXIT_BAD_INPUT)
 
 
-def _delay_value(delay: str):
-    if delay in ("auto", "quick", "slow", "stoch"):
-        return delay
-    try:
-        v = float(delay)
-    except ValueError:
-        _fail(f"--delay must be auto, quick, slow, stoch or seconds, got {delay!r}")
-    if not (v >= 0.0) or v != v or v == float("inf"):
-        _fail(f"--delay in seconds must be finite and >= 0, got {delay!r}")
-    return v
-
-
 def _use_acasxu_dir(folder: Optional[Path]) -> None:
     """The network folder setting: every agent (and every sweep worker) reads DAA_ACASXU_DIR."""
     if folder is not None:
@@ -64,44 +54,9 @@ def _use_acasxu_dir(folder: Optional[Path]) -> None:
         os.environ["DAA_ACASXU_DIR"] = str(folder.resolve())
 
 
-def _mpc_params(logic: str, solver: Optional[str], horizon: Optional[int]) -> dict:
-    """Logic parameters of --solver / --horizon, checked here so a bad value is named at once."""
-    from daa.table import MAX_HORIZON, mpc_solver
-
-    params = {}
-    sv = mpc_solver(logic, solver)
-    if sv is None and (solver is not None or horizon is not None):
-        raise ValueError(f"--solver / --horizon apply to the MPC logics, not to {logic}")
-    if sv is not None:
-        params["solver"] = sv
-    if horizon is not None:
-        if not 10 <= horizon <= MAX_HORIZON:
-            raise ValueError(f"--horizon must be between 10 and {MAX_HORIZON} steps, got {horizon}")
-        params["horizon"] = horizon
-    return params
-
-
 def _metrics_line(m) -> str:
     return (f"LDWC {'yes' if m.ldwc else 'no'}  NMAC {'yes' if m.nmac else 'no'}  "
             f"HMD {m.hmd_m:.0f} m  AFD {m.afd_m:.0f} m")
-
-
-GRID_OPTIONS = ("track", "speed", "any_geometry", "delay", "equipage", "logic", "policy", "sensor_errors", "solver", "horizon",
-                "dynamics")
-DYNAMICS_HELP = ("unicycle (default, the paper's) | sitl: every equipped aircraft flies daa-sitl (JSBSim DHC-6 "
-                 "behind the MAVLink adapter, in GUIDED)")
-
-
-def _dynamics(value: str) -> str | None:
-    if value not in ("unicycle", "sitl"):
-        raise ValueError(f"--dynamics must be unicycle or sitl, got {value!r}")
-    return None if value == "unicycle" else value
-
-
-def _given(ctx: typer.Context, names) -> list[str]:
-    """The options among ``names`` set on the command line (or by environment), not by default."""
-    srcs = {n: ctx.get_parameter_source(n) for n in names}
-    return [n for n, src in srcs.items() if src is not None and src.name != "DEFAULT"]  # by name: typer may vendor click
 
 
 @contextlib.contextmanager
@@ -121,26 +76,25 @@ def _progress(sc):
 
 @app.command()
 def run(
-    ctx: typer.Context,
-    scenario: Optional[Path] = typer.Option(None, "--scenario", "-s", help="TOML scenario file, instead of the "
-                                            "grid options (which are then refused); --seed overrides its seed"),
-    track: float = typer.Option(90.0, help="AC2 relative track, deg (paper grid: 45, 90, 135, 180; others with "
-                                "--any-geometry)"),
-    speed: float = typer.Option(120.0, help="AC2 speed, kt (paper grid: 120 or 140; others with --any-geometry)"),
-    any_geometry: bool = typer.Option(False, "--any-geometry", metavar="",
-                                      help="accept a --track / --speed outside the paper's grid"),
-    delay: str = typer.Option("auto", help="auto (1 s) | quick (4 s) | slow (12 s) | stoch | seconds"),
-    equipage: str = typer.Option("partial", help="partial (only AC2 equipped) | all"),
-    logic: str = typer.Option("mpc", help="mpc | mpc-paper | acasxu"),
-    policy: Optional[str] = typer.Option(None, help="common | delay | predict (default: the logic's own)"),
-    sensor_errors: bool = typer.Option(False, "--sensor-errors", metavar="", help="AR(1) surveillance errors"),
+    scenario: opt.ScenarioFile = None,
+    track: opt.Track = None,
+    speed: opt.Speed = None,
+    any_geometry: opt.AnyGeometry = False,
+    delay: opt.Delay = None,
+    equipage: opt.Equipage = None,
+    sensor_errors: opt.SensorErrors = False,
+    seed: opt.Seed = None,
+    t_cpa: opt.TCpa = None,
+    duration: opt.Duration = None,
+    dynamics: opt.Dynamics = None,
+    logic: opt.Logic = None,
+    logic_config: opt.LogicConfig = None,
+    settings: opt.Set = None,
+    policy: opt.Policy = None,
+    solver: opt.Solver = None,
+    horizon: opt.Horizon = None,
     acasxu_dir: Optional[Path] = typer.Option(None, "--acasxu-dir", envvar="DAA_ACASXU_DIR",
                                               help="folder of the ACAS Xu .nnet files (default ../shared/acasxu)"),
-    seed: int = typer.Option(0, help="seed of every random draw (recorded with the results)"),
-    solver: Optional[str] = typer.Option(None, help="MPC solver: sqp (the fast path, default of mpc) | ipopt "
-                                         "(the reference; default of mpc-paper)"),
-    horizon: Optional[int] = typer.Option(None, help="MPC horizon N, steps of 1 s (default 120, the paper's)"),
-    dynamics: str = typer.Option("unicycle", help=DYNAMICS_HELP),
     plot: Optional[Path] = typer.Option(None, help="write the run's figure (PNG) to this file"),
     out: Optional[Path] = typer.Option(None, help="write the run's results (JSON) to this file"),
     trajectories: bool = typer.Option(False, "--trajectories", metavar="", help="with --out: also every step's true state, "
@@ -148,43 +102,15 @@ def run(
     record: Optional[Path] = typer.Option(None, help="record the run in Rerun to this .rrd file (see `daa review`)"),
 ) -> None:
     """Run one encounter and print its metrics."""
+    options = EncounterOptions.of(dict(locals()))
     if trajectories and out is None:
         _fail("--trajectories goes into the --out file: give --out too")
     _use_acasxu_dir(acasxu_dir)
     from daa.runner import run_inprocess
-    from daa.table import LOGICS
-    from world.grid import check_on_grid, paper_encounter
-    from world.scenario import ScenarioError, load_scenario
-
-    if scenario is not None:
-        clash = _given(ctx, GRID_OPTIONS)
-        if clash:
-            _fail(f"--scenario sets the whole encounter; {', '.join('--' + n.replace('_', '-') for n in clash)} "
-                  "would be ignored: set it in the file instead")
-        try:
-            sc = load_scenario(scenario)
-            if _given(ctx, ["seed"]):
-                from world.scenario import scenario_from_dict, to_toml_dict
-
-                sc = scenario_from_dict({**to_toml_dict(sc), "seed": seed}, str(scenario))
-        except ScenarioError as err:
-            _fail(str(err))
-    else:
-        if logic not in LOGICS:
-            _fail(f"--logic must be one of {', '.join(LOGICS)}, got {logic!r}")
-        if equipage not in ("partial", "all"):
-            _fail(f"--equipage must be partial or all, got {equipage!r}")
-        lg, variant, pol = LOGICS[logic]
-        if policy is not None and policy not in ("common", "delay", "predict"):
-            _fail(f"--policy must be common, delay or predict, got {policy!r}")
-        try:
-            check_on_grid(track, speed, any_geometry)
-            params = _mpc_params(logic, solver, horizon)
-            sc = paper_encounter(track, speed, equipage, delay=_delay_value(delay), sensor_errors=sensor_errors,
-                                 seed=seed, logic=lg, variant=variant, policy=policy or pol, logic_params=params,
-                                 dynamics=_dynamics(dynamics))
-        except (ScenarioError, ValueError) as err:
-            _fail(str(err))
+    try:
+        sc = build_scenario(options)
+    except ValueError as err:  # ScenarioError and LogicError too: each names its field
+        _fail(str(err))
     t0 = time.perf_counter()
     from daa.runner import RunFailed
 
@@ -200,8 +126,7 @@ def run(
         typer.echo(f"error: the run failed, no result: {err}", err=True)
         raise typer.Exit(1)
     wall = time.perf_counter() - t0
-    variant = f"/{sc.variant}" if sc.logic == "mpc" else ""  # only the MPC has variants
-    typer.echo(f"{sc.name}  logic={sc.logic}{variant}  policy={sc.policy}  delay={sc.delay}  seed={sc.seed}")
+    typer.echo(f"{sc.name}  {describe_logic(sc)}  delay={sc.delay}  seed={sc.seed}")
     typer.echo(_metrics_line(res.metrics) + f"  ({wall:.1f} s wall)")
     summary = res.summary()
     summary["settings"] = res.scenario
@@ -218,7 +143,7 @@ def run(
         from daa.plots import run_figure
 
         plot.parent.mkdir(parents=True, exist_ok=True)
-        run_figure(res, plot, f"{sc.name}  {sc.logic}{variant}/{sc.policy}  delay {sc.delay}  —  "
+        run_figure(res, plot, f"{sc.name}  {describe_logic(sc)}  delay {sc.delay}  —  "
                    + _metrics_line(res.metrics))
         typer.echo(f"figure: {plot}")
     if record is not None:
@@ -235,23 +160,28 @@ def table(
                              "such as auto-nosens-partial,stoch-sens-all (DELAY-sens|nosens-partial|all)"),
     acasxu_dir: Optional[Path] = typer.Option(None, "--acasxu-dir", envvar="DAA_ACASXU_DIR",
                                               help="folder of the ACAS Xu .nnet files (default ../shared/acasxu)"),
-    logic: str = typer.Option("mpc", help="comma-separated: mpc, mpc-paper, acasxu"),
+    logic: Optional[str] = typer.Option(None, rich_help_panel=opt.LOGIC_PANEL,
+                                        help="comma-separated presets or installed logics: mpc, mpc-paper, acasxu, "
+                                             "... (`daa logics`; default mpc, or none beside --logic-config)"),
+    logic_config: Optional[list[Path]] = typer.Option(None, "--logic-config", metavar="FILE",
+                                                      rich_help_panel=opt.LOGIC_PANEL,
+                                                      help="a logic configuration file as one more column (its "
+                                                           "name: the file's name key or stem), repeatable"),
     out: Path = typer.Option(Path("results/table"), help="output folder (runs.jsonl, table.md/.csv/.tex/.json)"),
     workers: int = typer.Option(2, min=1, help="worker processes of the embedded Dask LocalCluster"),
     scheduler: Optional[str] = typer.Option(None, help="tcp://host:8786: run on this Dask cluster instead "
                                             "(its workers need this package and, for acasxu, the networks)"),
     encounters: Optional[str] = typer.Option(None, help="TRACK/SPEED pairs, e.g. 90/120,180/140 (default: the 8)"),
-    any_geometry: bool = typer.Option(False, "--any-geometry", metavar="",
-                                      help="accept --encounters off the paper's grid"),
+    any_geometry: opt.AnyGeometry = False,
     seeds: int = typer.Option(10, min=1, help="Monte Carlo runs (seeds 0..N-1) per encounter of a stochastic row"),
-    t_cpa: Optional[float] = typer.Option(None, "--t-cpa", help="planned CPA time, s (default 300; shorter runs for tests)"),
-    duration: Optional[float] = typer.Option(None, help="simulated time per run, s (default 600)"),
+    t_cpa: opt.TCpa = None,
+    duration: opt.Duration = None,
     trajectories: bool = typer.Option(False, "--trajectories", metavar="", help="also store each run's trajectories in "
                                       "runs.jsonl (about 40 kB a run; `daa figures --results` reuses them)"),
     plot: bool = typer.Option(False, "--plot", metavar="", help="also write the 2x2 trajectory panels per row"),
-    solver: Optional[str] = typer.Option(None, help="MPC solver: sqp (default of mpc) | ipopt (default of mpc-paper)"),
-    horizon: Optional[int] = typer.Option(None, help="MPC horizon N, steps of 1 s (default 120, the paper's)"),
-    dynamics: str = typer.Option("unicycle", help=DYNAMICS_HELP),
+    solver: opt.Solver = None,
+    horizon: opt.Horizon = None,
+    dynamics: opt.Dynamics = None,
     bound_dir: Optional[Path] = typer.Option(None, "--bound", help="a `daa bound` output folder: adds each "
                                              "logic's mean AFD / full-information bound per row"),
     only_done: bool = typer.Option(False, "--only-done", metavar="", help="run nothing: aggregate the runs already in "
@@ -263,31 +193,43 @@ def table(
     interrupted table (Ctrl-C, kill) resumes where it stopped when run again with the same OUT.
     """
     _use_acasxu_dir(acasxu_dir)
+    from bus_schemas.vocabulary import PAPER_HORIZON
     from daa import table as tb
     from daa.sweep import SweepError
     from world.provenance import provenance
 
+    from bus_schemas.vocabulary import DYNAMICS, SITL, one_of
+
+    if logic is None:
+        logic = "" if logic_config else "mpc"
     logics = [s.strip() for s in logic.split(",") if s.strip()]
-    bad = [lg for lg in logics if lg not in tb.LOGICS]
-    if bad or not logics:
-        _fail(f"--logic: unknown {bad or logic!r}; choose from {', '.join(tb.LOGICS)}")
+    configs = {}
     try:
+        for lg in logics:
+            tb.table_logic(lg)  # a preset or an installed logic, else named
+        for f in logic_config or []:
+            label, cf = tb.user_logic(str(f))
+            if label in logics or label in configs:
+                raise ValueError(f"--logic-config {f}: its name {label!r} is already a column; give it another "
+                                 "(name = ... in the file)")
+            configs[label] = cf
+        logics += list(configs)
+        if not logics:
+            raise ValueError("--logic: give at least one logic")
         row_keys = tb.rows_named(rows)
         enc = tb.encounters_named(encounters, any_geometry)
-    except ValueError as err:
+        for name, v in (("--t-cpa", t_cpa), ("--duration", duration)):
+            if v is not None and not (0 < v < float("inf")):
+                raise ValueError(f"{name} must be a positive number of seconds, got {v}")
+        dyn = one_of("--dynamics", dynamics or DYNAMICS[0], DYNAMICS)
+        dyn = SITL if dyn == SITL else None
+        # --solver / --horizon: checked against each MPC logic asked for (the others ignore them)
+        specs = tb.specs_for(row_keys, logics, seeds, encounters=enc, t_cpa=t_cpa, duration=duration,
+                             solver=solver, horizon=horizon, dynamics=dyn, configs=configs)
+        for s in {s.logic: s for s in specs}.values():
+            s.scenario()  # each logic's settings with --solver / --horizon, refused here if bad
+    except ValueError as err:  # LogicError and ScenarioError too: each names its field
         _fail(str(err))
-    for name, v in (("--t-cpa", t_cpa), ("--duration", duration)):
-        if v is not None and not (0 < v < float("inf")):
-            _fail(f"{name} must be a positive number of seconds, got {v}")
-    try:  # --solver / --horizon checked against each MPC logic asked for (the others ignore them)
-        for lg in logics:
-            if tb.LOGICS[lg][0] == "mpc":
-                _mpc_params(lg, solver, horizon)
-        dyn = _dynamics(dynamics)
-    except ValueError as err:
-        _fail(str(err))
-    specs = tb.specs_for(row_keys, logics, seeds, encounters=enc, t_cpa=t_cpa, duration=duration,
-                         solver=solver, horizon=horizon, dynamics=dyn)
     bounds = None
     if bound_dir is not None:
         from daa.bound import BoundError, load_bounds
@@ -321,8 +263,13 @@ def table(
             typer.echo(f"error: {err}", err=True)
             raise typer.Exit(1)
     rows_out = tb.aggregate(specs, recs, bounds)
-    settings = {"rows": rows, "logics": {lg: tb.LOGICS[lg] for lg in logics}, "workers": workers,
-                "solver": {lg: tb.mpc_solver(lg, solver) for lg in logics}, "horizon": horizon or 120,
+    first = {s.logic: s for s in reversed(specs)}
+    settings = {"rows": rows, "logics": {lg: {"logic": first[lg].preset.logic, "policy": first[lg].policy
+                                              or first[lg].preset.resolved_policy(),
+                                              "settings": first[lg].scenario().logic_settings}
+                                         for lg in logics if lg in first}, "workers": workers,
+                "solver": {lg: tb.mpc_solver(lg, solver, configs.get(lg)) for lg in logics},
+                "horizon": horizon or PAPER_HORIZON,
                 "dynamics": dyn or "unicycle",
                 "scheduler": scheduler or "LocalCluster",
                 "grid": "paper §IV: AC2 relative track 45/90/135/180 deg x 120/140 kt, planned CPA at 300 s",
@@ -346,6 +293,44 @@ def table(
                    f"counted per row in table.csv): {', '.join(degraded[:5])}{' ...' if len(degraded) > 5 else ''}",
                    err=True)
         raise typer.Exit(EXIT_DEGRADED)
+
+
+@app.command("logics")
+def logics_cmd(
+    settings_of: Optional[str] = typer.Option(None, "--settings", metavar="NAME",
+                                              help="list the settings of this logic or preset: name, type, default"),
+) -> None:
+    """List the installed logics (built in, and those packages add through the entry-point group
+    daa.logics) and the presets; with --settings NAME, that logic's settings and defaults."""
+    from bus_schemas import logics as lg
+
+    if settings_of is not None:
+        try:
+            p = lg.preset(settings_of)
+            spec = lg.logic_spec(p.logic)
+        except lg.LogicError as err:
+            _fail(str(err))
+        typer.echo(f"{p.name}: logic {spec.name} ({spec.source}), policy {p.resolved_policy()}"
+                   + (f"; preset settings {p.settings}" if p.settings else ""))
+        resolved = p.resolved_settings().model_dump(mode="json")
+        for name, f in spec.settings.model_fields.items():
+            ann = getattr(f.annotation, "__name__", None) if isinstance(f.annotation, type) else None
+            ann = ann or str(f.annotation).replace("typing.", "")
+            bounds = " ".join(str(m) for m in f.metadata)
+            typer.echo(f"  {name:<20} {ann:<34} {resolved.get(name, '(its own)')!s:<10} {bounds}")
+        return
+    typer.echo("logics (name, policy, source: what it is):")
+    for name in lg.logic_names():
+        spec = lg.logic_spec(name)
+        typer.echo(f"  {name:<12} {spec.policy:<8} {spec.source}: {spec.summary}")
+    _, broken = lg._registry()
+    for name, why in broken.items():
+        typer.echo(f"  {name:<12} unusable: {why}")
+    typer.echo("presets (--logic NAME; files in bus_schemas/presets):")
+    for name in lg.preset_names():
+        p = lg.preset(name)
+        typer.echo(f"  {name:<12} logic {p.logic}, policy {p.resolved_policy()}"
+                   + (f", {p.settings}" if p.settings else "") + (f": {p.description}" if p.description else ""))
 
 
 @app.command()
@@ -411,7 +396,8 @@ def bound_cmd(
     """
     from daa import bound as bd
     from daa import table as tb
-    from world.grid import AC2_SPEEDS_KT, EQUIPAGES, RELATIVE_TRACKS_DEG, paper_encounter
+    from bus_schemas.vocabulary import EQUIPAGES
+    from world.grid import AC2_SPEEDS_KT, RELATIVE_TRACKS_DEG, paper_encounter
     from world.scenario import ScenarioError, load_scenario
 
     if scenario is not None:
@@ -555,7 +541,7 @@ def merge_recordings_cmd(
     typer.echo(f"merged {len(inputs)} file(s) into {out}")
 
 
-EXIT_SIGINT, EXIT_SIGTERM = 130, 143  # 128 + the signal's number, as a shell reports it
+EXIT_SIGINT, EXIT_SIGTERM = exit_codes.INTERRUPTED, exit_codes.TERMINATED
 
 
 def main() -> None:

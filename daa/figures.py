@@ -26,7 +26,8 @@ import numpy as np
 
 from daa.paper_table import ROWS_ALL
 from daa.sweep import RUNS_FILE, load_done, run_sweep
-from daa.table import LOGICS, RunSpec, mpc_solver, row_id, run_one
+from bus_schemas.logics import LogicError, preset
+from daa.table import RunSpec, mpc_solver, row_id, run_one
 from world.grid import RELATIVE_TRACKS_DEG
 
 # (delay, sensor errors, equipage, AC2 speed kt): the configurations of the paper's figures 4-10
@@ -135,8 +136,10 @@ def make_figures(out: Path, results: Path | None = None, configs=None, logics=("
     out.mkdir(parents=True, exist_ok=True)
     configs = list(DEFAULT_CONFIGS if configs is None else configs)
     for lg in logics:
-        if lg not in LOGICS:
-            raise ValueError(f"unknown logic {lg!r}; choose from {', '.join(LOGICS)}")
+        try:
+            preset(lg)
+        except LogicError as err:
+            raise ValueError(str(err)) from None
     need = figure_specs(configs, logics, seed, policy_figure)
     specs = list({s.key: s for ss in need.values() for s in ss}.values())
 

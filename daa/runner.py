@@ -12,6 +12,7 @@ from threadpoolctl import threadpool_limits
 
 from agent.node import AgentNode
 from bus_schemas.bus import InMemoryBus
+from daa.errors import RunFailed
 from world.engine import RunResult, World
 from world.node import WorldNode
 from world.scenario import Scenario
@@ -20,10 +21,6 @@ from world.scenario import Scenario
 # The MPC's matrices are small (about 240 x 120): a second BLAS thread gains nothing on them and,
 # with one process per core (sweep workers, agents), only contends for the cores.
 BLAS_THREADS = 1
-
-
-class RunFailed(RuntimeError):
-    """A run that cannot give a result: an aircraft's logic could not be built."""
 
 
 def run_inprocess(scenario: Scenario, run_id: str = "local",

@@ -17,7 +17,7 @@ from __future__ import annotations
 import socket
 
 from agent.autopilot import AutopilotLink, Origin
-from daa.runner import RunFailed
+from daa.errors import RunFailed
 from world.scenario import AircraftSpec, Scenario
 from world.sitl.frame import enu_truth, start_geodetic
 from world.sitl.mavlink_server import GuidedEndpoint

@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import csv
 import functools
+import hashlib
 import json
 import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from bus_schemas.logics import Preset, choose, logic_spec, preset, validate_settings
 from daa.paper_table import PAPER, ROWS_ALL, ROWS_DETERMINISTIC
 from daa.sweep import RUNS_FILE, load_done, run_sweep  # noqa: F401  (load_done: kept importable here)
 from world.grid import AC2_SPEEDS_KT, DURATION_S, RELATIVE_TRACKS_DEG, T_CPA_S, paper_encounter
@@ -21,14 +23,20 @@ from world.metrics import RunMetrics, aggregate_row
 from world.provenance import code_fingerprint, machine, networks_fingerprint
 from world.streams import STREAM_SCHEME
 
-MAX_HORIZON = 600  # steps (agent.mpc_logic.MAX_HORIZON): the whole of a paper encounter
-SOLVERS = ("sqp", "ipopt")  # the MPC's fast path (agent/sqp.py) and its IPOPT reference (agent/mpc.py)
-# Logic labels of the table: logic, MPC variant, delay policy
-LOGICS = {
-    "mpc": ("mpc", "sided", "predict"),  # ours: passing side + plan exchange + pi_predict
-    "mpc-paper": ("mpc", "paper", "delay"),  # eq. (2) as printed with the paper's pi_delay
-    "acasxu": ("acasxu", "sided", "common"),  # ACAS Xu networks; delay applies as pi_common
-}
+
+
+def table_logic(label: str, config: str | None = None) -> Preset:
+    """The preset a table column flies: a user's logic configuration (``config``, its JSON as
+    carried by a RunSpec) or the preset or logic named ``label`` (``bus_schemas.logics.preset``)."""
+    if config is not None:
+        return Preset.model_validate_json(config)
+    return preset(label)
+
+
+def user_logic(path: str) -> tuple[str, str]:
+    """A ``--logic-config FILE`` as a table column: its label and the JSON a RunSpec carries."""
+    p = choose(path)
+    return p.name, p.model_dump_json()
 
 
 @dataclass(frozen=True)
@@ -40,12 +48,17 @@ class RunSpec:
     rel_track: float
     speed_kt: float
     seed: int
-    policy: str | None = None  # None: the logic's own delay policy (LOGICS)
+    policy: str | None = None  # None: the preset's delay policy (bus_schemas/presets, table_logic)
     t_cpa: float | None = None  # None: the paper grid's T_CPA_S (300 s)
     duration: float | None = None  # None: the paper grid's DURATION_S (600 s)
     solver: str | None = None  # MPC solver (sqp | ipopt); specs_for sets the variant's default
     horizon: int | None = None  # MPC horizon N in steps; None: the paper's 120
     dynamics: str | None = None  # None: the unicycle; "sitl": equipped aircraft fly daa-sitl (JSBSim + MAVLink)
+    config: str | None = None  # a user's logic configuration (Preset JSON; --logic-config); None: preset(logic)
+
+    @property
+    def preset(self) -> Preset:
+        return table_logic(self.logic, self.config)
 
     @property
     def stochastic(self) -> bool:
@@ -62,45 +75,55 @@ class RunSpec:
             v = getattr(self, name)
             if v is not None:
                 k += f"|{name}={v:g}" if isinstance(v, float) else f"|{name}={v}"
-        # What else determines the result: the code, and for ACAS Xu the network set. A table
-        # resumed after either changed computes its runs again instead of keeping the old ones.
+        if self.config is not None:  # a user's configuration: the runs of another one are other runs
+            k += f"|config={hashlib.sha256(self.config.encode()).hexdigest()[:12]}"
+        # What else determines the result: the code, for ACAS Xu the network set, and a logic of
+        # another package its version. A table resumed after any changed computes its runs again.
         k += f"|code={code_fingerprint()}"
-        if LOGICS[self.logic][0] == "acasxu":
+        spec = logic_spec(self.preset.logic)
+        if spec.name == "acasxu":
             k += f"|nets={networks_fingerprint()}"
+        if spec.source != "built-in":
+            k += f"|package={spec.source}"
         return k
 
+    def logic_settings(self) -> dict:
+        """The preset's settings with this run's --solver / --horizon."""
+        extra = {k: v for k, v in (("solver", self.solver), ("horizon", self.horizon)) if v is not None}
+        return {**self.preset.settings, **extra}
+
     def scenario(self):
-        logic, variant, policy = LOGICS[self.logic]
-        params = {k: v for k, v in (("solver", self.solver), ("horizon", self.horizon)) if v is not None}
+        p = self.preset
         return paper_encounter(self.rel_track, self.speed_kt, self.equipage, delay=self.delay,
-                               sensor_errors=self.sensor_errors, seed=self.seed, logic=logic,
-                               variant=variant, policy=self.policy or policy,
+                               sensor_errors=self.sensor_errors, seed=self.seed, logic=p.logic,
+                               policy=self.policy or p.resolved_policy(),
                                t_cpa=T_CPA_S if self.t_cpa is None else self.t_cpa,
                                duration=DURATION_S if self.duration is None else self.duration,
-                               logic_params=params, dynamics=self.dynamics)
+                               logic_settings=self.logic_settings(), dynamics=self.dynamics)
 
 
-def mpc_solver(logic: str, solver: str | None) -> str | None:
-    """The solver a table logic runs with: the given one, else the variant's default (the fast
-    SQP path for ``mpc``, IPOPT for ``mpc-paper``); None for a logic without an MPC."""
-    lg, variant, _ = LOGICS[logic]
-    if lg != "mpc":
+def is_mpc(label: str, config: str | None = None) -> bool:
+    return table_logic(label, config).logic == "mpc"
+
+
+def mpc_solver(label: str, solver: str | None, config: str | None = None) -> str | None:
+    """The solver a table logic runs with: the given one, else its settings' (the variant's default:
+    the fast SQP path for ``mpc``, IPOPT for ``mpc-paper``); None for a logic without an MPC. A
+    ValueError names a solver the logic's settings refuse."""
+    p = table_logic(label, config)
+    if p.logic != "mpc":
         return None
-    if solver is None:
-        return "sqp" if variant == "sided" else "ipopt"
-    if solver not in SOLVERS:
-        raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
-    if solver == "sqp" and variant != "sided":
-        raise ValueError(f"logic {logic}: the SQP fast path solves the sided MPC only; use solver ipopt")
-    return solver
+    return validate_settings("mpc", {**p.settings, **({} if solver is None else {"solver": solver})}).solver
 
 
 def specs_for(rows, logics, seeds_stochastic: int = 10, encounters=None, t_cpa: float | None = None,
               duration: float | None = None, solver: str | None = None, horizon: int | None = None,
-              dynamics: str | None = None) -> list[RunSpec]:
+              dynamics: str | None = None, configs: dict[str, str] | None = None) -> list[RunSpec]:
     """The runs of the given rows and logics: each encounter once (seed 0) in a deterministic row,
     ``seeds_stochastic`` times (seeds 0..n-1) in a row with a stochastic delay or sensor errors.
-    ``encounters``: (relative track, AC2 speed) pairs, default the paper's 8."""
+    ``encounters``: (relative track, AC2 speed) pairs, default the paper's 8. ``configs``: the
+    user's logic configurations among ``logics``, label -> Preset JSON (``user_logic``)."""
+    configs = configs or {}
     encounters = list(encounters) if encounters else [(h, v) for h in RELATIVE_TRACKS_DEG for v in AC2_SPEEDS_KT]
     out = []
     for (delay, sens, eq) in rows:
@@ -109,10 +132,11 @@ def specs_for(rows, logics, seeds_stochastic: int = 10, encounters=None, t_cpa: 
         for lg in logics:
             for h, v in encounters:
                 for s in seeds:
-                    mpc = LOGICS[lg][0] == "mpc"
+                    cf = configs.get(lg)
+                    mpc = is_mpc(lg, cf)
                     out.append(RunSpec(lg, delay, sens, eq, float(h), float(v), s, t_cpa=t_cpa, duration=duration,
-                                       solver=mpc_solver(lg, solver), horizon=horizon if mpc else None,
-                                       dynamics=dynamics))
+                                       solver=mpc_solver(lg, solver, cf), horizon=horizon if mpc else None,
+                                       dynamics=dynamics, config=cf))
     return out
 
 
@@ -276,8 +300,9 @@ def encounters_named(text: str | None, any_geometry: bool = False):
 
 
 # -- LaTeX: the paper's Table 1 layout (booktabs), ours beside the paper's figures -----------------
-_COLOR = {"mpc": "blue", "mpc-paper": "teal", "acasxu": None}
-_PAPER_REF = {"mpc": "mpc_paper", "mpc-paper": "mpc_paper", "acasxu": "acasxu_caveat"}
+_COLOR = {"mpc": "blue", "mpc-paper": "teal", "acasxu": None}  # other logics: _OTHER_COLORS, in turn
+_OTHER_COLORS = ("red", "violet", "orange", "brown", "olive")
+_PAPER_REF = {"mpc": "mpc_paper", "mpc-paper": "mpc_paper", "acasxu": "acasxu_caveat"}  # others: the paper's MPC
 
 
 def _tex_cell(lines: list[tuple[str, str | None]]) -> str:
@@ -294,7 +319,9 @@ def latex(rows: list[dict], logics: list[str]) -> str:
     order = [k for k in ROWS_ALL if any((k[0], k[1], k[2], lg) in keyed for lg in logics)]
     fields = [("ldwc_pct", "{:.2f}"), ("nmac_pct", "{:.2f}"), ("hmd_mean", "{:.0f}"), ("hmd_sd", "{:.0f}"),
               ("afd_mean", "{:.0f}"), ("afd_sd", "{:.0f}")]
-    legend = ", ".join(f"{lg} {'black' if _COLOR[lg] is None else _COLOR[lg]}" for lg in order_lg)
+    others = iter(_OTHER_COLORS * (1 + len(logics) // len(_OTHER_COLORS)))
+    color = {lg: _COLOR[lg] if lg in _COLOR else next(others) for lg in order_lg}
+    legend = ", ".join(f"{lg} {'black' if color[lg] is None else color[lg]}" for lg in order_lg)
     out = [
         "% Table 1: ours beside the paper's (Kordabad et al., Table 1). Needs \\usepackage{booktabs,makecell,xcolor}.",
         f"% Each cell stacks the logics: {legend}. Paper columns: its MPC (eq. 2) and ACAS Xu in CAVEAT.",
@@ -321,8 +348,8 @@ def latex(rows: list[dict], logics: list[str]) -> str:
             for lg in order_lg:
                 r = keyed.get((d, s, e, lg))
                 v = None if r is None else r.get(f)
-                ours.append(("--" if v is None or v != v else fmt.format(v), _COLOR[lg]))
-                paper.append((fmt.format(PAPER[(d, s, e)][_PAPER_REF[lg]][f]), _COLOR[lg]))
+                ours.append(("--" if v is None or v != v else fmt.format(v), color[lg]))
+                paper.append((fmt.format(PAPER[(d, s, e)][_PAPER_REF.get(lg, "mpc_paper")][f]), color[lg]))
             cells += [_tex_cell(ours), _tex_cell(paper)]
         out.append(" & ".join(cells) + " \\\\" + ("" if n == len(order) - 1 else " \\addlinespace"))
     out += ["\\bottomrule", "\\end{tabular}", "\\end{table}"]

@@ -107,7 +107,8 @@ def reference_main(argv: list[str]) -> None:
     """``python -m tests.dist_util OUT -- <scenario options>``: the in-process run's metrics + digest."""
     out, rest = argv[0], argv[argv.index("--") + 1:]
     from daa.runner import run_inprocess
-    from world.main import build_scenario, parse_args, trajectory_digest
+    from world.main import build_scenario, parse_args
+    from world.session import trajectory_digest
 
     sc = build_scenario(parse_args(rest))
     res = run_inprocess(sc)

@@ -19,7 +19,7 @@ from agent.acasxu.logic import (
     advisory_turn_rate,
     combine_scores,
 )
-from agent.core import make_logic
+from agent.logic import build_logic as make_logic
 from agent.prediction import intent_path
 from agent.types import OwnState, Pose, Track
 from bus_schemas import messages as msg
@@ -222,12 +222,12 @@ def _agent_config(params: dict, max_turn_rate=math.radians(2.0)) -> msg.AgentCon
     return msg.AgentConfig(
         run="t", ac_id=2, speed=V, z=2438.4, initial=msg.Waypoint(0.0, 0.0, NORTH),
         route=[msg.Waypoint(0.0, 40_000.0, NORTH)], equipped=True, logic="acasxu", policy="common",
-        nominal_delay_s=1.0, max_turn_rate=max_turn_rate, params=params,
+        nominal_delay_s=1.0, max_turn_rate=max_turn_rate, settings=params,
     )
 
 
 def test_make_logic_builds_acasxu_from_agent_config():
-    logic = make_logic(_agent_config({"variant": "sided"}, max_turn_rate=math.radians(1.0)))
+    logic = make_logic(_agent_config({}, max_turn_rate=math.radians(1.0)))
     assert isinstance(logic, AcasXuLogic)
     assert logic.cfg.max_turn_rate == pytest.approx(math.radians(1.0))
     assert logic.queue == [] and logic.route.waypoint == Pose(0.0, 40_000.0, NORTH)
@@ -245,7 +245,7 @@ def test_missing_network_folder_fails_at_construction(tmp_path):
     with pytest.raises(FileNotFoundError, match="no_such_acasxu_folder"):
         AcasXuLogic(2, V, FAR_ROUTE, AcasXuConfig(network_dir=str(missing)))
     with pytest.raises(FileNotFoundError, match="no_such_acasxu_folder"):
-        make_logic(_agent_config({"acasxu_dir": str(missing)}))
+        make_logic(_agent_config({"network_dir": str(missing)}))
 
 
 def test_empty_network_folder_fails_at_construction(tmp_path):

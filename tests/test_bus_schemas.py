@@ -26,6 +26,8 @@ from bus_schemas.codec import (
 from bus_schemas.messages import (
     SCHEMA_VERSION,
     AgentConfig,
+    ClockSettings,
+    GeoOrigin,
     AircraftState,
     Assignment,
     Command,
@@ -71,10 +73,14 @@ def examples() -> list:
         Tick("R-9_x", 0.0, 0),
         Tick("R", 1e9, 2**63 - 1),
         AgentConfig(
-            "r", 1, 100.0, 3048.0, wp[0], wp, True, "mpc", "intent_aware", 2.0, 0.05235987755982988,
-            {"horizon": 20, "q_track": 0.1, "solver": "ipopt", "warm": False, "w": -0.0},
+            "r", 1, 100.0, 3048.0, wp[0], wp, True, "mpc", "predict", 2.0, 0.05235987755982988,
+            {"horizon": 20, "variant": "paper", "solver": "ipopt", "disk": False, "r": 0.0},
+            ClockSettings("lockstep", 5.0), GeoOrigin(47.0, 8.0, 0.0),
         ),
-        AgentConfig("r", 2, 1e-9, -1000.0, wp[1], [], False, "acasxu", "p", 0.0, 1.0, {}),
+        AgentConfig("r", 2, 1e-9, -1000.0, wp[1], [], False, "acasxu", "common", 0.0, 1.0, {}),
+        AgentConfig("r", 2, 1.0, 0.0, wp[1], [], True, "ext", "delay", 0.0, 1.0, {"q_track": 0.1, "w": -0.0}),
+        ClockSettings("realtime", 0.5),
+        GeoOrigin(-89.0, 180.0, 20000.0),
         RunControl("r", "start", 600.0, 0.1, 2**64 - 1),
         RunControl("r", "abort", 0.0, 1e-3, 0),
         Event("r", 4.2, "command_missed", 3, "no command for tick 42"),
@@ -149,7 +155,8 @@ def test_decoded_types_are_plain_python():
     assert not xy.flags.writeable
     assert xy[999].tolist() == [99.9, -333.0] and xy.tolist() == [list(p) for p in examples()[1].xy]
     cfg = decode(encode(examples()[9]))
-    assert [type(v) for v in cfg.params.values()] == [int, float, str, bool, float]
+    assert [type(v) for v in cfg.settings.values()] == [int, str, str, bool, float]
+    assert type(cfg.clock) is ClockSettings and type(cfg.origin) is GeoOrigin
 
 
 def test_ints_accepted_for_floats_and_converted():
@@ -171,11 +178,11 @@ def test_numpy_values_are_converted_on_encode():
     assert np.array_equal(back.plan.xy, xy) and back.plan == Plan(0.0, 0.5, [tuple(r) for r in xy.tolist()])
     assert back.queued_turn_rates == [0.1, -0.2]
     assert type(back.queued_turn_rates[0]) is float
-    cfg = AgentConfig("r", 1, 50.0, 0.0, Waypoint(0, 0, 0), [], np.bool_(True), "m", "p", 1.0, 0.1,
+    cfg = AgentConfig("r", 1, 50.0, 0.0, Waypoint(0, 0, 0), [], np.bool_(True), "m", "common", 1.0, 0.1,
                       {"a": np.float64(1.5), "b": np.int64(3), "c": np.bool_(False)})
     back = decode(encode(cfg))
-    assert back.equipped is True and back.params == {"a": 1.5, "b": 3, "c": False}
-    assert [type(v) for v in back.params.values()] == [float, int, bool]
+    assert back.equipped is True and back.settings == {"a": 1.5, "b": 3, "c": False}
+    assert [type(v) for v in back.settings.values()] == [float, int, bool]
 
 
 def test_optional_fields_accept_nil():
@@ -215,7 +222,7 @@ def test_shared_a_payload_decoded_where_it_was_encoded_is_the_message_itself(msg
     data = encode(msg)
     elsewhere = decode(bytes(bytearray(data)))  # the same bytes, another object: decoded in full
     assert elsewhere is not msg and elsewhere == msg
-    if type(msg) is AgentConfig:  # its params map is left to the tree: never shared
+    if type(msg) is AgentConfig:  # its settings map is left to the tree: never shared
         assert decode(data) is not msg
         return
     assert decode(data) is msg and decode(data, type(msg)) is msg
@@ -263,7 +270,7 @@ CMD = Command("r", 1, 2.0, 0.1, 0.01, "ok")
 INTENT = Intent("r", 1, 0.0, 50.0, [Waypoint(0.0, 0.0, 0.0)] * 3, 1, Plan(0.0, 1.0, [(0.0, 0.0)] * 10), [0.0] * 3)
 PERCEPT = Percept("r", 1, 5.0, AircraftState("r", 1, 5.0, 0.0, 0.0, 0.0, 0.0, 50.0, 0.0),
                   [Observation("r", 1, j, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0) for j in (2, 3)])
-CFG = AgentConfig("r", 1, 50.0, 100.0, Waypoint(0.0, 0.0, 0.0), [], True, "mpc", "p", 1.0, 0.5, {"k": 1.0})
+CFG = AgentConfig("r", 1, 50.0, 100.0, Waypoint(0.0, 0.0, 0.0), [], True, "ext", "predict", 1.0, 0.5, {"k": 1.0})
 
 
 def mutated(msg, **changes) -> bytes:
@@ -343,7 +350,7 @@ REJECTIONS = [
     ("points as lists (wire format 3)", nested(INTENT, ["plan", "xy"], [[0.0, 0.0]] * 10),
      "Intent.plan.xy: expected packed float64"),
     ("points as str", nested(INTENT, ["plan", "xy"], "\0" * 32), "Intent.plan.xy: expected packed float64"),
-    ("param list", nested(CFG, ["params", "k"], [1]), "AgentConfig.params['k']: expected float | int | str | bool"),
+    ("setting list", nested(CFG, ["settings", "k"], [1]), "AgentConfig.settings['k']: expected float | int | str | bool"),
     ("ext type", mutated(CMD, t=msgpack.ExtType(5, b"x")), "Command.t: expected float"),
     # non-finite floats, everywhere
     ("nan", mutated(CMD, turn_rate=NAN), "Command.turn_rate: not finite"),
@@ -354,7 +361,7 @@ REJECTIONS = [
      "Intent.plan.xy[7][1]: not finite"),
     ("nan plan", nested(INTENT, ["plan", "xy"], packed_xy([(NAN, 0.0)] * 3)), "Intent.plan.xy[0][0]: not finite"),
     ("nan queued", nested(INTENT, ["queued_turn_rates", 0], NAN), "Intent.queued_turn_rates[0]: not finite"),
-    ("nan param", nested(CFG, ["params", "k"], NAN), "AgentConfig.params['k']: not finite"),
+    ("nan setting", nested(CFG, ["settings", "k"], NAN), "AgentConfig.settings['k']: not finite"),
     ("nan initial", nested(CFG, ["initial", "x"], NAN), "AgentConfig.initial.x: not finite"),
     # ranges
     ("ac_id -1", mutated(CMD, ac_id=-1), "Command.ac_id: out of range"),
@@ -393,11 +400,15 @@ REJECTIONS = [
     ("plan empty", nested(INTENT, ["plan", "xy"], b""), "Intent.plan.xy: too short"),
     ("route 101", mutated(INTENT, route=[{"x": 0.0, "y": 0.0, "sigma": 0.0}] * 101), "Intent.route: too long"),
     ("queued 101", mutated(INTENT, queued_turn_rates=[0.0] * 101), "Intent.queued_turn_rates: too long"),
-    ("params 65", mutated(CFG, params={f"k{i}": i for i in range(65)}), "AgentConfig.params: too long"),
+    ("settings 65", mutated(CFG, settings={f"k{i}": i for i in range(65)}), "AgentConfig.settings: too long"),
+    ("mpc horizon 5", mutated(CFG, logic="mpc", settings={"horizon": 5}), "AgentConfig.settings: not valid for its logic (bus_schemas.logic_settings)"),
+    ("mpc unknown setting", mutated(CFG, logic="mpc", settings={"k": 1.0}), "AgentConfig.settings: not valid for its logic (bus_schemas.logic_settings)"),
+    ("policy", mutated(CFG, policy="p"), "AgentConfig.policy: not an allowed value"),
+    ("clock", mutated(CFG, clock={"clock": "fast", "intent_wait_s": 1.0}), "AgentConfig.clock.clock: not an allowed value"),
     ("status 257", mutated(CMD, status="x" * 257), "Command.status: too long"),
     ("detail 257", mutated(Event("r", 0.0, "info", None, ""), detail="é" * 257), "Event.detail: too long"),
-    ("param str 257", nested(CFG, ["params", "k"], "x" * 257), "AgentConfig.params['k']: too long"),
-    ("empty logic", mutated(CFG, logic=""), "AgentConfig.logic: too short"),
+    ("setting str 257", nested(CFG, ["settings", "k"], "x" * 257), "AgentConfig.settings['k']: too long"),
+    ("empty logic", mutated(CFG, logic=""), "AgentConfig.logic: bad format"),
     # formats and allowed values
     ("run empty", mutated(CMD, run=""), "Command.run: bad format"),
     ("run slash", mutated(CMD, run="a/b"), "Command.run: bad format"),
@@ -405,7 +416,7 @@ REJECTIONS = [
     ("run newline", mutated(CMD, run="abc\n"), "Command.run: bad format"),
     ("run unicode", mutated(CMD, run="rün"), "Command.run: bad format"),
     ("run 65", mutated(CMD, run="a" * 65), "Command.run: bad format"),
-    ("param key", nested(CFG, ["params"], {"bad key": 1}), "AgentConfig.params.key: bad format"),
+    ("setting key", nested(CFG, ["settings"], {"bad key": 1}), "AgentConfig.settings.key: bad format"),
     ("control kind", mutated(RunControl("r", "start", 10.0, 0.1, 1), kind="pause"), "RunControl.kind: not an allowed value"),
     ("event kind", mutated(Event("r", 0.0, "info", None, ""), kind="INFO"), "Event.kind: not an allowed value"),
 ]
@@ -449,8 +460,9 @@ def test_largest_legal_messages_fit_the_size_limit():
     big_wp = [Waypoint(-9999999.123, 9999999.123, -999999.5)] * messages.MAX_WAYPOINTS
     plan = Plan(1e9, 1e-3, [(-9999999.123, 9999999.123)] * messages.MAX_PLAN_POINTS)
     intent = Intent("r" * 64, 65535, 1e9, 400.0, big_wp, 100, plan, [-1.0] * messages.MAX_QUEUED)
-    params = {f"k{i:062d}": "é" * 256 for i in range(messages.MAX_PARAMS)}
-    cfg = AgentConfig("r" * 64, 65535, 400.0, 1e5, big_wp[0], big_wp, True, "é" * 256, "é" * 256, 1e9, 1.0, params)
+    params = {f"k{i:062d}": "é" * 256 for i in range(messages.MAX_SETTINGS)}
+    cfg = AgentConfig("r" * 64, 65535, 400.0, 1e5, big_wp[0], big_wp, True, "x" * 32, "predict", 1e9, 1.0, params,
+                      ClockSettings("realtime", 3600.0), GeoOrigin(-89.0, -180.0, -1000.0))
     for msg in (intent, cfg):
         assert decode(encode(msg)) == msg
         assert len(encode(msg)) < MAX_PAYLOAD_BYTES
@@ -806,4 +818,4 @@ def test_every_list_and_map_field_is_bounded():
     # The codec refuses to build a spec for an unbounded list/map; check the rule table is in use.
     assert codec._STRUCTS[Plan].fields["xy"].rule.max_len == messages.MAX_PLAN_POINTS
     assert codec._STRUCTS[Intent].fields["route"].rule.max_len == messages.MAX_WAYPOINTS
-    assert codec._STRUCTS[AgentConfig].fields["params"].rule.max_len == messages.MAX_PARAMS
+    assert codec._STRUCTS[AgentConfig].fields["settings"].rule.max_len == messages.MAX_SETTINGS

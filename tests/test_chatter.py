@@ -10,7 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from agent.core import PLAN_MEAN_MAX_GAP_S, SIDED_TURN_ACCEL_DEG, AgentCore
+from agent.core import PLAN_MEAN_MAX_GAP_S, AgentCore
+from bus_schemas.logic_settings import SIDED_TURN_ACCEL_DEG
 from bus_schemas import messages as msg
 from daa.runner import run_inprocess
 from world.grid import AC2_SPEEDS_KT, RELATIVE_TRACKS_DEG, paper_encounter
@@ -49,7 +50,7 @@ def _intent(t: float, xy_at) -> msg.Intent:
 def _core() -> AgentCore:
     cfg = msg.AgentConfig(run="r", ac_id=1, speed=61.7, z=2438.4, initial=msg.Waypoint(0.0, 0.0, 0.0),
                           route=[msg.Waypoint(1e4, 0.0, 0.0)], equipped=True, logic="mpc", policy="predict",
-                          nominal_delay_s=1.0, max_turn_rate=2 * DEG, params={})
+                          nominal_delay_s=1.0, max_turn_rate=2 * DEG, settings={"variant": "sided"})
     return AgentCore(cfg)
 
 

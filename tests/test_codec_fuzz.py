@@ -41,6 +41,8 @@ from bus_schemas.messages import (
     MESSAGE_TYPES,
     RUN_CONTROL_KINDS,
     AgentConfig,
+    ClockSettings,
+    GeoOrigin,
     AircraftState,
     Assignment,
     Command,
@@ -143,7 +145,10 @@ def bits(obj):
 
 # --- the seed corpus: valid messages with edge values, from a fixed seed -------------------------------
 RUN_CHARS = string.ascii_letters + string.digits + "_-"
-PARAM_CHARS = string.ascii_letters + string.digits + "_."
+PARAM_CHARS = string.ascii_letters + string.digits + "_"
+# logic names this process does not know: their settings are any map (a known one is checked by its model)
+OTHER_LOGICS = ("ext", "x" * 32, "a_b-c9")
+POLICY_NAMES = ("common", "delay", "predict")
 
 
 def build_corpus(per_type: int = 30, seed: int = 20240601) -> list:
@@ -231,6 +236,8 @@ def build_corpus(per_type: int = 30, seed: int = 20240601) -> list:
 
     makers = {
         Waypoint: wp,
+        ClockSettings: lambda: ClockSettings(rng.choice(["lockstep", "realtime"]), num(0.0, 3600.0, open_lo=True)),
+        GeoOrigin: lambda: GeoOrigin(num(-89.0, 89.0), num(-180.0, 180.0), num(-1000.0, 20000.0)),
         Plan: plan,
         AircraftState: lambda: AircraftState(run(), ac(), t(), xy(), xy(), z(), sigma(), speed(), turn()),
         Observation: observation,
@@ -240,7 +247,9 @@ def build_corpus(per_type: int = 30, seed: int = 20240601) -> list:
         Tick: lambda: Tick(run(), t(), rng.choice([0, 2**63 - 1, rng.randint(0, 10**6)])),
         AgentConfig: lambda: AgentConfig(
             run(), ac(), speed(), z(), wp(), [wp() for _ in range(length(100))], rng.random() < 0.5,
-            text(1), text(1), num(0.0, 60.0), num(0.0, 1.0, open_lo=True), params()),
+            rng.choice(OTHER_LOGICS), rng.choice(POLICY_NAMES), num(0.0, 60.0), num(0.0, 1.0, open_lo=True), params(),
+            rng.choice([None, ClockSettings(rng.choice(["lockstep", "realtime"]), num(0.0, 3600.0, open_lo=True))]),
+            rng.choice([None, GeoOrigin(num(-89.0, 89.0), num(-180.0, 180.0), num(-1000.0, 20000.0))])),
         RunControl: lambda: RunControl(run(), rng.choice(sorted(RUN_CONTROL_KINDS)), t(),
                                        num(0.0, 1e3, open_lo=True), rng.choice([0, 2**64 - 1, rng.getrandbits(64)])),
         Event: lambda: Event(run(), t(), rng.choice(sorted(EVENT_KINDS)), rng.choice([None, ac()]), text()),
@@ -355,7 +364,7 @@ texts = st.text(max_size=40)
 waypoints = st.builds(Waypoint, coords, coords, sigmas)
 plans = st.builds(Plan, times, steps, st.lists(st.tuples(coords, coords), min_size=1, max_size=20))
 param_values = st.one_of(finite(-1e12, 1e12), st.integers(-(2**63), 2**64 - 1), texts, st.booleans())
-param_keys = st.from_regex(r"[A-Za-z_][A-Za-z0-9_.]{0,20}", fullmatch=True)
+param_keys = st.from_regex(r"[A-Za-z_][A-Za-z0-9_]{0,20}", fullmatch=True)
 
 
 @st.composite
@@ -398,7 +407,7 @@ valid_messages = st.one_of(
     st.builds(Tick, run_ids, times, st.integers(0, 2**63 - 1)),
     st.builds(
         AgentConfig, run_ids, ac_ids, speeds, alts, waypoints, st.lists(waypoints, max_size=4),
-        st.booleans(), st.text(min_size=1, max_size=20), st.text(min_size=1, max_size=20),
+        st.booleans(), st.sampled_from(OTHER_LOGICS), st.sampled_from(POLICY_NAMES),
         finite(0.0, 60.0), finite(0.0, 1.0, exclude_min=True),
         st.dictionaries(param_keys, param_values, max_size=5),
     ),

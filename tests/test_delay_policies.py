@@ -9,7 +9,7 @@ DELAY_S = 4  # the paper's "quick" delay: 4 whole steps
 
 
 def _run(policy, variant="paper"):
-    sc = paper_encounter(90, 120, "partial", delay=float(DELAY_S), variant=variant, policy=policy,
+    sc = paper_encounter(90, 120, "partial", delay=float(DELAY_S), policy=policy, logic_settings={"variant": variant},
                          t_cpa=140.0, duration=170.0)
     plans = {}
 

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from tests.dist_util import PY, Procs, free_port, metrics_of, wait_for_line
+from bus_schemas import exit_codes
 from world.main import EXIT_DEGRADED
 
 SHORT = ["--track", "90", "--speed", "120", "--t-cpa", "150", "--duration", "200"]
@@ -119,7 +120,7 @@ def test_restarted_agent_rejoins(procs, tmp_path):
 
 def test_ids_handed_out_at_join_fly_every_aircraft_once(procs, tmp_path):
     """Three `--id auto` agents for two aircraft: each aircraft gets one, the run is the in-process
-    run bit for bit, and the third agent is told there is no aircraft left (exit 3)."""
+    run bit for bit, and the third agent is told there is no aircraft left (exit 4, NO_AGENTS)."""
     port, out, ref = free_port(), tmp_path / "dist.json", tmp_path / "ref.json"
     scen = [*SHORT, "--equipage", "all"]
     r = procs.reference(ref, scen)
@@ -133,8 +134,8 @@ def test_ids_handed_out_at_join_fly_every_aircraft_once(procs, tmp_path):
     handed = sorted(e["ac_id"] for e in dist["events"] if e["kind"] == "info" and "handed out" in e["detail"])
     assert handed == [1, 2]
     codes = sorted(procs.wait(a, 60) for a in agents)
-    assert codes == [0, 0, 3], procs.logs()
-    surplus = next(a for a in agents if a.returncode == 3)
+    assert codes == [0, 0, exit_codes.NO_AGENTS], procs.logs()
+    surplus = next(a for a in agents if a.returncode == exit_codes.NO_AGENTS)
     assert "no aircraft left to fly" in surplus.logfile.read_text()
     flown = sorted(int(a.logfile.read_text().split("handed out aircraft ")[1].split()[0])
                    for a in agents if a.returncode == 0)
@@ -181,7 +182,7 @@ def test_console_scripts_and_bad_input(tmp_path):
 def test_world_gives_up_when_agents_do_not_join(procs, tmp_path):
     port = free_port()
     w = procs.world(port, tmp_path / "x.json", SHORT, run="nojoin", extra=["--join-timeout", "1"])
-    assert procs.wait(w, 60) == 3
+    assert procs.wait(w, 60) == exit_codes.NO_AGENTS
     assert "no agent for aircraft [1, 2]" in w.logfile.read_text()
 
 
@@ -195,13 +196,6 @@ def test_interrupted_world_writes_partial_results(procs, tmp_path):
     assert any(e["kind"] == "run_aborted" for e in res["events"])
     for a in agents.values():  # the agents got the abort
         assert procs.wait(a, 30) == 0
-
-
-def test_logic_presets_match_daa_run():
-    from daa.table import LOGICS
-    from world.main import LOGIC_PRESETS
-
-    assert LOGIC_PRESETS == LOGICS
 
 
 def test_circle6_file_is_the_circle_encounter_and_toml_round_trips(tmp_path):
@@ -218,7 +212,7 @@ def test_circle6_file_is_the_circle_encounter_and_toml_round_trips(tmp_path):
         t_c = 15_000.0 / a.speed
         assert math.hypot(a.x_m + a.speed * t_c * math.cos(a.sigma), a.y_m + a.speed * t_c * math.sin(a.sigma)) \
             == pytest.approx(0.0, abs=1e-6)
-    for s in (sc, paper_encounter(135, 140, "all", delay=4.5, seed=3, logic_params={"r": 2.5})):
+    for s in (sc, paper_encounter(135, 140, "all", delay=4.5, seed=3, logic_settings={"r": 2.5})):
         f = tmp_path / f"{s.name}.toml"
         f.write_text(dump_toml(s))
         assert load_scenario(f) == s

@@ -44,7 +44,7 @@ def test_a_longer_entry_funnel_starts_the_avoidance_earlier():
 
     first, afd = {}, {}
     for f in (1.0, 5.0):
-        sc = paper_encounter(90, 120, "partial", delay="auto", logic_params={"funnel_rho": f})
+        sc = paper_encounter(90, 120, "partial", delay="auto", logic_settings={"funnel_rho": f})
         res = run_inprocess(sc)
         m = res.metrics
         assert not m.ldwc and not m.nmac and m.hmd_m >= 0.98 * RHO
@@ -79,7 +79,7 @@ def test_the_funnel_against_an_equipped_intruder_is_its_own_parameter():
     # before the conflict is detected (240 s ahead), so funnel_rho never binds.
     def afd(params):
         return run_inprocess(paper_encounter(90, 120, "all", delay="auto", duration=420.0,
-                                             logic_params=params)).metrics.afd_m
+                                             logic_settings=params)).metrics.afd_m
 
     base = afd({})
     assert afd({"funnel_rho": 8.0}) == base
@@ -87,7 +87,7 @@ def test_the_funnel_against_an_equipped_intruder_is_its_own_parameter():
 
 
 def test_a_bad_funnel_is_refused_by_name():
-    from daa.runner import RunFailed
+    from world.scenario import ScenarioError
 
-    with pytest.raises(RunFailed, match="funnel_rho"):
-        run_inprocess(paper_encounter(90, 120, "partial", duration=5.0, logic_params={"funnel_rho": -1.0}))
+    with pytest.raises(ScenarioError, match="funnel_rho"):  # at load, before any run
+        paper_encounter(90, 120, "partial", duration=5.0, logic_settings={"funnel_rho": -1.0})

@@ -116,7 +116,7 @@ def test_the_real_time_clock_binds_commands_to_their_key_and_their_agent():
     # from a second agent's session (the flood test below found it)
     import threading
 
-    from world.main import _DistWorldNode
+    from world.session import _DistWorldNode
 
     bus = InMemoryBus()
     w = World(paper_encounter(90, 120, "all", duration=5, t_cpa=3))

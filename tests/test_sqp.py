@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from agent import sqp as sqp_mod
-from agent.core import mpc_config
+from agent.mpc_logic import logic_config
+from bus_schemas.logic_settings import MpcSettings
 from agent.mpc import MpcParams, MpcSolver
 from agent.mpc_logic import MpcLogic, MpcLogicConfig
 from agent.sqp import SqpSettings, SqpSolver
@@ -163,11 +164,9 @@ def test_a_failing_qp_is_reported_not_raised(monkeypatch):
 
 
 def _logic(solver="sqp", horizon=120):
-    cfg = msg.AgentConfig(run="t", ac_id=2, speed=61.73, z=2438.4, initial=msg.Waypoint(-18520.0, 0.0, 0.0),
-                          route=[msg.Waypoint(18520.0, 0.0, 0.0)], equipped=True, logic="mpc", policy="predict",
-                          nominal_delay_s=1.0, max_turn_rate=2.0 * DEG,
-                          params={"variant": "sided", "solver": solver, "horizon": horizon})
-    return MpcLogic(2, cfg.speed, [Pose(18520.0, 0.0, 0.0)], mpc_config(cfg), Pose(-18520.0, 0.0, 0.0))
+    settings = MpcSettings(variant="sided", solver=solver, horizon=horizon)
+    return MpcLogic(2, 61.73, [Pose(18520.0, 0.0, 0.0)], logic_config(settings, 2.0 * DEG, "predict", 1.0),
+                    Pose(-18520.0, 0.0, 0.0))
 
 
 def _head_on(t: float) -> tuple[OwnState, list[Track]]:
@@ -211,7 +210,7 @@ def both_solvers():
     for solver in ("sqp", "ipopt"):
         # a whole paper encounter: with a shorter lead (t_cpa <= 200 s) both solvers' plans lose
         # well clear in the all-equipped crossings, a limit of the logic, not of the solver
-        sc = paper_encounter(90, 120, "partial", delay="quick", logic_params={"solver": solver})
+        sc = paper_encounter(90, 120, "partial", delay="quick", logic_settings={"solver": solver})
         out[solver] = run_inprocess(sc)
     return out
 

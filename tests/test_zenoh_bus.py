@@ -113,7 +113,7 @@ def test_client_without_router_gives_up(tmp_path):
 def test_corrupt_messages_are_counted_by_world_and_agent_never_fatal(pair):
     from agent.main import DistributedAgentNode
     from world.grid import paper_encounter
-    from world.main import DistributedWorld
+    from world.session import DistributedWorld
 
     router, client = pair
     run = "corrupt"
@@ -137,7 +137,7 @@ def test_corrupt_messages_are_counted_by_world_and_agent_never_fatal(pair):
         # still working: a real config arrives and is acknowledged to the world
         tok = client.declare_token(keys.alive(run, 1))
         assert _until(lambda: 1 in dw.ready, 30)
-        assert node.core is not None and node.core.cfg.params["dist.clock"] == "lockstep"
+        assert node.core is not None and node.core.cfg.clock.clock == "lockstep"
         tok.undeclare()
         assert _until(lambda: 1 not in dw.alive)
         assert [e["kind"] for e in dw.world.events] == ["agent_joined", "agent_left"]

@@ -15,12 +15,13 @@ from typing import Protocol
 import numpy as np
 
 from bus_schemas import messages as msg
+from bus_schemas.vocabulary import MAX_TURN_RATE_RAD, NO_LOGIC
 from world import metrics, streams
 from world.delays import DELAY_PRESETS, LOGNORMAL_MEAN, draw_delay, quantize_delay
 from world.scenario import Scenario, to_toml_dict
 from world.sensor_noise import NoSensorErrors, SensorErrorModel
 
-MAX_TURN_RATE_RAD_S = math.radians(2.0)  # each aircraft's turn-rate limit, 2 deg/s (paper §IV)
+MAX_TURN_RATE_RAD_S = MAX_TURN_RATE_RAD  # each aircraft's turn-rate limit, 2 deg/s (paper §IV)
 ON_PLAN, WINGS_LEVEL = "its last plan", "wings level"  # how an aircraft without a command flies (fallback_command)
 LIMIT_TOL = 1e-9  # relative slack before a command counts as beyond the limit (float round-off)
 
@@ -191,7 +192,7 @@ class World:
             self.ac[spec.id] = AircraftTruth(spec.id, spec.x_m, spec.y_m, spec.z, spec.sigma, spec.speed, d,
                                              steps, deque([0.0] * steps))
         ids = sorted(self.ac)
-        self._daa = {a.id: scenario.aircraft_logic(a) != "none" for a in scenario.aircraft}
+        self._daa = {a.id: scenario.aircraft_logic(a) != NO_LOGIC for a in scenario.aircraft}
         pairs = [(i, j) for i in ids for j in ids if i != j]
         self.noise = (SensorErrorModel(scenario.seed, pairs, encounter=enc) if scenario.sensor_errors
                       else NoSensorErrors(None, pairs))
@@ -222,7 +223,7 @@ class World:
             run=self.run_id, ac_id=ac_id, speed=spec.speed, z=spec.z,
             initial=msg.Waypoint(spec.x_m, spec.y_m, spec.sigma), route=route, equipped=spec.equipped,
             logic=s.aircraft_logic(spec), policy=s.policy, nominal_delay_s=nominal_delay(s.aircraft_delay(spec)),
-            max_turn_rate=self.ac[ac_id].max_turn_rate, params={**s.logic_params, "variant": s.variant},
+            max_turn_rate=self.ac[ac_id].max_turn_rate, settings=s.aircraft_settings(spec),
         )
 
     def has_daa(self, ac_id: int) -> bool:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 from bus_schemas.units import KT
+from bus_schemas.vocabulary import EQUIPAGES, SITL
 from world.scenario import Scenario, scenario_from_dict
 
 RELATIVE_TRACKS_DEG = (45.0, 90.0, 135.0, 180.0)  # AC2 track relative to AC1 (paper §IV)
@@ -20,7 +21,6 @@ AC1_SPEED_KT = 120.0
 ALTITUDE_FT = 8000.0  # co-altitude (paper §IV)
 DURATION_S = 600.0  # simulated flight per encounter (paper §IV, computation-time figure)
 T_CPA_S = 300.0  # planned closest approach (ours: mid-run)
-EQUIPAGES = ("partial", "all")  # partial: only AC2 runs the logic (paper §IV)
 # Where the grid's conflict point is on the Earth when an aircraft flies daa-sitl (ours: any open
 # point works; the paper places its encounters nowhere in particular)
 SITL_ORIGIN = {"lat_deg": 47.0, "lon_deg": 8.0, "alt_m": 0.0}
@@ -51,15 +51,16 @@ def _aircraft(ac_id: int, track_deg: float, speed_kt: float, equipped: bool, t_c
 
 def paper_encounter(rel_track_deg: float, ac2_speed_kt: float, equipage: str = "partial", *,
                     delay="auto", sensor_errors: bool = False, seed: int = 0, logic: str = "mpc",
-                    variant: str = "sided", policy: str = "predict", t_cpa: float = T_CPA_S,
-                    duration: float = DURATION_S, logic_params: dict | None = None,
-                    dynamics: str | None = None) -> Scenario:
-    """One encounter of the grid. ``dynamics="sitl"``: every equipped aircraft flies daa-sitl
-    (JSBSim behind the MAVLink adapter) instead of the unicycle, around ``SITL_ORIGIN``."""
+                    policy: str = "predict", t_cpa: float = T_CPA_S, duration: float = DURATION_S,
+                    logic_settings: dict | None = None, dynamics: str | None = None) -> Scenario:
+    """One encounter of the grid (AC2 equipped; AC1 too with ``equipage="all"``), flying ``logic``
+    with ``logic_settings`` (checked by the logic's model). ``dynamics="sitl"``: every equipped
+    aircraft flies daa-sitl (JSBSim behind the MAVLink adapter) instead of the unicycle, around
+    ``SITL_ORIGIN``."""
     if equipage not in EQUIPAGES:
         raise ValueError(f"equipage must be one of {EQUIPAGES}, got {equipage!r}")
-    if dynamics not in (None, "sitl"):
-        raise ValueError(f"dynamics must be None or 'sitl', got {dynamics!r}")
+    if dynamics not in (None, SITL):
+        raise ValueError(f"dynamics must be None or {SITL!r}, got {dynamics!r}")
     for what, v, positive in (("track", rel_track_deg, False), ("speed", ac2_speed_kt, True),
                               ("t_cpa", t_cpa, True), ("duration", duration, True)):
         if not isinstance(v, (int, float)) or not math.isfinite(v) or (positive and v <= 0):
@@ -67,8 +68,8 @@ def paper_encounter(rel_track_deg: float, ac2_speed_kt: float, equipage: str = "
     name = f"paper-{int(rel_track_deg)}deg-{int(ac2_speed_kt)}kt-{equipage}"
     data = {
         "name": name, "duration_s": duration, "seed": seed, "delay": delay,
-        "sensor_errors": sensor_errors, "logic": logic, "variant": variant, "policy": policy,
-        "logic_params": dict(logic_params or {}),
+        "sensor_errors": sensor_errors, "logic": logic, "policy": policy,
+        "logic_settings": dict(logic_settings or {}),
         "aircraft": [
             _aircraft(1, 0.0, AC1_SPEED_KT, equipage == "all", t_cpa, duration),
             _aircraft(2, rel_track_deg, ac2_speed_kt, True, t_cpa, duration),
@@ -89,8 +90,8 @@ def paper_grid(equipage: str, **kw) -> list[Scenario]:
 
 def circle_encounter(n: int = 6, radius_m: float = 15_000.0, speed_kt: float = 120.0, *,
                      duration: float = DURATION_S, seed: int = 0, delay="auto", logic: str = "mpc",
-                     variant: str = "sided", policy: str = "predict", equipped: bool = True,
-                     name: str | None = None) -> Scenario:
+                     policy: str = "predict", equipped: bool = True, name: str | None = None,
+                     logic_settings: dict | None = None) -> Scenario:
     """``n`` aircraft evenly spaced on a circle, each flying through the centre toward its antipode.
 
     Aircraft k (id k+1) starts at bearing 360·k/n deg from the centre (the origin) with track
@@ -113,5 +114,5 @@ def circle_encounter(n: int = 6, radius_m: float = 15_000.0, speed_kt: float = 1
                     "route": [{"x_m": xe, "y_m": ye, "track_deg": track}]})
     name = name or f"circle{n}-{int(radius_m / 1000)}km-{int(speed_kt)}kt"
     data = {"name": name, "duration_s": duration, "seed": seed, "delay": delay, "logic": logic,
-            "variant": variant, "policy": policy, "aircraft": acs}
+            "policy": policy, "logic_settings": dict(logic_settings or {}), "aircraft": acs}
     return scenario_from_dict(data, name)

@@ -56,11 +56,12 @@ FINGERPRINT_HEX = 12  # hex digits of a fingerprint in a run key (48 bits)
 
 @functools.lru_cache(maxsize=None)
 def code_fingerprint(repo: Path = _REPO) -> str:
-    """SHA-256 over the paths and contents of every .py file of CODE_PACKAGES: any change of
-    code changes it; a change of the README, tests or benchmarks does not."""
+    """SHA-256 over the paths and contents of every .py and .toml file (the code, and the logic
+    presets of bus_schemas/presets) of CODE_PACKAGES: any change of either changes it; a change of
+    the README, tests or benchmarks does not."""
     h = hashlib.sha256()
     for pkg in CODE_PACKAGES:
-        for f in sorted((repo / pkg).rglob("*.py")):
+        for f in sorted(f for f in (repo / pkg).rglob("*") if f.suffix in (".py", ".toml") and f.is_file()):
             h.update(str(f.relative_to(repo)).encode() + b"\0" + f.read_bytes() + b"\0")
     return h.hexdigest()[:FINGERPRINT_HEX]
 

@@ -20,6 +20,12 @@ here, once. Example (``scenarios/paper_90deg.toml``)::
     equipped = false
     route = [ { x_m = 0.0, y_m = 18520.0, track_deg = 0 } ]
 
+The logic is any registered logic (``bus_schemas.logics``: mpc, acasxu, none, or one a package adds);
+its settings go in a ``[logic_settings]`` table, checked against the logic's own model at load
+(``bus_schemas.logic_settings``), so ``horizon = 5`` is refused here, naming the field, and the
+scenario holds them with every default resolved. An aircraft may fly another logic (``logic`` on
+the aircraft, with its own ``logic_settings = { ... }``).
+
 Optional: ``dynamics = "sitl"`` on an aircraft flies it on ``daa-sitl`` (JSBSim behind the MAVLink
 adapter) instead of the unicycle; such a scenario needs an ``[origin]`` table (``lat_deg``,
 ``lon_deg``, ``alt_m``: the geodetic point of the ENU frame's origin).
@@ -33,16 +39,19 @@ import json
 import math
 import tomllib
 from pathlib import Path
-from typing import Literal
+from typing import Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator,
+                      model_validator)
 
+from bus_schemas.logics import LOGIC_NAME_PATTERN, LogicError, logic_spec, validate_settings
 from bus_schemas.units import FT, KT, aviation_heading_deg_to_sigma
+from bus_schemas.vocabulary import NO_LOGIC, DelayName, Policy
 
-LOGICS = ("mpc", "acasxu", "none")
-VARIANTS = ("sided", "paper")
-POLICIES = ("common", "delay", "predict")
-DELAY_NAMES = ("auto", "quick", "slow", "stoch")
+SettingsTable = dict[str, float | int | bool | str]
+# Keys of earlier scenario formats, and what replaced them
+_RENAMED = {"logic_params": "the [logic_settings] table (checked against the logic's settings)",
+            "variant": "[logic_settings] variant = ... (an MPC setting)"}
 
 
 class ScenarioError(ValueError):
@@ -79,10 +88,16 @@ class AircraftSpec(_Strict):
     track_deg: float = Field(ge=-360.0, le=720.0)
     speed_kt: float = Field(gt=0.0, le=700.0)
     equipped: bool = True
-    logic: Literal["mpc", "acasxu", "none"] | None = None  # None: the scenario's logic if equipped
+    logic: Optional[str] = Field(None, pattern=LOGIC_NAME_PATTERN)  # None: the scenario's logic if equipped
+    logic_settings: Optional[SettingsTable] = Field(None, max_length=64)  # its logic's; None: the scenario's
     route: list[WaypointSpec] = Field(min_length=1)
-    delay: float | Literal["auto", "quick", "slow", "stoch"] | None = None  # None: scenario's delay
+    delay: float | DelayName | None = None  # None: scenario's delay
     dynamics: Literal["sitl"] | None = None  # None: the paper's unicycle; "sitl": daa-sitl (JSBSim)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed(cls, data):
+        return _refuse_renamed(data)
 
     @field_validator("delay")
     @classmethod
@@ -109,14 +124,51 @@ class Scenario(_Strict):
     duration_s: float = Field(default=600.0, gt=0.0, le=86400.0)
     dt_s: float = Field(default=1.0, gt=0.0, le=10.0)
     seed: int = Field(default=0, ge=0, lt=2**63)
-    delay: float | Literal["auto", "quick", "slow", "stoch"] = "auto"
+    delay: float | DelayName = "auto"
     sensor_errors: bool = False
-    logic: Literal["mpc", "acasxu", "none"] = "mpc"
-    variant: Literal["sided", "paper"] = "sided"
-    policy: Literal["common", "delay", "predict"] = "predict"
+    logic: str = Field("mpc", pattern=LOGIC_NAME_PATTERN)  # a registered logic (bus_schemas.logics)
+    policy: Policy = "predict"
     aircraft: list[AircraftSpec] = Field(min_length=1, max_length=1000)
-    logic_params: dict[str, float | bool | str] = Field(default_factory=dict, max_length=32)  # tuning, passed to agents
+    # the logic's settings (bus_schemas.logic_settings), every default resolved once validated
+    logic_settings: SettingsTable = Field(default_factory=dict, max_length=64, validate_default=True)
     origin: OriginSpec | None = None  # geodetic origin of the ENU frame; needed by "sitl" aircraft
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed(cls, data):
+        return _refuse_renamed(data)
+
+    @field_validator("logic")
+    @classmethod
+    def _known_logic(cls, v):
+        try:
+            logic_spec(v)
+        except LogicError as err:
+            raise ValueError(str(err)) from None
+        return v
+
+    @field_validator("logic_settings")
+    @classmethod
+    def _logic_settings(cls, v, info: ValidationInfo):
+        logic = info.data.get("logic")
+        if logic is None:  # the logic itself was refused (and named)
+            return v
+        return _checked_settings(logic, v)
+
+    @model_validator(mode="after")
+    def _aircraft_logics(self):
+        for a in self.aircraft:
+            lg = a.logic or self.logic
+            try:
+                logic_spec(lg)
+            except LogicError as err:
+                raise ValueError(f"aircraft id {a.id}: {err}") from None
+            if a.logic_settings is not None:
+                try:
+                    object.__setattr__(a, "logic_settings", _checked_settings(lg, a.logic_settings))
+                except ValueError as err:
+                    raise ValueError(f"aircraft id {a.id}: {err}") from None
+        return self
 
     @field_validator("delay")
     @classmethod
@@ -152,8 +204,17 @@ class Scenario(_Strict):
 
     def aircraft_logic(self, ac: AircraftSpec) -> str:
         if not ac.equipped:
-            return "none"
+            return NO_LOGIC
         return ac.logic or self.logic
+
+    def aircraft_settings(self, ac: AircraftSpec) -> dict:
+        """The settings of the logic the aircraft flies, every default resolved."""
+        lg = self.aircraft_logic(ac)
+        if ac.logic_settings is not None:
+            return dict(ac.logic_settings)
+        if lg == self.logic:
+            return dict(self.logic_settings)
+        return validate_settings(lg, {}).as_wire()
 
     def aircraft_delay(self, ac: AircraftSpec):
         return self.delay if ac.delay is None else ac.delay
@@ -161,6 +222,21 @@ class Scenario(_Strict):
     @property
     def n_steps(self) -> int:
         return int(round(self.duration_s / self.dt_s))
+
+
+def _refuse_renamed(data):
+    if isinstance(data, dict):
+        old = [k for k in _RENAMED if k in data]
+        if old:
+            raise ValueError("; ".join(f"{k} is no longer a scenario key: use {_RENAMED[k]}" for k in old))
+    return data
+
+
+def _checked_settings(logic: str, table: dict) -> dict:
+    try:
+        return validate_settings(logic, table).as_wire()
+    except LogicError as err:
+        raise ValueError(str(err)) from None
 
 
 def _describe(err: ValidationError, data: dict | None = None) -> str:
@@ -247,12 +323,15 @@ def dump_toml(s: Scenario) -> str:
     """The scenario as a TOML scenario file; ``load_scenario`` reads it back equal."""
     d = to_toml_dict(s)
     lines = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in d.items() if not isinstance(v, (list, dict))]
-    for table in ("logic_params", "origin"):
+    for table in ("logic_settings", "origin"):
         if d.get(table):
             lines += ["", f"[{table}]"] + [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in d[table].items()]
     for ac in d["aircraft"]:
         lines += ["", "[[aircraft]]"]
-        lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in ac.items() if k != "route"]
+        lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in ac.items() if k not in ("route", "logic_settings")]
+        if "logic_settings" in ac:
+            lines.append("logic_settings = { " + ", ".join(f"{_toml_key(k)} = {_toml_value(v)}"
+                                                           for k, v in ac["logic_settings"].items()) + " }")
         lines.append("route = [")
         lines += ["    { " + ", ".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in w.items()) + " },"
                   for w in ac["route"]]

@@ -55,6 +55,8 @@ from agent.acasxu.nnet import ADVISORIES, TAUS_S, TURN_RATES_DEG, NetworkBank, n
 from agent.prediction import intent_turn_rates
 from agent.route import RouteTracker
 from agent.types import Decision, OwnState, Pose, Track
+from bus_schemas.logic_settings import AcasXuSettings
+from bus_schemas.vocabulary import MAX_TURN_RATE_RAD, MULTI_THREAT_MODES  # MULTI_THREAT_MODES: module docstring, step 3
 
 __all__ = [
     "COC",
@@ -68,9 +70,8 @@ __all__ = [
 ]
 
 COC = ADVISORIES.index("COC")  # README "Outputs and advisory choice": output 0 is clear of conflict
-MULTI_THREAT_MODES = ("sum", "worst")  # ours: see the module docstring, step 3
 # Paper §IV: |u| <= 2 deg/s, applied to both logics (the advisories' 3 deg/s is clipped to it).
-DEFAULT_MAX_TURN_RATE = math.radians(2.0)
+DEFAULT_MAX_TURN_RATE = MAX_TURN_RATE_RAD
 # README ".nnet layout", line 6: the largest range input is 60760 ft (18.5 km). Beyond it the
 # network sees the clipped range, i.e. an intruder nearer than it is, so farther intruders are
 # not considered (ours, from that input box).
@@ -145,21 +146,6 @@ class AcasXuLogic:
             self.bank.get(adv, self.cfg.tau_index)
         self.prev_advisory = COC  # README: network X = previous advisory + 1, starting at COC
 
-    @classmethod
-    def from_config(cls, cfg) -> "AcasXuLogic":
-        """From the world's ``bus_schemas.messages.AgentConfig``: its turn-rate cap, its route and,
-        if given, ``params["acasxu_dir"]`` as the network folder."""
-        route = [Pose(w.x, w.y, w.sigma) for w in cfg.route]
-        folder = cfg.params.get("acasxu_dir")
-        params = cfg.params
-        config = AcasXuConfig(
-            max_turn_rate=float(cfg.max_turn_rate),
-            network_dir=str(folder) if folder not in (None, "") else None,
-            tau_index=int(params.get("acasxu_tau_index", 0)),
-            multi_threat=str(params.get("acasxu_multi_threat", "sum")),
-        )
-        return cls(cfg.ac_id, cfg.speed, route, config)
-
     def decide(self, own: OwnState, tracks: list[Track]) -> Decision:
         t0 = time.perf_counter()
         umax = self.cfg.max_turn_rate
@@ -184,3 +170,11 @@ class AcasXuLogic:
         name = ADVISORIES[advisory]
         info.update(advisory=name, status=f"acasxu:{name}", solve_time_s=time.perf_counter() - t0)
         return Decision(turn_rate=turn_rate, plan_u=None, plan_states=None, info=info)
+
+
+def build(setup, settings: AcasXuSettings) -> AcasXuLogic:
+    """The factory of the logic ``acasxu`` (bus_schemas.logics): ``setup`` is an agent.logic.LogicSetup;
+    the network folder is ``settings.network_dir``, else DAA_ACASXU_DIR, else ../shared/acasxu."""
+    config = AcasXuConfig(max_turn_rate=float(setup.max_turn_rate), network_dir=settings.network_dir,
+                          tau_index=settings.tau_index, multi_threat=settings.multi_threat)
+    return AcasXuLogic(setup.ac_id, setup.speed, list(setup.route), config)

@@ -1,0 +1,116 @@
+"""Each built-in logic's settings: one typed, validated structure per logic, its defaults here.
+
+A logic's settings are checked when a scenario file or a command line is read (``world.scenario``,
+``daa``), travel in ``AgentConfig.settings`` and are checked again with the same model when the
+agent builds its logic (``agent.logic``), so a value the logic would refuse is refused at load,
+naming the field. A third-party logic declares its own model, a subclass of ``LogicSettings``
+(``bus_schemas.logics``).
+
+Units are SI unless the name says otherwise (``_deg``: degrees, ``_rho``: multiples of the MPC's
+separation radius rho).
+
+This module must not import from the ``agent`` or ``world`` packages (agent and world both read it).
+"""
+from __future__ import annotations
+
+from typing import Any, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from bus_schemas.vocabulary import (MAX_HORIZON, MIN_HORIZON, PAPER_HORIZON, MultiThreat, Reference, Solver,
+                                    Variant)
+
+
+class LogicSettings(BaseModel):
+    """The base of every logic's settings: unknown names, NaN and infinities are refused."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+    def as_wire(self) -> dict[str, float | int | str | bool]:
+        """The settings as ``AgentConfig.settings``: the values set, defaults resolved, no None."""
+        return self.model_dump(mode="json", exclude_none=True)
+
+
+class NoSettings(LogicSettings):
+    """A logic without settings (route following)."""
+
+
+# -- the MPC (agent/mpc_logic.py) ------------------------------------------------------------------
+# The sided variant's defaults (ours, tuned on the paper grid); the paper variant keeps eq. (2) as
+# printed (agent/mpc.py MpcParams: R = 1000, isotropic Q, the disk constraint, no rate limit).
+SIDED_R = 1e9  # weight on successive control differences
+SIDED_CROSS_RATIO = 0.01  # cross-track share of Q on position
+# Turn-rate change per second (deg/s per s): a full reversal from +2 to -2 deg/s takes 2 s. At
+# 120 kt, 2 deg/s is a 12.4 deg bank, so this asks a roll rate of about 12 deg/s. 1 deg/s per s
+# (JSBSim's DHC-6 behind world/sitl slews its bank at 5 deg/s, about 0.8) cost 4 % of HMD in an
+# encounter detected late (CPA 150 s after the start, 3186 m against 3311 m: tests/test_encounters.py);
+# 2 cost 1 %. Without a limit, two equipped aircraft answering each other's last plan fell into a
+# period-2 cycle of full reversals (benchmarks/reversals.py).
+SIDED_TURN_ACCEL_DEG = 2.0
+PAPER_R = 1000.0  # R on successive control differences (paper §IV)
+# Length of the side rows' entry funnel, in rho, before the band (ours; agent/passing_side.py),
+# against an intruder that publishes no plan and against one that does. Measured on 2026-12-17
+# (benchmarks/funnel.py, docs/results/funnel, docs/results/table-2026-12-17c): 5 against every
+# intruder took the deterministic rows' mean AFD down 7-8 % (one aircraft equipped) and 1-4 % (both),
+# but with sensor errors and both equipped it cost 8 % and more; 5 against an unequipped intruder
+# only lowered 7 of the 8 partial rows' mean AFD (-1.6 to -8.2 %) but raised stoch/sens/partial
+# (1631 against 1627 m, MVP heading-only's figure) and the spread (the 90 deg / 120 kt crossing lost
+# up to 2.5 km in some noisy seeds). The cause (docs/results/funnel_partial): the kept side was
+# judged infeasible by all its rows, and a longer funnel often cannot be met at the tick the side is
+# chosen, so the side was switched at once. Judged by its band alone (band_slack), 3 against an
+# unequipped intruder lowered the mean AFD of all 8 partial rows, by 3.1-5.8 %, with LDWC 0
+# (docs/results/funnel_partial_band). 1 against an equipped one, as before.
+FUNNEL_RHO = 3.0
+FUNNEL_RHO_EQUIPPED = 1.0  # the same against an intruder that publishes its plan (ours)
+
+_VARIANT_DEFAULTS: dict[str, dict[str, Any]] = {
+    "sided": {"solver": "sqp", "r": SIDED_R, "cross_ratio": SIDED_CROSS_RATIO, "disk": False,
+              "turn_accel_deg": SIDED_TURN_ACCEL_DEG, "reference": "route"},
+    "paper": {"solver": "ipopt", "r": PAPER_R, "cross_ratio": 1.0, "disk": True, "turn_accel_deg": 0.0,
+              "reference": "intent"},
+}
+
+
+class MpcSettings(LogicSettings):
+    """The intent-aware MPC (paper eq. (2); agent/mpc_logic.py). A setting left out takes its
+    variant's default (``_VARIANT_DEFAULTS``)."""
+
+    variant: Variant = "sided"
+    solver: Optional[Solver] = None  # sqp (the fast path) for sided, ipopt for paper
+    horizon: int = Field(PAPER_HORIZON, ge=MIN_HORIZON, le=MAX_HORIZON)  # N, steps of 1 s (paper §IV: 120)
+    r: Optional[float] = Field(None, ge=0.0)  # R on successive control differences
+    cross_ratio: Optional[float] = Field(None, gt=0.0, le=1.0)  # cross-track share of Q on position
+    disk: Optional[bool] = None  # eq. (2c)'s disk constraint (the sided variant's half-planes replace it)
+    turn_accel_deg: Optional[float] = Field(None, ge=0.0)  # deg/s per s; 0: no limit
+    reference: Optional[Reference] = None  # route: the flight plan in time; intent: Dubins from now
+    funnel_rho: float = Field(FUNNEL_RHO, gt=0.0)
+    funnel_rho_equipped: float = Field(FUNNEL_RHO_EQUIPPED, gt=0.0)
+    # The fast path's iteration and blocking (agent/sqp.py SqpSettings); None: its own defaults there.
+    sqp_max_iter: Optional[int] = Field(None, ge=1)
+    sqp_step_tol_deg: Optional[float] = Field(None, gt=0.0)
+    sqp_block_fine: Optional[int] = Field(None, ge=1)
+    sqp_block_len: Optional[int] = Field(None, ge=1)
+    sqp_compiled: Optional[bool] = None
+
+    @model_validator(mode="after")
+    def _resolve(self):
+        for name, value in _VARIANT_DEFAULTS[self.variant].items():
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, value)  # frozen model: resolved once, at validation
+        if self.solver == "sqp" and self.variant != "sided":
+            raise ValueError(f"solver 'sqp' solves the sided variant (half-plane rows); variant {self.variant!r} "
+                             "(the disk of eq. (2c)) needs solver 'ipopt'")
+        if self.solver == "sqp" and self.disk:
+            raise ValueError("solver 'sqp' has no disk constraint (eq. (2c)); use solver 'ipopt' with disk = true")
+        return self
+
+
+# -- ACAS Xu (agent/acasxu/logic.py) -----------------------------------------------------------------
+class AcasXuSettings(LogicSettings):
+    """The ACAS Xu research networks as a horizontal logic (agent/acasxu/logic.py)."""
+
+    # The folder of the 45 .nnet files; None: DAA_ACASXU_DIR, else ../shared/acasxu (agent.acasxu.nnet).
+    network_dir: Optional[str] = Field(None, min_length=1, max_length=256)
+    # Network Y index - 1 (the network README, "File indices X and Y"): 0 = co-altitude, the paper's.
+    tau_index: int = Field(0, ge=0, le=8)
+    multi_threat: MultiThreat = "sum"  # several intruders: summed scores, or the worst one alone
