@@ -111,7 +111,7 @@ def _registry() -> tuple[dict[str, LogicSpec], dict[str, str]]:
             log.warning("%s", broken[ep.name])
             continue
         specs[ep.name] = LogicSpec(spec.name, spec.settings, spec.factory, spec.policy, spec.summary,
-                                   source=ep.dist.name if ep.dist is not None else ep.value)
+                                   source=f"{ep.dist.name}=={ep.dist.version}" if ep.dist is not None else ep.value)
     return specs, broken
 
 
