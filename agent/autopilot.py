@@ -34,11 +34,13 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported: MAVLink
 import pymap3d  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
+from bus_schemas.vocabulary import MAX_TURN_RATE_RAD  # noqa: E402
+
 mav = mavutil.mavlink
 
 LINK_TIMEOUT_S = 3.0  # no heartbeat for this long: the autopilot is lost (issue 13)
 LOOKAHEAD_S = 10.0  # s of turn at the commanded rate between the course and the heading target (ours)
-HOLD_RATE = math.radians(2.0)  # rad/s: acceleration limit used to hold a course (u = 0): the aircraft's limit
+HOLD_RATE = MAX_TURN_RATE_RAD  # rad/s: acceleration limit used to hold a course (u = 0): the aircraft's limit
 MIN_ACCEL_LIMIT = 0.05  # m/s^2: ArduPlane floors the acceleration limit at this (GCS_Mavlink.cpp)
 GUIDED = 15  # ArduPlane custom mode number (ArduPlane/mode.h)
 ACK_TIMEOUT_S = 3.0

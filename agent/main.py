@@ -23,10 +23,12 @@ import typer
 
 from agent.session import (CONFIG_RETRY_S, DEFAULT_REJOIN_TIMEOUT_S, DistributedAgentNode,
                            _id_from_credentials, ask_for_aircraft, new_session)
+from bus_schemas import cli_options as opt
 from bus_schemas import codec, exit_codes, keys
 from bus_schemas import messages as msg
 from bus_schemas.cli_app import App
 from bus_schemas.faults import FaultSpec, FaultyBus
+from bus_schemas.logics import choose_with
 from bus_schemas.security import CredentialsError, aircraft_name, mavlink_key_name, read_mavlink_key, secure_config
 from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, DEFAULT_PORT, ZenohBus
 
@@ -95,6 +97,11 @@ def _command(
     faults: Optional[str] = typer.Option(None, metavar="drop=P,delay=S,dup=P,seed=N", rich_help_panel=NETWORK_PANEL,
                                          help="for tests: lose, delay (uniform on [0, 2S] s, so also reorder) and "
                                               "duplicate what this agent publishes (bus_schemas/faults.py)"),
+    logic: Optional[str] = typer.Option(None, rich_help_panel=opt.LOGIC_PANEL,
+                                        help="fly this preset or installed logic instead of the one the world "
+                                             "configures (an equipped aircraft only; the world records it)"),
+    logic_config: opt.LogicConfig = None,
+    settings: opt.Set = None,
     verbose: bool = typer.Option(False, "--verbose", "-v", metavar=""),
     version: bool = typer.Option(False, "--version", metavar="", callback=_print_version, is_eager=True,
                                  help="print the version and exit"),
@@ -102,6 +109,7 @@ def _command(
     options = dict(locals())
     del options["version"]
     options["connect"] = list(options["connect"] or []) or None
+    options["settings"] = list(options["settings"] or [])
     raise typer.Exit(_run_limited(argparse.Namespace(**options)))
 
 
@@ -168,7 +176,14 @@ def _main(a: argparse.Namespace) -> int:
         return 2
     try:
         faults = None if a.faults is None else FaultSpec.parse(a.faults)
-    except ValueError as err:
+        own_logic = None
+        if a.logic is not None or a.logic_config is not None or a.settings:
+            if a.logic is None and a.logic_config is None:
+                raise ValueError("--set goes with the logic it sets: give --logic or --logic-config")
+            p, logic_settings = choose_with(a.logic, None if a.logic_config is None else str(a.logic_config),
+                                            a.settings)
+            own_logic = (p.logic, p.resolved_policy(), logic_settings)
+    except ValueError as err:  # LogicError too: it names the logic or the setting
         print(f"error: {err}", file=sys.stderr)
         return 2
     key_file = a.mavlink_key
@@ -215,7 +230,7 @@ def _main(a: argparse.Namespace) -> int:
             bus.close()
             return 2
     node = DistributedAgentNode(bus, a.run, a.id, autopilot_url=a.autopilot, rejoin_timeout_s=a.rejoin_timeout,
-                                mavlink_key=mavlink_key, session=session)
+                                mavlink_key=mavlink_key, session=session, logic=own_logic)
     node.recorder = recorder
     signal.signal(signal.SIGTERM, lambda *_: node._finish("SIGTERM"))
     signal.signal(signal.SIGINT, lambda *_: node._finish("SIGINT"))

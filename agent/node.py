@@ -42,11 +42,15 @@ class AgentNode:
     def _decode(self, payload: bytes, kind: type):
         return codec.safe_decode(payload, kind, self.stats, log)
 
+    def adapt_config(self, cfg: msg.AgentConfig) -> msg.AgentConfig:
+        """The config the logic is built from: the world's (a distributed agent may bring its own logic)."""
+        return cfg
+
     def _on_config(self, key: str, payload: bytes) -> None:
         cfg = self._decode(payload, msg.AgentConfig)
         if cfg is not None and cfg.ac_id == self.ac_id:
             try:
-                self.core = AgentCore(cfg)
+                self.core = AgentCore(self.adapt_config(cfg))
                 self._read_intents(self.core.reads_intents)
             except Exception as err:  # the aircraft cannot decide: never fly it on as if unequipped
                 self.core = None

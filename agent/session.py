@@ -52,7 +52,9 @@ from pathlib import Path
 from agent.node import AgentNode
 from bus_schemas import codec, keys
 from bus_schemas import messages as msg
+from bus_schemas.logics import LogicError
 from bus_schemas.security import CredentialsError, aircraft_in
+from bus_schemas.vocabulary import NO_LOGIC
 from bus_schemas.zenoh_bus import ZenohBus
 
 log = logging.getLogger("daa.agent")
@@ -142,8 +144,11 @@ class DistributedAgentNode(AgentNode):
 
     def __init__(self, bus: ZenohBus, run: str, ac_id: int, autopilot_url: str | None = None,
                  rejoin_timeout_s: float = DEFAULT_REJOIN_TIMEOUT_S, mavlink_key: bytes | None = None,
-                 session: str | None = None):
+                 session: str | None = None, logic: tuple[str, str, dict] | None = None):
+        """``logic``: (logic, policy, settings) this agent flies instead of the world's configured one
+        (``daa-agent --logic``), for an equipped aircraft only; the world records which it flew."""
         self.raw_bus = bus
+        self.own_logic = logic
         # this process, in its commands: the world keeps one agent per aircraft
         self.session = session or new_session()
         self._unconfigured_since: float | None = None
@@ -357,9 +362,20 @@ class DistributedAgentNode(AgentNode):
         self.configured.set()
         log.info("aircraft %d: configured (logic %s, clock %s)", self.ac_id, self.core.cfg.logic, self.clock)
 
+    def adapt_config(self, cfg: msg.AgentConfig) -> msg.AgentConfig:
+        if self.own_logic is None:
+            return cfg
+        if not cfg.equipped or cfg.logic == NO_LOGIC:
+            raise LogicError(f"the run flies aircraft {cfg.ac_id} without DAA (unequipped): --logic "
+                             f"{self.own_logic[0]} cannot equip it (the world tells it no observations)")
+        logic, policy, settings = self.own_logic
+        return dataclasses.replace(cfg, logic=logic, policy=policy, settings=settings)
+
     def _ack_config(self) -> None:
+        # the logic it flies travels in the acknowledgement: the world records it (it may be the agent's own)
+        detail = f"configured: logic {self.core.cfg.logic}" if self.core is not None else "configured"
         self.bus.publish(keys.events(self.run), codec.encode(
-            msg.Event(self.run, 0.0, "agent_joined", self.ac_id, "configured")))
+            msg.Event(self.run, 0.0, "agent_joined", self.ac_id, detail)))
 
     # -- the autopilot (--autopilot URL) --------------------------------------------------------------
     def _connect_autopilot(self, o: msg.GeoOrigin | None) -> str | None:

@@ -35,6 +35,7 @@ import numpy as np
 
 from agent import sqp_kernels
 from agent.mpc import DEG, KM, OBJ_SCALE, MpcParams, MpcSolution
+from bus_schemas.logic_settings import SIDED_TURN_ACCEL_DEG
 
 STATUS_CONVERGED = "sqp_converged"  # the last step moved no turn rate by more than step_tol_deg
 STATUS_ITERATION_LIMIT = "sqp_iteration_limit"  # max_iter reached: the plan is flyable and better than the warm start
@@ -761,7 +762,7 @@ def warm_up_kernels() -> float:
         return 0.0
     t0 = time.perf_counter()
     _kernels_ready = True  # before the solves, which construct solvers themselves
-    p = MpcParams(horizon=30, disk_constraints=False, max_turn_accel=2.0 * DEG)
+    p = MpcParams(horizon=30, disk_constraints=False, max_turn_accel=math.radians(SIDED_TURN_ACCEL_DEG))
     solver = SqpSolver(p, 60.0)
     k = np.arange(31.0)
     ref = np.stack([60.0 * k, np.zeros(31), np.zeros(31)], axis=1)

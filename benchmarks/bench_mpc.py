@@ -39,7 +39,7 @@ HORIZONS = (240, 300)
 
 def fly(case: str, params: dict) -> dict:
     h, v, eq, d = case.split("/")
-    sc = paper_encounter(float(h), float(v), eq, delay=d, logic_params=params)
+    sc = paper_encounter(float(h), float(v), eq, delay=d, logic_settings=params)
     t0 = time.perf_counter()
     res = run_inprocess(sc)
     wall = time.perf_counter() - t0

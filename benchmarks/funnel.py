@@ -39,7 +39,7 @@ def _one(job: tuple) -> dict:
 
     funnel, delay, eq, track, speed = job
     sc = paper_encounter(track, speed, eq, delay=delay,
-                         logic_params={"funnel_rho": funnel, "funnel_rho_equipped": funnel})
+                         logic_settings={"funnel_rho": funnel, "funnel_rho_equipped": funnel})
     m = run_inprocess(sc).metrics
     return {"funnel_rho": funnel, "delay": delay, "equipage": eq, "track_deg": track, "speed_kt": speed,
             "ldwc": bool(m.ldwc), "nmac": bool(m.nmac), "hmd_m": round(m.hmd_m, 1), "afd_m": round(m.afd_m, 1)}

@@ -39,7 +39,9 @@ def _one(job: tuple) -> dict:
 
     spec, funnel = job
     sc = spec.scenario()
-    sc = sc.model_copy(update={"logic_params": {**sc.logic_params, "funnel_rho": funnel}})
+    from world.scenario import scenario_from_dict, to_toml_dict
+
+    sc = scenario_from_dict({**to_toml_dict(sc), "logic_settings": {**sc.logic_settings, "funnel_rho": funnel}})
     res = run_inprocess(sc)
     s = res.summary()
     return {"key": run_key(spec.key), "funnel_rho": funnel, "row": tb.row_id((spec.delay, spec.sensor_errors,

@@ -32,7 +32,7 @@ def fly(job: tuple[float, float, str, dict]) -> dict:
 
     h, v, delay, params = job
     t0 = time.perf_counter()
-    res = run_inprocess(paper_encounter(h, v, "all", delay=delay, logic_params=params))
+    res = run_inprocess(paper_encounter(h, v, "all", delay=delay, logic_settings=params))
     return {"encounter": f"{int(h)}/{int(v)}", "delay": delay, "wall_s": round(time.perf_counter() - t0, 1),
             "full_reversals": {str(i): full_reversals(u) for i, u in res.issued.items()},
             "direction_changes": {str(i): direction_changes(u) for i, u in res.issued.items()},

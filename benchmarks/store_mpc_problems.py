@@ -46,7 +46,7 @@ def capture(case) -> list[dict]:
     mpc.MpcSolver.solve = rec
     try:
         h, v, eq, d = case
-        run_inprocess(paper_encounter(h, v, eq, delay=d, logic_params={"solver": "ipopt"}))
+        run_inprocess(paper_encounter(h, v, eq, delay=d, logic_settings={"solver": "ipopt"}))
     finally:
         mpc.MpcSolver.solve = orig
     return probs

@@ -227,3 +227,37 @@ def choose(name_or_file: str) -> Preset:
     if name_or_file.endswith(".toml") or "/" in name_or_file:
         return load_preset(name_or_file)
     return preset(name_or_file)
+
+
+def setting_value(text: str):
+    """``--set``'s value: a TOML scalar (1, 2.5, true, "x"), else the text itself (``--set multi_threat=worst``)."""
+    try:
+        v = tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+    if isinstance(v, (dict, list)):
+        raise LogicError(f"--set: a setting is a single value, got {text!r}")
+    return v
+
+
+def parse_sets(items) -> dict:
+    """``--set NAME=VALUE`` options as a mapping (checked later, by the logic's model)."""
+    out = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise LogicError(f"--set must be NAME=VALUE, got {item!r}")
+        out[name.strip()] = setting_value(value.strip())
+    return out
+
+
+def choose_with(logic: str | None, logic_config: str | None, sets=(), extra: dict | None = None,
+                default: str = "mpc") -> tuple[Preset, dict]:
+    """What ``--logic`` / ``--logic-config`` name (the default preset if neither), with ``--set``
+    and ``extra`` settings laid over the preset's: the preset and its settings, checked by the
+    logic's model (``LogicSettings.as_wire``)."""
+    if logic is not None and logic_config is not None:
+        raise LogicError("--logic and --logic-config both name the logic: give one")
+    p = choose(str(logic_config)) if logic_config is not None else choose(logic or default)
+    settings = validate_settings(p.logic, {**p.settings, **parse_sets(sets), **(extra or {})}).as_wire()
+    return p, settings

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bus_schemas.vocabulary import POLICIES
 from daa.paper_table import ROWS_ALL
 from daa.sweep import RUNS_FILE, load_done, run_sweep
 from bus_schemas.logics import LogicError, preset
@@ -95,7 +96,7 @@ def figure_specs(configs, logics, seed: int = 0, policy_figure: bool = True) -> 
                                                               for h in RELATIVE_TRACKS_DEG]
     if policy_figure:
         d, s, e, v = POLICY_CONFIG
-        for pol in ("common", "delay"):
+        for pol in [p for p in POLICIES if p != "predict"]:  # the paper's two (fig. 3), not ours
             out[f"policy|{pol}"] = [RunSpec("mpc-paper", d, s, e, h, v, seed, policy=pol,
                                                  solver=mpc_solver("mpc-paper", None)) for h in RELATIVE_TRACKS_DEG]
     return out

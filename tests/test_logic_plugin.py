@@ -91,21 +91,46 @@ def test_it_has_its_rows_in_daa_table(env, tmp_path):
     assert settings["logics"]["geometric"]["settings"]["protected_radius_m"] == pytest.approx(3333.6)
 
 
-def test_it_flies_as_distributed_agents(env, tmp_path):
+@pytest.mark.parametrize("who", ["world", "agent"])
+def test_it_flies_as_distributed_agents(env, tmp_path, who):
+    """``world``: daa-world --logic geometric configures both aircraft with it. ``agent``: the world
+    flies its default (mpc, AC2 equipped) and AC2's agent brings its own, daa-agent --logic geometric.
+    Either way the lock-step run is the in-process run of the logic, bit for bit."""
     procs = Procs(tmp_path)
     try:
         port, out, ref = free_port(), tmp_path / "dist.json", tmp_path / "ref.json"
-        scen = [*SHORT, "--equipage", "all", "--logic", "geometric"]
-        r = procs.reference(ref, scen)
-        w = procs.world(port, out, scen, run="plugin")
-        agents = [procs.agent(i, port, run="plugin") for i in (1, 2)]
+        eq = "all" if who == "world" else "partial"
+        r = procs.reference(ref, [*SHORT, "--equipage", eq, "--logic", "geometric"])
+        w = procs.world(port, out, [*SHORT, "--equipage", eq, *(["--logic", "geometric"] if who == "world" else [])],
+                        run="plugin")
+        agents = [procs.agent(i, port, run="plugin",
+                              extra=["--logic", "geometric"] if (who, i) == ("agent", 2) else []) for i in (1, 2)]
         assert procs.wait(w, 600) == 0, procs.logs()
         assert procs.wait(r, 600) == 0, procs.logs()
         for a in agents:
             assert procs.wait(a, 60) == 0, procs.logs()
         dist, inproc = json.loads(out.read_text()), json.loads(ref.read_text())
-        assert dist["settings"]["logic"] == "geometric"
         assert dist["distributed"]["trajectory_sha256"] == inproc["trajectory_sha256"]
-        assert inproc["afd_by_aircraft"]["1"] > 0.0 and inproc["afd_by_aircraft"]["2"] > 0.0  # both avoided
+        if who == "world":
+            assert dist["settings"]["logic"] == "geometric"
+            assert dist["distributed"]["agent_logics"] == {"1": "geometric", "2": "geometric"}
+            assert inproc["afd_by_aircraft"]["1"] > 0.0 and inproc["afd_by_aircraft"]["2"] > 0.0  # both avoided
+        else:
+            assert dist["settings"]["logic"] == "mpc"  # what the world configured, and what was flown:
+            assert dist["distributed"]["agent_logics"] == {"1": "none", "2": "geometric"}
+            assert any(e["kind"] == "info" and "its own logic geometric" in e["detail"] for e in dist["events"])
+    finally:
+        procs.close()
+
+
+def test_an_agent_cannot_equip_an_unequipped_aircraft(env, tmp_path):
+    procs = Procs(tmp_path)
+    try:
+        port, out = free_port(), tmp_path / "dist.json"
+        w = procs.world(port, out, [*SHORT, "--join-timeout", "20"], run="noequip")
+        a1 = procs.agent(1, port, run="noequip", extra=["--logic", "geometric"])
+        assert procs.wait(a1, 60) == 1, procs.logs()
+        assert "cannot equip it" in a1.logfile.read_text()
+        assert procs.wait(w, 60) == 4, procs.logs()  # aircraft 1 never had a ready agent
     finally:
         procs.close()

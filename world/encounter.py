@@ -5,11 +5,10 @@ their scenario here, so an option means the same in both and its default is appl
 """
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from bus_schemas.logics import LogicError, Preset, choose, logic_spec, validate_settings
+from bus_schemas.logics import LogicError, Preset, choose, choose_with, logic_spec
 from bus_schemas.vocabulary import DYNAMICS, EQUIPAGES, POLICIES, SITL, SOLVERS, delay_value, one_of
 from world.grid import AC2_SPEEDS_KT, DURATION_S, RELATIVE_TRACKS_DEG, T_CPA_S, check_on_grid, paper_encounter
 from world.scenario import Scenario, load_scenario, scenario_from_dict, to_toml_dict
@@ -59,43 +58,20 @@ class EncounterOptions:
         return [n for n in names if getattr(self, n) not in (None, False, [], ())]
 
 
-def setting_value(text: str):
-    """``--set``'s value: a TOML scalar (1, 2.5, true, "x"), else the text itself (``--set multi_threat=worst``)."""
-    try:
-        v = tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-    if isinstance(v, (dict, list)):
-        raise ValueError(f"--set: a setting is a single value, got {text!r}")
-    return v
-
-
-def parse_sets(items) -> dict:
-    out = {}
-    for item in items or []:
-        name, sep, value = item.partition("=")
-        if not sep or not name.strip():
-            raise ValueError(f"--set must be NAME=VALUE, got {item!r}")
-        out[name.strip()] = setting_value(value.strip())
-    return out
-
-
 def logic_choice(o: EncounterOptions) -> tuple[Preset, dict]:
     """The preset the options name (``--logic`` or ``--logic-config``) and its settings with
     ``--set``, ``--solver`` and ``--horizon`` laid over them, checked by the logic's model."""
-    if o.logic is not None and o.logic_config is not None:
-        raise ValueError("--logic and --logic-config both name the logic: give one")
-    p = choose(str(o.logic_config)) if o.logic_config is not None else choose(o.logic or DEFAULT_LOGIC)
-    extra = parse_sets(o.settings)
+    extra = {}
     if o.solver is not None or o.horizon is not None:
-        if p.logic != "mpc":
-            raise ValueError(f"--solver / --horizon are settings of the MPC (logic mpc), not of {p.logic}")
+        named = choose(str(o.logic_config)) if o.logic_config is not None else choose(o.logic or DEFAULT_LOGIC)
+        if named.logic != "mpc":
+            raise ValueError(f"--solver / --horizon are settings of the MPC (logic mpc), not of {named.logic}")
         if o.solver is not None:
             extra["solver"] = one_of("--solver", o.solver, SOLVERS)
         if o.horizon is not None:
             extra["horizon"] = o.horizon
-    settings = validate_settings(p.logic, {**p.settings, **extra}).as_wire()
-    return p, settings
+    return choose_with(o.logic, None if o.logic_config is None else str(o.logic_config), o.settings, extra,
+                       DEFAULT_LOGIC)
 
 
 def build_scenario(o: EncounterOptions) -> Scenario:
@@ -135,5 +111,4 @@ def describe_logic(sc: Scenario) -> str:
     return f"logic={sc.logic}{variant}  policy={sc.policy}"
 
 
-__all__ = ["EncounterOptions", "build_scenario", "logic_choice", "parse_sets", "describe_logic", "LogicError",
-           "logic_spec"]
+__all__ = ["EncounterOptions", "build_scenario", "logic_choice", "describe_logic", "LogicError", "logic_spec"]

@@ -18,6 +18,8 @@ from typing import Mapping
 
 import numpy as np
 
+from bus_schemas.vocabulary import MAX_TURN_RATE_RAD
+
 FT = 0.3048  # m per international foot (exact; domain-notes "Frames, units, conventions")
 
 # --- DAA Well Clear thresholds, DO-365 en-route Phase I (domain-notes "DAA Well Clear") ---------
@@ -166,7 +168,7 @@ FULL_REVERSAL_SHARE = 1.9  # a sign change of u by at least 1.9 x the 2 deg/s li
 WOBBLE_RAD_S = math.radians(0.5)  # a direction change: du reverses, both |du| >= this (3 deg bank at 120 kt)
 
 
-def full_reversals(u, max_turn_rate: float = math.radians(2.0)) -> int:
+def full_reversals(u, max_turn_rate: float = MAX_TURN_RATE_RAD) -> int:
     """Sign changes between consecutive commands of at least FULL_REVERSAL_SHARE x the limit."""
     u = np.asarray(u, dtype=float)
     return int(np.sum((u[:-1] * u[1:] < 0) & (np.abs(np.diff(u)) >= FULL_REVERSAL_SHARE * max_turn_rate)))

@@ -217,6 +217,7 @@ class DistributedWorld:
         self.cond = threading.Condition()
         self.alive: set[int] = set()
         self.ready: set[int] = set()
+        self.agent_logics: dict[int, str] = {}  # the logic each agent said it flies (daa-agent --logic: its own)
         self.joins: dict[int, int] = {i: 0 for i in self.world.ac}
         self.stats = codec.DecodeStats()
         self.node = _DistWorldNode(bus, self.world, self.cond, realtime=(clock == "realtime"), sims=self.sims)
@@ -333,7 +334,14 @@ class DistributedWorld:
         with self.cond:
             if ev.ac_id in self.alive:
                 self.ready.add(ev.ac_id)
-                log.info("aircraft %d: agent configured", ev.ac_id)
+                flies = ev.detail.partition("configured: logic ")[2]
+                if flies:
+                    planned = self.world.agent_config(ev.ac_id).logic
+                    if self.agent_logics.get(ev.ac_id) != flies and flies != planned:
+                        self.world.event("info", ev.ac_id, f"its agent flies its own logic {flies} "
+                                                           f"(the scenario's: {planned})"[:200])
+                    self.agent_logics[ev.ac_id] = flies
+                log.info("aircraft %d: agent configured (logic %s)", ev.ac_id, flies or "?")
                 self.cond.notify_all()
 
     # -- the run ----------------------------------------------------------------------------------
@@ -437,6 +445,7 @@ class DistributedWorld:
                             "max": float(ticks.max()), "total": float(ticks.sum())},
             "solve_time_total_s": float(sum(solve)),
             "joins": {str(k): v for k, v in self.joins.items()},
+            "agent_logics": {str(k): v for k, v in sorted(self.agent_logics.items())},
             "commands_missed_live": self.missed_live, "commands_late": self.node.late,
             "agents_refused": {str(k): len(v) for k, v in self.node.refused_sessions.items()},
             "realtime_overruns": self.overruns,
