@@ -22,7 +22,7 @@ from typing import List, Optional
 import typer
 
 from agent.session import (CONFIG_RETRY_S, DEFAULT_REJOIN_TIMEOUT_S, DistributedAgentNode,
-                           _id_from_credentials, ask_for_aircraft, new_session)
+                           id_from_credentials, ask_for_aircraft, new_session)
 from bus_schemas import cli_options as opt
 from bus_schemas import codec, exit_codes, keys
 from bus_schemas import messages as msg
@@ -138,30 +138,30 @@ def _main(a: argparse.Namespace) -> int:
                         format=f"%(asctime)s daa-agent[{a.id}] %(levelname)s %(message)s")
     if a.mode not in ("client", "peer"):
         print(f"error: --mode must be client or peer, got {a.mode!r}", file=sys.stderr)
-        return 2
+        return exit_codes.BAD_INPUT
     if not (math.isfinite(a.rejoin_timeout) and a.rejoin_timeout >= 0):
         print(f"error: --rejoin-timeout must be a finite number of seconds >= 0, got {a.rejoin_timeout}", file=sys.stderr)
-        return 2
+        return exit_codes.BAD_INPUT
     auto = a.id.strip().lower() == "auto"
     if not auto:
         try:
             a.id = int(a.id)
         except ValueError:
             print(f"error: --id must be an aircraft id or auto, got {a.id!r}", file=sys.stderr)
-            return 2
+            return exit_codes.BAD_INPUT
     elif a.autopilot is not None:
         print("error: --autopilot flies one aircraft's autopilot: give that aircraft's --id N", file=sys.stderr)
-        return 2
+        return exit_codes.BAD_INPUT
     elif a.secure is not None:
         try:
-            a.id = _id_from_credentials(a.secure)
+            a.id = id_from_credentials(a.secure)
         except CredentialsError as err:
             print(f"error: --secure: {err}", file=sys.stderr)
-            return 2
+            return exit_codes.BAD_INPUT
         auto = False
     if (not auto and not (0 <= a.id <= msg.AC_ID_MAX)) or not re.fullmatch(msg.RUN_ID_PATTERN, a.run):
         print(f"error: --id must be in 0..{msg.AC_ID_MAX} and --run must match {msg.RUN_ID_PATTERN}", file=sys.stderr)
-        return 2
+        return exit_codes.BAD_INPUT
     connect = a.connect or [f"{'tls' if a.secure else 'tcp'}/127.0.0.1:{DEFAULT_PORT}"]
     extra = None
     try:
@@ -169,11 +169,11 @@ def _main(a: argparse.Namespace) -> int:
             plain = [ep for ep in connect if not ep.startswith("tls/")]
             if plain:
                 print(f"error: --secure needs tls/ endpoints, got {', '.join(plain)}", file=sys.stderr)
-                return 2
+                return exit_codes.BAD_INPUT
             extra = secure_config(a.secure, aircraft_name(a.id))
     except CredentialsError as err:
         print(f"error: --secure: {err}", file=sys.stderr)
-        return 2
+        return exit_codes.BAD_INPUT
     try:
         faults = None if a.faults is None else FaultSpec.parse(a.faults)
         own_logic = None
@@ -185,7 +185,7 @@ def _main(a: argparse.Namespace) -> int:
             own_logic = (p.logic, p.resolved_policy(), logic_settings)
     except ValueError as err:  # LogicError too: it names the logic or the setting
         print(f"error: {err}", file=sys.stderr)
-        return 2
+        return exit_codes.BAD_INPUT
     key_file = a.mavlink_key
     if key_file is None and a.secure is not None and a.autopilot is not None \
             and (a.secure / mavlink_key_name(a.id)).is_file():
@@ -194,16 +194,16 @@ def _main(a: argparse.Namespace) -> int:
         mavlink_key = None if key_file is None else read_mavlink_key(key_file)
     except CredentialsError as err:
         print(f"error: --mavlink-key: {err}", file=sys.stderr)
-        return 2
+        return exit_codes.BAD_INPUT
     try:
         bus = ZenohBus(mode=a.mode, connect=connect, lease_ms=a.lease_ms, open_timeout_s=a.connect_timeout,
                        extra_config=extra, config_file=a.zenoh_config)
     except ValueError as err:  # endpoints, --zenoh-config: bad input, named
         print(f"error: {err}", file=sys.stderr)
-        return 2
+        return exit_codes.BAD_INPUT
     except ConnectionError as err:
         print(f"error: {err}", file=sys.stderr)
-        return 1
+        return exit_codes.FAILED
     session = new_session()
     if auto:  # the world hands out an aircraft that has no agent yet
         answer = ask_for_aircraft(bus, a.run, session, a.connect_timeout)
@@ -228,7 +228,7 @@ def _main(a: argparse.Namespace) -> int:
         except Exception as err:  # a folder that cannot be written: named, before joining the run
             print(f"error: --record {a.record}: {err}", file=sys.stderr)
             bus.close()
-            return 2
+            return exit_codes.BAD_INPUT
     node = DistributedAgentNode(bus, a.run, a.id, autopilot_url=a.autopilot, rejoin_timeout_s=a.rejoin_timeout,
                                 mavlink_key=mavlink_key, session=session, logic=own_logic)
     node.recorder = recorder

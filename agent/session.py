@@ -104,7 +104,7 @@ def ask_for_aircraft(bus, run: str, session: str, timeout_s: float) -> msg.Assig
     return got[0] if got else None
 
 
-def _id_from_credentials(folder: Path) -> int:
+def id_from_credentials(folder: Path) -> int:
     """``--id auto --secure DIR``: the one aircraft whose certificate is in DIR (the world's access
     control binds the aircraft to that certificate, so it is the only one this agent can fly)."""
     ids = aircraft_in(folder)

@@ -18,7 +18,7 @@ import pytest
 
 from tests.dist_util import PY, Procs, free_port, metrics_of, wait_for_line
 from bus_schemas import exit_codes
-from world.main import EXIT_DEGRADED
+EXIT_DEGRADED = exit_codes.DEGRADED
 
 SHORT = ["--track", "90", "--speed", "120", "--t-cpa", "150", "--duration", "200"]
 ROOT = Path(__file__).resolve().parents[1]

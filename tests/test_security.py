@@ -116,11 +116,11 @@ def test_the_real_time_clock_binds_commands_to_their_key_and_their_agent():
     # from a second agent's session (the flood test below found it)
     import threading
 
-    from world.session import _DistWorldNode
+    from world.session import SessionWorldNode
 
     bus = InMemoryBus()
     w = World(paper_encounter(90, 120, "all", duration=5, t_cpa=3))
-    node = _DistWorldNode(bus, w, threading.Condition(), realtime=True, sims={})
+    node = SessionWorldNode(bus, w, threading.Condition(), realtime=True, sims={})
     mine = msg.Command(w.run_id, 2, 0.0, 0.01, 0.0, "ok", "agent2")
     bus.publish(keys.cmd(w.run_id, 2), codec.encode(mine))
     assert node.commands[2] == mine

@@ -111,7 +111,7 @@ def test_client_without_router_gives_up(tmp_path):
 
 
 def test_corrupt_messages_are_counted_by_world_and_agent_never_fatal(pair):
-    from agent.main import DistributedAgentNode
+    from agent.session import DistributedAgentNode
     from world.grid import paper_encounter
     from world.session import DistributedWorld
 
@@ -197,7 +197,7 @@ def test_a_flood_on_one_key_is_bounded_drops_its_oldest_and_spares_the_others():
 
 
 def test_agent_queue_is_bounded_and_garbage_never_counts_as_a_percept(pair):
-    from agent.main import MAX_QUEUED, DistributedAgentNode
+    from agent.session import MAX_QUEUED, DistributedAgentNode
 
     router, client = pair
     run = "qbound"

@@ -119,7 +119,7 @@ def _hosted_sitl(sc: Scenario, urls: dict[int, str], keys_dir: Path | None = Non
     return out
 
 
-class _DistWorldNode(WorldNode):
+class SessionWorldNode(WorldNode):
     """WorldNode whose command handler runs on Zenoh's threads: guarded by a lock, wakes waiters."""
 
     def __init__(self, bus, world: World, cond: threading.Condition, realtime: bool, sims: dict):
@@ -220,7 +220,7 @@ class DistributedWorld:
         self.agent_logics: dict[int, str] = {}  # the logic each agent said it flies (daa-agent --logic: its own)
         self.joins: dict[int, int] = {i: 0 for i in self.world.ac}
         self.stats = codec.DecodeStats()
-        self.node = _DistWorldNode(bus, self.world, self.cond, realtime=(clock == "realtime"), sims=self.sims)
+        self.node = SessionWorldNode(bus, self.world, self.cond, realtime=(clock == "realtime"), sims=self.sims)
         self.tick_wall_s: list[float] = []
         self.on_tick = None  # called with the world after each step (a recorder's log_tick)
         self.missed_live = 0

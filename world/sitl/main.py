@@ -31,6 +31,7 @@ from typing import Optional
 
 import typer
 
+from bus_schemas import exit_codes
 from bus_schemas.cli_app import App
 
 from bus_schemas.units import FT, KT
@@ -103,10 +104,10 @@ def _main(a: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     if not 1 <= a.id <= 255:
         print("error: --id must be 1..255 (it is the MAVLink system id)", file=sys.stderr)
-        return 2
+        return exit_codes.BAD_INPUT
     if not (a.speed_factor > 0 and math.isfinite(a.speed_factor)):
         print("error: --speed-factor must be a positive number", file=sys.stderr)
-        return 2
+        return exit_codes.BAD_INPUT
     from bus_schemas.security import CredentialsError, read_mavlink_key
     from world.sitl.mavlink_server import GuidedEndpoint
 
@@ -119,28 +120,28 @@ def _main(a: argparse.Namespace) -> int:
         key = None if key_file is None else read_mavlink_key(key_file)
     except CredentialsError as err:
         print(f"error: --mavlink-key: {err}", file=sys.stderr)
-        return 2
+        return exit_codes.BAD_INPUT
     if a.secure is not None and a.world is None:
         print("error: --secure goes with --world (the credentials are for the world's bus)", file=sys.stderr)
-        return 2
+        return exit_codes.BAD_INPUT
     if a.world is not None:
         given = getattr(a, "standalone_given", [])
         if given:
             print(f"error: with --world the world sets the start, the model and the clock; "
                   f"{', '.join('--' + n.replace('_', '-') for n in given)} would be ignored", file=sys.stderr)
-            return 2
+            return exit_codes.BAD_INPUT
         return _world_stepped(a, key)
     if a.lat is None or a.lon is None:
         print("error: --lat and --lon are required (or --world: the world says where the aircraft starts)",
               file=sys.stderr)
-        return 2
+        return exit_codes.BAD_INPUT
     from world.sitl.vehicle import FixedWingSim
 
     try:
         vehicle = FixedWingSim(a.lat, a.lon, a.alt_ft * FT, math.radians(a.heading_deg), a.speed_kt * KT, model=a.model)
     except (ValueError, RuntimeError) as err:
         print(f"error: {err}", file=sys.stderr)
-        return 2
+        return exit_codes.BAD_INPUT
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -156,7 +157,7 @@ def _main(a: argparse.Namespace) -> int:
                 stop.wait(lag)
     except Exception as err:  # the FDM stopped, a socket failed: say so, non-zero
         print(f"error: daa-sitl failed at t={vehicle.t:.1f} s: {type(err).__name__}: {err}", file=sys.stderr)
-        return 1
+        return exit_codes.FAILED
     finally:
         ep.close()
     log.info("daa-sitl %d: stopped at t=%.1f s; %d commands answered", a.id, vehicle.t, len(ep.acks))
@@ -174,25 +175,25 @@ def _world_stepped(a: argparse.Namespace, key: bytes | None) -> int:
 
     if not re.fullmatch(msg.RUN_ID_PATTERN, a.run):
         print(f"error: --run must match {msg.RUN_ID_PATTERN}", file=sys.stderr)
-        return 2
+        return exit_codes.BAD_INPUT
     extra = None
     if a.secure is not None:
         if not a.world.startswith("tls/"):
             print(f"error: --secure needs a tls/ --world endpoint, got {a.world}", file=sys.stderr)
-            return 2
+            return exit_codes.BAD_INPUT
         try:
             extra = secure_config(a.secure, sitl_name(a.id))
         except CredentialsError as err:
             print(f"error: --secure: {err}", file=sys.stderr)
-            return 2
+            return exit_codes.BAD_INPUT
     try:
         bus = ZenohBus(mode="client", connect=[a.world], open_timeout_s=60.0, extra_config=extra)
     except ValueError as err:
         print(f"error: --world: {err}", file=sys.stderr)
-        return 2
+        return exit_codes.BAD_INPUT
     except ConnectionError as err:
         print(f"error: {err}", file=sys.stderr)
-        return 1
+        return exit_codes.FAILED
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -200,7 +201,7 @@ def _world_stepped(a: argparse.Namespace, key: bytes | None) -> int:
         code = serve(bus, a.run, a.id, a.mavlink, stop, signing_key=key)
     except Exception as err:  # the FDM stopped, a socket failed: say so, non-zero
         print(f"error: daa-sitl {a.id} failed: {type(err).__name__}: {err}", file=sys.stderr)
-        return 1
+        return exit_codes.FAILED
     finally:
         bus.close()
     if code:
