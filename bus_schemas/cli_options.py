@@ -8,6 +8,8 @@ command and the user's command both declare them and may import nothing from eac
 """
 from __future__ import annotations
 
+import functools
+import inspect
 from pathlib import Path
 from typing import Annotated, List, Optional
 
@@ -69,3 +71,32 @@ Solver = Annotated[Optional[str], typer.Option(
 Horizon = Annotated[Optional[int], typer.Option(
     rich_help_panel=LOGIC_PANEL, help=f"MPC horizon N, steps of 1 s ({MIN_HORIZON}-{MAX_HORIZON}; default "
                                       f"{PAPER_HORIZON}, the paper's); the MPC setting horizon")]
+
+
+# The encounter options of `daa run` and `daa-world`, in the order their help lists them
+ENCOUNTER: tuple[tuple[str, object, object], ...] = (
+    ("scenario", ScenarioFile, None), ("track", Track, None), ("speed", Speed, None),
+    ("any_geometry", AnyGeometry, False), ("delay", Delay, None), ("equipage", Equipage, None),
+    ("sensor_errors", SensorErrors, False), ("seed", Seed, None), ("t_cpa", TCpa, None),
+    ("duration", Duration, None), ("dynamics", Dynamics, None), ("logic", Logic, None),
+    ("logic_config", LogicConfig, None), ("settings", Set, None), ("policy", Policy, None),
+    ("solver", Solver, None), ("horizon", Horizon, None),
+)
+
+
+def with_encounter_options(fn):
+    """Give a command every encounter option (``ENCOUNTER``), before its own; the command receives
+    them as one dict, ``encounter`` (``world.encounter.EncounterOptions.of`` reads it)."""
+    sig = inspect.signature(fn)
+    own = [p for p in sig.parameters.values() if p.name != "encounter"]
+    added = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, annotation=ann, default=default)
+             for name, ann, default in ENCOUNTER]
+
+    @functools.wraps(fn)
+    def command(*args, **kw):
+        return fn(*args, encounter={name: kw.pop(name) for name, _, _ in ENCOUNTER}, **kw)
+
+    command.__signature__ = sig.replace(parameters=added + [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in own])
+    command.__annotations__ = {**{name: ann for name, ann, _ in ENCOUNTER},
+                               **{k: v for k, v in fn.__annotations__.items() if k != "encounter"}}
+    return command

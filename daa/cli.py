@@ -75,24 +75,9 @@ def _progress(sc):
 
 
 @app.command()
+@opt.with_encounter_options
 def run(
-    scenario: opt.ScenarioFile = None,
-    track: opt.Track = None,
-    speed: opt.Speed = None,
-    any_geometry: opt.AnyGeometry = False,
-    delay: opt.Delay = None,
-    equipage: opt.Equipage = None,
-    sensor_errors: opt.SensorErrors = False,
-    seed: opt.Seed = None,
-    t_cpa: opt.TCpa = None,
-    duration: opt.Duration = None,
-    dynamics: opt.Dynamics = None,
-    logic: opt.Logic = None,
-    logic_config: opt.LogicConfig = None,
-    settings: opt.Set = None,
-    policy: opt.Policy = None,
-    solver: opt.Solver = None,
-    horizon: opt.Horizon = None,
+    encounter: dict,
     acasxu_dir: Optional[Path] = typer.Option(None, "--acasxu-dir", envvar="DAA_ACASXU_DIR",
                                               help="folder of the ACAS Xu .nnet files (default ../shared/acasxu)"),
     plot: Optional[Path] = typer.Option(None, help="write the run's figure (PNG) to this file"),
@@ -102,7 +87,7 @@ def run(
     record: Optional[Path] = typer.Option(None, help="record the run in Rerun to this .rrd file (see `daa review`)"),
 ) -> None:
     """Run one encounter and print its metrics."""
-    options = EncounterOptions.of(dict(locals()))
+    options = EncounterOptions.of(encounter)
     if trajectories and out is None:
         _fail("--trajectories goes into the --out file: give --out too")
     _use_acasxu_dir(acasxu_dir)

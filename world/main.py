@@ -67,25 +67,9 @@ CHOICES = {"mode": ZENOH_MODES, "clock": CLOCKS, "sitl": SITL_HOSTINGS}
 
 
 @app.command(help="Host one DAA run for daa-agent processes over Zenoh.")
+@opt.with_encounter_options
 def _command(
-    ctx: typer.Context,
-    scenario: opt.ScenarioFile = None,
-    track: opt.Track = None,
-    speed: opt.Speed = None,
-    any_geometry: opt.AnyGeometry = False,
-    delay: opt.Delay = None,
-    equipage: opt.Equipage = None,
-    sensor_errors: opt.SensorErrors = False,
-    seed: opt.Seed = None,
-    t_cpa: opt.TCpa = None,
-    duration: opt.Duration = None,
-    dynamics: opt.Dynamics = None,
-    logic: opt.Logic = None,
-    logic_config: opt.LogicConfig = None,
-    settings: opt.Set = None,
-    policy: opt.Policy = None,
-    solver: opt.Solver = None,
-    horizon: opt.Horizon = None,
+    encounter: dict,
     sitl_mavlink: Optional[List[str]] = typer.Option(None, "--sitl-mavlink", metavar="ID=URL",
                                                      rich_help_panel=opt.PANEL,
                                                      help="where aircraft ID's hosted autopilot listens, repeatable "
@@ -133,11 +117,12 @@ def _command(
                                  help="print the version and exit"),
 ) -> None:
     options = dict(locals())
-    del options["version"], options["ctx"]
-    raise typer.Exit(_main(_namespace(options, ctx)))
+    del options["version"]
+    options.update(options.pop("encounter"))
+    raise typer.Exit(_main(_namespace(options)))
 
 
-def _namespace(options: dict, ctx: typer.Context | None = None) -> argparse.Namespace:
+def _namespace(options: dict) -> argparse.Namespace:
     for name in ("sitl_mavlink", "connect", "settings"):  # repeatable, none given: an empty list
         options[name] = list(options.get(name) or [])
     if options["listen"] is not None:
@@ -148,7 +133,7 @@ def _namespace(options: dict, ctx: typer.Context | None = None) -> argparse.Name
 def parse_args(argv: list[str]) -> argparse.Namespace:
     """The options of a daa-world command line, parsed as the command does (for tools and tests)."""
     ctx = typer.main.get_command(app).make_context("daa-world", list(argv))
-    return _namespace(dict(ctx.params), ctx)
+    return _namespace(dict(ctx.params))
 
 
 def _network(a: argparse.Namespace, sc: Scenario) -> tuple[list[str], dict | None]:

@@ -80,7 +80,24 @@ class OriginSpec(_Strict):
     alt_m: float = Field(default=0.0, ge=-1000.0, le=20000.0)
 
 
-class AircraftSpec(_Strict):
+class _Delayed(_Strict):
+    """What a scenario and its aircraft share: a delay (named or seconds), and the keys of earlier
+    formats refused with what replaced them."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed(cls, data):
+        return _refuse_renamed(data)
+
+    @field_validator("delay", check_fields=False)
+    @classmethod
+    def _delay_nonneg(cls, v):
+        if isinstance(v, float) and not (v >= 0.0):
+            raise ValueError("delay in seconds must be >= 0")
+        return v
+
+
+class AircraftSpec(_Delayed):
     id: int = Field(ge=0, le=65535)
     x_m: float
     y_m: float
@@ -93,18 +110,6 @@ class AircraftSpec(_Strict):
     route: list[WaypointSpec] = Field(min_length=1)
     delay: float | DelayName | None = None  # None: scenario's delay
     dynamics: Literal["sitl"] | None = None  # None: the paper's unicycle; "sitl": daa-sitl (JSBSim)
-
-    @model_validator(mode="before")
-    @classmethod
-    def _renamed(cls, data):
-        return _refuse_renamed(data)
-
-    @field_validator("delay")
-    @classmethod
-    def _delay_nonneg(cls, v):
-        if isinstance(v, float) and not (v >= 0.0):
-            raise ValueError("delay in seconds must be >= 0")
-        return v
 
     @property
     def speed(self) -> float:
@@ -119,7 +124,7 @@ class AircraftSpec(_Strict):
         return aviation_heading_deg_to_sigma(self.track_deg)
 
 
-class Scenario(_Strict):
+class Scenario(_Delayed):
     name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
     duration_s: float = Field(default=600.0, gt=0.0, le=86400.0)
     dt_s: float = Field(default=1.0, gt=0.0, le=10.0)
@@ -132,11 +137,6 @@ class Scenario(_Strict):
     # the logic's settings (bus_schemas.logic_settings), every default resolved once validated
     logic_settings: SettingsTable = Field(default_factory=dict, max_length=64, validate_default=True)
     origin: OriginSpec | None = None  # geodetic origin of the ENU frame; needed by "sitl" aircraft
-
-    @model_validator(mode="before")
-    @classmethod
-    def _renamed(cls, data):
-        return _refuse_renamed(data)
 
     @field_validator("logic")
     @classmethod
@@ -169,13 +169,6 @@ class Scenario(_Strict):
                 except ValueError as err:
                     raise ValueError(f"aircraft id {a.id}: {err}") from None
         return self
-
-    @field_validator("delay")
-    @classmethod
-    def _delay_nonneg(cls, v):
-        if isinstance(v, float) and not (v >= 0.0):
-            raise ValueError("delay in seconds must be >= 0")
-        return v
 
     @model_validator(mode="after")
     def _unique_ids(self):
