@@ -52,8 +52,8 @@ def build_route_follower(setup: LogicSetup, settings) -> RouteFollower:
 
 
 class AgentCore:
-    def __init__(self, cfg: msg.AgentConfig):
-        self.cfg = cfg
+    def __init__(self, cfg: msg.AgentConfig, session: str = ""):
+        self.cfg, self.session = cfg, session  # session: its agent process, stamped on its intents
         self.logic = build_logic(cfg)
         # what the logic asks for (agent.logic.Logic): a route follower flies blind, and only a
         # logic that uses what its neighbours announce (plans, routes, queued turn rates) is sent them
@@ -128,7 +128,7 @@ class AgentCore:
         next_wp = route_tracker.index if route_tracker is not None else 0
         queued = [float(u) for u in getattr(self.logic, "queue", [])]
         intent = msg.Intent(cfg.run, cfg.ac_id, state.t, cfg.speed, list(cfg.route),
-                            min(next_wp, len(cfg.route)), plan, queued)
+                            min(next_wp, len(cfg.route)), plan, queued, cfg.epoch, self.session)
         return cmd, intent
 
 

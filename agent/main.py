@@ -245,7 +245,7 @@ def _main(a: argparse.Namespace) -> int:
             if node.duplicate_suspected():
                 print(f"error: aircraft {a.id} already has an agent: the run goes on without this one",
                       file=sys.stderr)
-                bus.publish(keys.events(a.run), codec.encode(msg.Event(
+                bus.publish(keys.agent_events(a.run, a.id), codec.encode(msg.Event(
                     a.run, 0.0, "agent_gave_up", a.id,
                     f"session={node.session}: percepts for this aircraft but no config")))
                 node._finish("refused")
@@ -269,7 +269,19 @@ def _main(a: argparse.Namespace) -> int:
     log.info("aircraft %d: exit (%s): %d decisions, intent waits %d (%.2f s, %d timeouts), %d percepts skipped, "
              "%d queued messages dropped, bus drops %s", a.id, node.stop_reason, node.decisions, w["n"], w["total_s"],
              w["timeouts"], node.skipped_states, node.dropped_queued, bus.dropped or "none")
-    return 1 if node.stop_reason in ("world lost", "logic failed", "refused") else 0
+    if node.stop_reason in ("stop", "SIGTERM", "SIGINT") and not node.configured.is_set():
+        # the run ended (or this agent was stopped) before it had its aircraft: it flew nothing
+        print(f"error: aircraft {a.id}: the run ended before this agent got its config ({node.stop_reason})",
+              file=sys.stderr)
+        return exit_codes.FAILED
+    if node.stop_reason == "abort":
+        print(f"error: aircraft {a.id}: the world aborted the run (it gave up waiting for agents, or was "
+              "interrupted)", file=sys.stderr)
+        return exit_codes.FAILED
+    if node.decisions_failed:
+        print(f"warning: aircraft {a.id}: {node.decisions_failed} decisions failed (the world flew its fallback)",
+              file=sys.stderr)
+    return exit_codes.FAILED if node.stop_reason in ("world lost", "logic failed", "refused") else exit_codes.OK
 
 
 def cli() -> None:

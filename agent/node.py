@@ -15,12 +15,18 @@ from bus_schemas import messages as msg
 log = logging.getLogger("daa.agent")
 
 
+DECISION_FAILED = msg.DECISION_FAILED
+
+
 class AgentNode:
+    session = ""  # this agent process, in its commands and intents ("" in-process: one agent per aircraft)
+
     def __init__(self, bus, run: str, ac_id: int, config: msg.AgentConfig | None = None):
         self.bus, self.run, self.ac_id = bus, run, ac_id
         self.stats = codec.DecodeStats()
         self.failure: str | None = None  # why this aircraft's logic could not be built
-        self.core: AgentCore | None = AgentCore(config) if config is not None else None
+        self.decisions_failed = 0
+        self.core: AgentCore | None = AgentCore(config, self.session) if config is not None else None
         self._subs = [
             bus.subscribe(keys.config(run, ac_id), self._on_config),
             bus.subscribe(keys.percept(run, ac_id), self._on_percept),
@@ -50,7 +56,7 @@ class AgentNode:
         cfg = self._decode(payload, msg.AgentConfig)
         if cfg is not None and cfg.ac_id == self.ac_id:
             try:
-                self.core = AgentCore(self.adapt_config(cfg))
+                self.core = AgentCore(self.adapt_config(cfg), self.session)
                 self._read_intents(self.core.reads_intents)
             except Exception as err:  # the aircraft cannot decide: never fly it on as if unequipped
                 self.core = None
@@ -81,14 +87,23 @@ class AgentNode:
         if p is not None and p.ac_id != self.ac_id:
             self.stats.record("Percept.ac_id: not this aircraft")
             return None
+        core = self.core
+        if p is not None and core is not None and p.epoch != core.cfg.epoch:
+            self.stats.record("Percept.epoch: another run")  # a world started again: its config comes first
+            return None
         return p
 
     def decide(self, p: msg.Percept) -> None:
         try:
             cmd, intent = self.core.step(self.own_state(p), p.observations)
             cmd = self.actuate(cmd)
-        except Exception:  # a failed decision must not kill the agent: the world flies its last plan
+        except Exception as err:  # a failed decision must not kill the agent, nor hold the world's clock:
+            # it says so at once, and the world flies the aircraft's last plan and marks the run degraded
             log.exception("aircraft %d: decision failed at t=%.1f", self.ac_id, p.t)
+            self.decisions_failed += 1
+            self.bus.publish(keys.cmd(self.run, self.ac_id), codec.encode(msg.Command(
+                self.run, self.ac_id, p.t, 0.0, 0.0, f"{DECISION_FAILED}{type(err).__name__}: {err}"[:64],
+                self.session)))
             return
         self.bus.publish(keys.intent(self.run, self.ac_id), codec.encode(intent))
         self.bus.publish(keys.cmd(self.run, self.ac_id), codec.encode(cmd))

@@ -53,6 +53,7 @@ from agent.node import AgentNode
 from bus_schemas import codec, keys
 from bus_schemas import messages as msg
 from bus_schemas.logics import LogicError
+from bus_schemas.messages import ack_detail
 from bus_schemas.security import CredentialsError, aircraft_in
 from bus_schemas.vocabulary import NO_LOGIC
 from bus_schemas.zenoh_bus import ZenohBus
@@ -149,6 +150,8 @@ class DistributedAgentNode(AgentNode):
         (``daa-agent --logic``), for an equipped aircraft only; the world records which it flew."""
         self.raw_bus = bus
         self.own_logic = logic
+        self._world_logic = None
+        self.refused: dict[int, set[str]] = {}  # neighbour -> sessions the world refused for it
         # this process, in its commands: the world keeps one agent per aircraft
         self.session = session or new_session()
         self._unconfigured_since: float | None = None
@@ -257,7 +260,14 @@ class DistributedAgentNode(AgentNode):
         if keys.parse_ac(key) != it.ac_id:  # bound to its key (what the transport's access control proves)
             self.stats.record("Intent.ac_id: not the aircraft of its key")
             return
+        cfg = self._config
+        if cfg is not None and it.epoch != cfg.epoch:
+            self.stats.record("Intent.epoch: another run")  # a neighbour still in an earlier world's run
+            return
         with self._cv:
+            if it.session in self.refused.get(it.ac_id, ()):
+                self.stats.record("Intent.session: a refused second agent")
+                return
             self._seen.setdefault(it.ac_id, deque(maxlen=8)).append(it.t)
             self._pending.append(it)
             if len(self._pending) > MAX_PENDING_INTENTS:
@@ -296,15 +306,27 @@ class DistributedAgentNode(AgentNode):
 
     def _on_world_event(self, key: str, payload: bytes) -> None:
         ev = codec.safe_decode(payload, msg.Event, None, log, key=key)
-        if ev is not None and ev.kind == "agent_refused" and ev.ac_id == self.ac_id \
-                and ev.detail == f"session={self.session}":
+        if ev is None or ev.kind != "agent_refused" or ev.ac_id is None or not ev.detail.startswith("session="):
+            return
+        session = ev.detail.removeprefix("session=")
+        if ev.ac_id == self.ac_id and session == self.session:
             print(f"error: aircraft {self.ac_id} already has an agent: the world refused this one", file=sys.stderr)
             self._finish("refused")
+        elif ev.ac_id != self.ac_id:
+            with self._cv:  # a refused second agent of a neighbour: its intents are not that aircraft's
+                self.refused.setdefault(ev.ac_id, set()).add(session)
 
     def _on_control(self, key: str, payload: bytes) -> None:
         rc = codec.safe_decode(payload, msg.RunControl, self.stats, log, key=key)
-        if rc is not None and rc.kind in ("stop", "abort"):
-            self._finish(rc.kind)
+        if rc is None or rc.kind not in ("stop", "abort"):
+            return
+        if self._config is not None and rc.epoch != self._config.epoch:
+            self.stats.record("RunControl.epoch: another run")  # an earlier world's late stop
+            return
+        # acknowledged (the world repeats its stop until every live agent has), then the agent ends
+        self.bus.publish(keys.agent_events(self.run, self.ac_id), codec.encode(msg.Event(
+            self.run, 0.0, "agent_stopped", self.ac_id, rc.kind)))
+        self._finish(rc.kind)
 
     def _finish(self, reason: str) -> None:
         if not self.stop.is_set():
@@ -332,12 +354,29 @@ class DistributedAgentNode(AgentNode):
 
     def _on_config(self, key: str, payload: bytes) -> None:
         cfg = codec.safe_decode(payload, msg.AgentConfig, None, log, key=key)
-        if cfg is not None and self.core is not None and cfg == self._config:
+        if cfg is None or cfg.ac_id != self.ac_id:
+            return
+        if self.core is not None and cfg == self._config:
             # the same config again: the world lost this agent (a partition) and found it; the logic
             # goes on with its memory (plans, passing sides, queued commands), and says it is ready
             self._ack_config()
             log.info("aircraft %d: config received again: rejoined", self.ac_id)
             return
+        if self._config is not None and cfg.epoch == self._config.epoch:
+            # the world never changes a config within a run: another process claims to be the world
+            # (possible only without --secure); the agent keeps flying what it was configured with
+            log.error("aircraft %d: a different config within the run (epoch %d): refused", self.ac_id, cfg.epoch)
+            self.bus.publish(keys.agent_events(self.run, self.ac_id), codec.encode(msg.Event(
+                self.run, 0.0, "config_conflict", self.ac_id, f"a different config within epoch {cfg.epoch}; refused")))
+            return
+        if self._config is not None:  # a new start of the world: a new run, flown afresh
+            log.warning("aircraft %d: the world started again (epoch %d -> %d): a new logic, no old plans",
+                        self.ac_id, self._config.epoch, cfg.epoch)
+            with self._cv:
+                self._pending, self._seen, self._prev = [], {}, []
+                self.refused = {}
+        self.bus.publish(keys.agent_events(self.run, self.ac_id), codec.encode(msg.Event(
+            self.run, 0.0, "agent_building", self.ac_id, f"logic {cfg.logic}")))
         old = self.core
         super()._on_config(key, payload)
         if self.failure is not None and self.core is None:
@@ -357,7 +396,8 @@ class DistributedAgentNode(AgentNode):
         self.clock = cfg.clock.clock if cfg.clock is not None else "lockstep"
         self.intent_wait_s = cfg.clock.intent_wait_s if cfg.clock is not None else DEFAULT_INTENT_WAIT_S
         self._prev = []
-        self._config = cfg
+        self._config = dataclasses.replace(cfg, logic=self._world_logic[0], policy=self._world_logic[1],
+                                           settings=self._world_logic[2]) if self.own_logic else cfg
         self._ack_config()
         self.configured.set()
         log.info("aircraft %d: configured (logic %s, clock %s)", self.ac_id, self.core.cfg.logic, self.clock)
@@ -369,13 +409,15 @@ class DistributedAgentNode(AgentNode):
             raise LogicError(f"the run flies aircraft {cfg.ac_id} without DAA (unequipped): --logic "
                              f"{self.own_logic[0]} cannot equip it (the world tells it no observations)")
         logic, policy, settings = self.own_logic
+        self._world_logic = (cfg.logic, cfg.policy, cfg.settings)  # what the world sent, for a rejoin's match
         return dataclasses.replace(cfg, logic=logic, policy=policy, settings=settings)
 
     def _ack_config(self) -> None:
         # the logic it flies travels in the acknowledgement: the world records it (it may be the agent's own)
-        detail = f"configured: logic {self.core.cfg.logic}" if self.core is not None else "configured"
-        self.bus.publish(keys.events(self.run), codec.encode(
-            msg.Event(self.run, 0.0, "agent_joined", self.ac_id, detail)))
+        # and the session: the world takes this aircraft's commands from that session alone
+        logic = self.core.cfg.logic if self.core is not None else "?"
+        self.bus.publish(keys.agent_events(self.run, self.ac_id), codec.encode(
+            msg.Event(self.run, 0.0, "agent_joined", self.ac_id, ack_detail(logic, self.session))))
 
     # -- the autopilot (--autopilot URL) --------------------------------------------------------------
     def _connect_autopilot(self, o: msg.GeoOrigin | None) -> str | None:
@@ -412,7 +454,7 @@ class DistributedAgentNode(AgentNode):
             self._autopilot_up = up
             kind = "autopilot_back" if up else "autopilot_lost"
             log.warning("aircraft %d: %s at t=%.1f", self.ac_id, kind, p.t)
-            self.bus.publish(keys.events(self.run), codec.encode(
+            self.bus.publish(keys.agent_events(self.run, self.ac_id), codec.encode(
                 msg.Event(self.run, p.t, kind, self.ac_id, f"autopilot {self.autopilot_url}")))
         f = ap.fix
         if not up or f is None:

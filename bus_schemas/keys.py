@@ -7,11 +7,13 @@ Layout (``run`` matches messages.RUN_ID_PATTERN, ``ac`` is an ac_id 0..65535)::
     daa/{run}/ac/{ac}/intent    Intent          aircraft ac -> everyone
     daa/{run}/ac/{ac}/cmd       Command         aircraft ac -> world
     daa/{run}/ac/{ac}/config    AgentConfig     world -> aircraft ac
+    daa/{run}/ac/{ac}/events    Event           aircraft ac's agent -> world (its acknowledgement, its
+                                                building, a give-up, its autopilot; bound to ac by the key)
     daa/{run}/ac/{ac}/alive     (liveliness token of aircraft ac's agent)
     daa/{run}/world/alive       (liveliness token of the world hosting the run)
     daa/{run}/tick              Tick            world -> everyone
     daa/{run}/control           RunControl      world -> everyone
-    daa/{run}/events            Event           anyone -> loggers
+    daa/{run}/events            Event           world -> everyone (written by the world alone)
     daa/{run}/join              JoinRequest     an agent without an id -> world
     daa/{run}/join/{session}    Assignment      world -> that agent (the aircraft it is to fly)
     daa/{run}/sitl/{ac}/config  SitlConfig      world -> aircraft ac's daa-sitl process
@@ -20,6 +22,9 @@ Layout (``run`` matches messages.RUN_ID_PATTERN, ``ac`` is an ac_id 0..65535)::
     daa/{run}/sitl/{ac}/alive   (liveliness token of aircraft ac's daa-sitl process)
 
 Arguments are validated, so a bad run id can never inject '/' or wildcards into a key.
+
+What an aircraft's agent may do on the bus is listed once, below (``AGENT_*``); the access control
+of a secure run is generated from it (``bus_schemas.security.acl_rules``).
 """
 from __future__ import annotations
 
@@ -38,6 +43,8 @@ __all__ = [
     "tick",
     "control",
     "events",
+    "agent_events",
+    "agent_events_all",
     "alive",
     "alive_all",
     "world_alive",
@@ -54,6 +61,14 @@ __all__ = [
 ]
 
 ROOT = "daa"
+
+# What an aircraft's agent may do (leaves below daa/{run}/): the one list the access control is made from.
+AGENT_PUTS = ("intent", "cmd", "events")  # under its own ac/{ac}/: what it publishes
+AGENT_TOKENS = ("alive",)  # under its own ac/{ac}/: its liveliness token
+AGENT_READS_OWN = ("percept", "config")  # under its own ac/{ac}/: what the world tells it alone
+AGENT_READS_EVERY_AC = ("intent",)  # under ac/*/: its neighbours' intents
+AGENT_READS_RUN = ("tick", "control", "events")  # the world's, run-wide
+AGENT_WATCHES = ("world/alive", "ac/*/alive")  # liveliness: the world's and its neighbours'
 _RUN = re.compile(RUN_ID_PATTERN)
 _AC_KEY = re.compile(rf"{ROOT}/({RUN_ID_PATTERN})/ac/(0|[1-9]\d{{0,4}})/[A-Za-z_]+")
 _SITL_KEY = re.compile(rf"{ROOT}/({RUN_ID_PATTERN})/sitl/(0|[1-9]\d{{0,4}})/[A-Za-z_]+")
@@ -114,6 +129,16 @@ def control(run: str) -> str:
 
 def events(run: str) -> str:
     return f"{ROOT}/{_run(run)}/events"
+
+
+def agent_events(run: str, ac: int) -> str:
+    """Where aircraft ``ac``'s agent reports to the world: only that aircraft's credentials may
+    write it, so the world takes the aircraft of an event from its key."""
+    return _per_ac(run, ac, "events")
+
+
+def agent_events_all(run: str) -> str:
+    return _all_ac(run, "events")
 
 
 def alive(run: str, ac: int) -> str:

@@ -43,10 +43,27 @@ MAX_ABS_SIGMA = 1.0e6  # rad: any finite angle is allowed (receivers wrap); this
 MAX_OBS_SPEED = 1000.0  # m/s per velocity component of an observation (noise included)
 SEED_MAX = 2**64 - 1
 AUTOPILOT_LOST = "autopilot_lost"  # Command.status prefix: the agent could not pass it to its autopilot
+DECISION_FAILED = "decision_failed: "  # Command.status prefix: the logic raised; the world flies the fallback
 SEQ_MAX = 2**63 - 1
+EPOCH_MAX = 2**63 - 1  # a run epoch is drawn in 1..EPOCH_MAX (world.session); 0 in-process
 SESSION_PATTERN = r"[A-Za-z0-9_-]{1,32}"  # an agent process's random session id; also safe in key expressions
 
 RUN_CONTROL_KINDS = frozenset({"start", "stop", "abort"})
+ACK_PREFIX = "configured: logic "  # an agent's acknowledgement of its config: Event(agent_joined, ack_detail(...))
+
+
+def ack_detail(logic: str, session: str) -> str:
+    """The detail of an agent's acknowledgement: the logic it flies and its session."""
+    return f"{ACK_PREFIX}{logic}; session {session}"
+
+
+def parse_ack(detail: str) -> tuple[str, str] | None:
+    """(logic, session) of an acknowledgement's detail, else None."""
+    if not detail.startswith(ACK_PREFIX):
+        return None
+    logic, sep, session = detail[len(ACK_PREFIX):].partition("; session ")
+    return (logic, session) if sep and logic else None
+
 EVENT_KINDS = frozenset(
     {
         "agent_joined",
@@ -61,6 +78,10 @@ EVENT_KINDS = frozenset(
         "autopilot_lost",  # an agent's MAVLink autopilot stopped answering (agent.autopilot)
         "agent_refused",  # the world refuses a second agent for an aircraft (detail: its session)
         "agent_gave_up",  # a second agent that never got a config, giving up (detail: its session)
+        "agent_building",  # an agent builds its logic (the world waits for it, up to its build bound)
+        "agent_stopped",  # an agent acknowledges the final stop (the world stops repeating it)
+        "config_conflict",  # an agent was sent a different config within its run, and refused it
+        "decision_failed",  # an agent's logic raised: the aircraft flew its fallback (the run is degraded)
         "autopilot_back",
         "info",
         "warning",
@@ -154,6 +175,7 @@ class Percept:
     t: float
     state: AircraftState
     observations: list[Observation]
+    epoch: int = 0  # the world's start that sent it (AgentConfig.epoch); 0 in-process
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,6 +194,8 @@ class Intent:
     next_wp: int
     plan: Plan | None
     queued_turn_rates: list[float]
+    epoch: int = 0  # the run (AgentConfig.epoch) its agent was configured for
+    session: str = ""  # its agent process (Command.session): a refused second agent's intents are dropped
 
 
 @dataclass(frozen=True, slots=True)
@@ -239,6 +263,9 @@ class AgentConfig:
     settings: dict[str, float | int | str | bool]
     clock: ClockSettings | None = None
     origin: GeoOrigin | None = None
+    # Drawn by each start of a world (0 in-process): an agent that sees a new one starts afresh, and
+    # takes percepts and a stop of its own epoch only, so two runs are never mixed.
+    epoch: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -250,6 +277,7 @@ class RunControl:
     t_end: float
     dt: float
     seed: int
+    epoch: int = 0  # the world's start that sends it (AgentConfig.epoch)
 
 
 @dataclass(frozen=True, slots=True)
@@ -412,6 +440,8 @@ RULES: Mapping[str, Rule] = {
     "Command.status": Rule(max_len=MAX_STR_LEN),
     "Command.session": Rule(pattern=r"[A-Za-z0-9_-]{0,32}"),
     "Tick.seq": Rule(lo=0, hi=SEQ_MAX),
+    "epoch": Rule(lo=0, hi=EPOCH_MAX),
+    "Intent.session": Rule(pattern=r"[A-Za-z0-9_-]{0,32}"),
     "AgentConfig.logic": Rule(pattern=r"[a-z][a-z0-9_-]{0,31}"),  # bus_schemas.logics.LOGIC_NAME_PATTERN
     "AgentConfig.policy": Rule(choices=frozenset(POLICIES)),
     "AgentConfig.nominal_delay_s": Rule(lo=0.0),

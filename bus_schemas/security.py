@@ -24,6 +24,7 @@ import ipaddress
 import os
 from pathlib import Path
 
+from . import keys
 from .keys import ROOT
 from .messages import AC_ID_MAX
 
@@ -210,29 +211,26 @@ def acl_rules(aircraft_ids, sitl_ids=()) -> dict:
         me = f"{any_run}/ac/{i}"
         cn = aircraft_name(i)
         rid = f"{cn}"
+        puts = [f"{me}/{leaf}" for leaf in keys.AGENT_PUTS]
+        reads = ([f"{me}/{leaf}" for leaf in keys.AGENT_READS_OWN] + [f"{any_run}/ac/*/{leaf}" for leaf in
+                 keys.AGENT_READS_EVERY_AC] + [f"{any_run}/{leaf}" for leaf in keys.AGENT_READS_RUN])
+        watches = [f"{any_run}/{leaf}" for leaf in keys.AGENT_WATCHES]
         rules += [
-            {"id": f"{rid} sends", "permission": "allow", "flows": ["ingress"],
-             "messages": ["put"], "key_exprs": [f"{me}/intent", f"{me}/cmd", f"{any_run}/events"]},
+            {"id": f"{rid} sends", "permission": "allow", "flows": ["ingress"], "messages": ["put"], "key_exprs": puts},
             {"id": f"{rid} token", "permission": "allow", "flows": ["ingress"],
-             "messages": ["liveliness_token"], "key_exprs": [f"{me}/alive"]},
+             "messages": ["liveliness_token"], "key_exprs": [f"{me}/{leaf}" for leaf in keys.AGENT_TOKENS]},
             {"id": f"{rid} subscribes", "permission": "allow", "flows": ["ingress"],
-             "messages": ["declare_subscriber"],
-             "key_exprs": [f"{me}/percept", f"{me}/config", f"{any_run}/ac/*/intent",
-                           f"{any_run}/tick", f"{any_run}/control", f"{any_run}/events"]},
+             "messages": ["declare_subscriber"], "key_exprs": reads},
             {"id": f"{rid} watches", "permission": "allow", "flows": ["ingress"],
-             "messages": ["declare_liveliness_subscriber", "liveliness_query"],
-             "key_exprs": [f"{any_run}/world/alive", f"{any_run}/ac/*/alive"]},
+             "messages": ["declare_liveliness_subscriber", "liveliness_query"], "key_exprs": watches},
             # a client publishes only where it knows of a subscriber, so it must learn of the ones on
             # what it sends; they are declared on wildcards (the world's ac/*/cmd), so the rule is one
             {"id": f"{rid} learns its readers", "permission": "allow", "flows": ["egress"],
-             "messages": ["declare_subscriber"],
-             "key_exprs": [f"{any_run}/ac/*/intent", f"{any_run}/ac/*/cmd", f"{any_run}/events"]},
-            {"id": f"{rid} receives", "permission": "allow", "flows": ["egress"],
-             "messages": ["put"],
-             "key_exprs": [f"{me}/percept", f"{me}/config", f"{any_run}/ac/*/intent",
-                           f"{any_run}/tick", f"{any_run}/control", f"{any_run}/events"]},
+             "messages": ["declare_subscriber"], "key_exprs": [f"{any_run}/ac/*/{leaf}" for leaf in keys.AGENT_PUTS]},
+            {"id": f"{rid} receives", "permission": "allow", "flows": ["egress"], "messages": ["put"],
+             "key_exprs": reads},
             {"id": f"{rid} sees who is there", "permission": "allow", "flows": ["egress"],
-             "messages": ["liveliness_token"], "key_exprs": [f"{any_run}/world/alive", f"{any_run}/ac/*/alive"]},
+             "messages": ["liveliness_token"], "key_exprs": watches},
         ]
         subjects.append({"id": cn, "cert_common_names": [cn]})
         policies.append({"id": f"{cn} policy", "subjects": [cn],

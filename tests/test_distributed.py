@@ -180,10 +180,14 @@ def test_console_scripts_and_bad_input(tmp_path):
 
 
 def test_world_gives_up_when_agents_do_not_join(procs, tmp_path):
+    """Only aircraft 1's agent comes: the world gives up (exit 4), and that agent, whose run never
+    started, exits non-zero too (it used to exit 0)."""
     port = free_port()
-    w = procs.world(port, tmp_path / "x.json", SHORT, run="nojoin", extra=["--join-timeout", "1"])
+    w = procs.world(port, tmp_path / "x.json", SHORT, run="nojoin", extra=["--join-timeout", "8"])
+    a1 = procs.agent(1, port, run="nojoin")
     assert procs.wait(w, 60) == exit_codes.NO_AGENTS
-    assert "no agent for aircraft [1, 2]" in w.logfile.read_text()
+    assert "no agent for aircraft [2]" in w.logfile.read_text()
+    assert procs.wait(a1, 30) == exit_codes.FAILED, procs.logs()
 
 
 def test_interrupted_world_writes_partial_results(procs, tmp_path):
@@ -194,8 +198,9 @@ def test_interrupted_world_writes_partial_results(procs, tmp_path):
     res = json.loads(out.read_text())
     assert res["distributed"]["status"] == "interrupted" and 10 <= res["distributed"]["steps"] < 200
     assert any(e["kind"] == "run_aborted" for e in res["events"])
-    for a in agents.values():  # the agents got the abort
-        assert procs.wait(a, 30) == 0
+    for a in agents.values():  # the agents got the abort: their run did not end, they say so
+        assert procs.wait(a, 30) == exit_codes.FAILED
+        assert "the world aborted the run" in a.logfile.read_text()
 
 
 def test_circle6_file_is_the_circle_encounter_and_toml_round_trips(tmp_path):

@@ -46,7 +46,7 @@ def test_acl_gives_each_aircraft_only_its_own_keys():
     acl = acl_rules([2])
     assert acl["default_permission"] == "deny"
     sends = next(r for r in acl["rules"] if r["id"] == "aircraft-2 sends")
-    assert sends["key_exprs"] == ["daa/*/ac/2/intent", "daa/*/ac/2/cmd", "daa/*/events"]
+    assert sends["key_exprs"] == ["daa/*/ac/2/intent", "daa/*/ac/2/cmd", "daa/*/ac/2/events"]  # not the world's events
     assert not any("config" in k or "tick" in k or "control" in k
                    for r in acl["rules"] if r["flows"] == ["ingress"] and "put" in r["messages"]
                    for k in r["key_exprs"])

@@ -124,7 +124,7 @@ def test_corrupt_messages_are_counted_by_world_and_agent_never_fatal(pair):
         garbage = [b"", b"\xc1", b"\x81\xa1v\x63", codec.encode(msg.Tick(run, 0.0, 0))]
         for g in garbage:
             client.publish(keys.cmd(run, 1), g)  # to the world
-            client.publish(keys.events(run), g)
+            client.publish(keys.agent_events(run, 1), g)
             router.publish(keys.config(run, 1), g)  # to the agent
             router.publish(keys.percept(run, 1), g)
             router.publish(keys.intent(run, 2), g)

@@ -129,6 +129,10 @@ class RunResult:
             out.append("solver_fallback")
         if any(e["kind"] == "command_missed" for e in self.events):
             out.append("commands_missed")  # an agent did not decide in time: its last plan was flown
+        if any(e["kind"] == "config_conflict" for e in self.events):
+            out.append("config_conflict")  # another process sent an agent a config (possible without --secure)
+        if any(e["kind"] == "decision_failed" for e in self.events):
+            out.append("decisions_failed")  # an agent's logic raised: its last plan was flown
         return out
 
     def trajectory(self) -> dict:
@@ -179,6 +183,7 @@ class World:
             raise ValueError(f"aircraft {wanted} fly external dynamics but simulators were given for "
                              f"{sorted(self.external)}")
         self.run_id = run_id
+        self.epoch = 0  # which start of a distributed world this is (world.session draws it); 0 in-process
         self.dt = scenario.dt_s
         self.n_steps = scenario.n_steps
         self.k = 0
@@ -223,7 +228,7 @@ class World:
             run=self.run_id, ac_id=ac_id, speed=spec.speed, z=spec.z,
             initial=msg.Waypoint(spec.x_m, spec.y_m, spec.sigma), route=route, equipped=spec.equipped,
             logic=s.aircraft_logic(spec), policy=s.policy, nominal_delay_s=nominal_delay(s.aircraft_delay(spec)),
-            max_turn_rate=self.ac[ac_id].max_turn_rate, settings=s.aircraft_settings(spec),
+            max_turn_rate=self.ac[ac_id].max_turn_rate, settings=s.aircraft_settings(spec), epoch=self.epoch,
         )
 
     def has_daa(self, ac_id: int) -> bool:
@@ -297,7 +302,7 @@ class World:
         shorter. Every observer-target pair has its own error stream (``SensorErrorModel``), so the
         others' observations are the same draws either way."""
         seen = self.observations(ac_id) if self._daa[ac_id] else []
-        return msg.Percept(self.run_id, ac_id, self.t, self.own_state(ac_id), seen)
+        return msg.Percept(self.run_id, ac_id, self.t, self.own_state(ac_id), seen, self.epoch)
 
     # -- advancing the truth --------------------------------------------------------------------
     def step(self, commands: dict[int, float], solve_times: dict[int, float] | None = None) -> None:

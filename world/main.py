@@ -221,7 +221,7 @@ def _main(a: argparse.Namespace) -> int:
             urls[int(ac)] = url
         dw = DistributedWorld(bus, sc, a.run, clock=a.clock, deadline_s=a.deadline, speed_factor=a.speed_factor,
                               progress_every_s=a.progress, sitl_mavlink=urls, mavlink_keys=a.secure,
-                              sitl_processes=(a.sitl == "process"))
+                              sitl_processes=(a.sitl == "process"), authenticated=a.secure is not None)
     except (ValueError, RuntimeError, OSError) as err:  # a SITL aircraft that cannot be built or bound
         print(f"error: {err}", file=sys.stderr)
         bus.close()

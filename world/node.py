@@ -69,15 +69,20 @@ class WorldNode:
         if c.session == owner:
             return True
         self.stats.record("Command.session: a second agent for this aircraft")
-        seen = self.refused_sessions.setdefault(c.ac_id, set())
-        if c.session not in seen:
-            seen.add(c.session)
-            self.world.event("agent_refused", c.ac_id, f"a second agent (session {c.session!r}); "
-                             f"aircraft kept by session {owner!r}")
-            log.warning("aircraft %d: refused a second agent (session %s)", c.ac_id, c.session)
-        self.bus.publish(keys.events(self.run), codec.encode(
-            msg.Event(self.run, self.world.t, "agent_refused", c.ac_id, f"session={c.session}")))
+        self.refuse(c.ac_id, c.session, owner)
         return False
+
+    def refuse(self, ac: int, session: str, owner: str) -> None:
+        """Refuse a second agent for ``ac`` (recorded once) and tell it, and every agent, on the
+        world's events key: its neighbours drop that session's intents."""
+        seen = self.refused_sessions.setdefault(ac, set())
+        if session not in seen:
+            seen.add(session)
+            self.world.event("agent_refused", ac, f"a second agent (session {session!r}); "
+                             f"aircraft kept by session {owner!r}")
+            log.warning("aircraft %d: refused a second agent (session %s)", ac, session)
+        self.bus.publish(keys.events(self.run), codec.encode(
+            msg.Event(self.run, self.world.t, "agent_refused", ac, f"session={session}")))
 
     def _on_intent(self, key: str, payload: bytes) -> None:
         ac = keys.parse_ac(key)
@@ -105,8 +110,16 @@ class WorldNode:
                 w.event("command_missed", i, f"no command for t={w.t:.1f}; flying {w.fallback_command(i)[1]}")
             elif self.commands[i].status.startswith(FALLBACK_PREFIX):
                 w.event("solver_fallback", i, self.commands[i].status)
-        w.step({i: c.turn_rate for i, c in self.commands.items()},
-               {i: c.solve_time_s for i, c in self.commands.items()})
+        cmds = self.decided(self.commands)
+        w.step({i: c.turn_rate for i, c in cmds.items()}, {i: c.solve_time_s for i, c in cmds.items()})
+
+    def decided(self, commands: dict[int, msg.Command]) -> dict[int, msg.Command]:
+        """The commands that carry a decision: one whose logic raised (``DECISION_FAILED``) is
+        recorded, and its aircraft flies its fallback as for a missing command (the run is degraded)."""
+        failed = [i for i, c in commands.items() if c.status.startswith(msg.DECISION_FAILED)]
+        for i in failed:
+            self.world.event("decision_failed", i, f"{commands[i].status}; flying {self.world.fallback_command(i)[1]}"[:200])
+        return {i: c for i, c in commands.items() if i not in failed} if failed else commands
 
     def close(self) -> None:
         self._sub.undeclare()

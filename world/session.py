@@ -49,6 +49,7 @@ import dataclasses
 import hashlib
 import logging
 import math
+import secrets
 import threading
 import time
 from pathlib import Path
@@ -84,6 +85,11 @@ def trajectory_digest(res: RunResult) -> str:
 # s an aircraft handed out at join stays reserved for its session while that agent's token has not
 # appeared (ours: an agent configures itself in well under this; then its token holds the aircraft)
 CLAIM_HOLD_S = 15.0
+STOP_REPEAT_S = 5.0  # s the final stop is repeated for, until every live agent has acknowledged it (ours)
+STOP_EVERY_S = 0.25  # s between repeats
+# s an agent that reported it is building its logic may take beyond the join timeout (ours: a first MPC
+# build on a cold cache took 39 s, three on two cores about 2.5 min; a logic that takes longer is broken)
+BUILD_TIMEOUT_S = 600.0
 SITL_BASE_PORT = 14550  # aircraft N's hosted autopilot listens on udp 14550 + N by default (MAVLink's GCS port)
 
 
@@ -174,6 +180,7 @@ class SessionWorldNode(WorldNode):
                             + ("" if i in live else " (no agent)"))
                 elif cmds[i].status.startswith(FALLBACK_PREFIX):
                     w.event("solver_fallback", i, cmds[i].status)
+            cmds = self.decided(cmds)
             for i, sim in self.sims.items():  # a tick its agent commanded: its guidance must be in
                 if i in cmds and not cmds[i].status.startswith(msg.AUTOPILOT_LOST):
                     sim.expected += 1
@@ -187,7 +194,7 @@ class DistributedWorld:
     def __init__(self, bus: ZenohBus, scenario: Scenario, run_id: str = "dist", *, clock: str = "lockstep",
                  deadline_s: float = 10.0, speed_factor: float = 1.0, progress_every_s: float = 0.0,
                  sitl_mavlink: dict[int, str] | None = None, mavlink_keys: Path | None = None,
-                 sitl_processes: bool = False):
+                 sitl_processes: bool = False, authenticated: bool = False):
         """``sitl_mavlink``: the MAVLink address each ``dynamics = "sitl"`` aircraft's autopilot listens
         on (default ``udpin:127.0.0.1:{SITL_BASE_PORT + id}``); its agent flies it with ``--autopilot``.
         ``sitl_processes``: those aircraft are flown by ``daa-sitl --world`` processes instead, which
@@ -199,6 +206,7 @@ class DistributedWorld:
         if not (speed_factor > 0 and math.isfinite(speed_factor)):
             raise ValueError("speed factor must be positive")
         self.bus, self.run_id, self.clock = bus, run_id, clock
+        self.authenticated = bool(authenticated)  # --secure: mTLS and access control prove who sent what
         self.deadline_s, self.speed_factor = float(deadline_s), float(speed_factor)
         if sitl_processes and sitl_mavlink:
             raise ValueError("SITL processes own their MAVLink endpoints (daa-sitl --mavlink): --sitl-mavlink "
@@ -210,6 +218,9 @@ class DistributedWorld:
                 sim.close()
             raise ValueError("aircraft on dynamics 'sitl' fly in lock-step only (the world steps their JSBSim)")
         self.world = World(scenario, run_id, self.sims)
+        # this start of the world: configs, percepts and the stop carry it, so an agent of an earlier
+        # start (a world restarted within its rejoin window) starts afresh instead of mixing the runs
+        self.world.epoch = secrets.randbelow(msg.EPOCH_MAX) + 1
         for i, sim in self.sims.items():  # the delay the world drew, in its steps, as for the unicycle
             sim.delay_s = self.world.ac[i].delay_steps * self.world.dt
         self.sitl_processes = bool(sitl_processes)
@@ -218,6 +229,8 @@ class DistributedWorld:
         self.alive: set[int] = set()
         self.ready: set[int] = set()
         self.agent_logics: dict[int, str] = {}  # the logic each agent said it flies (daa-agent --logic: its own)
+        self.building: dict[int, float] = {}  # aircraft whose agent builds its logic -> since (monotonic s)
+        self.stopped: set[int] = set()  # aircraft whose agent acknowledged the final stop
         self.joins: dict[int, int] = {i: 0 for i in self.world.ac}
         self.stats = codec.DecodeStats()
         self.node = SessionWorldNode(bus, self.world, self.cond, realtime=(clock == "realtime"), sims=self.sims)
@@ -228,7 +241,7 @@ class DistributedWorld:
         self.status = "created"
         self.progress_every_s = float(progress_every_s)
         self._token = bus.declare_token(keys.world_alive(run_id))
-        self._ev_sub = bus.subscribe(keys.events(run_id), self._on_event)
+        self._ev_sub = bus.subscribe(keys.agent_events_all(run_id), self._on_event)
         self._live_sub = bus.subscribe_liveliness(keys.alive_all(run_id), self._on_liveliness, history=True)
         self.claims: dict[int, tuple[str, float]] = {}  # aircraft -> (session, monotonic s) handed out at join
         self._join_sub = bus.subscribe(keys.join(run_id), self._on_join)
@@ -322,27 +335,60 @@ class DistributedWorld:
                                    origin=None if o is None else msg.GeoOrigin(o.lat_deg, o.lon_deg, o.alt_m))
 
     def _on_event(self, key: str, payload: bytes) -> None:
+        """An agent's report, on its aircraft's own events key: the aircraft is the key's (what the
+        transport's access control proves), and an event that names another is ignored, counted."""
         ev = codec.safe_decode(payload, msg.Event, self.stats, log, key=key)
-        if ev is not None and ev.kind == "agent_gave_up" and ev.ac_id in self.world.ac:
+        if ev is None:
+            return
+        ac = keys.parse_ac(key)
+        if ac is None or ev.ac_id != ac or ac not in self.world.ac:
+            self.stats.record("Event.ac_id: not the aircraft of its key")
+            return
+        if ev.kind == "agent_gave_up":
             with self.cond:  # a second agent that found the aircraft taken
-                self.node.refused_sessions.setdefault(ev.ac_id, set()).add(ev.detail)
-                self.world.event("agent_refused", ev.ac_id, f"a second agent gave up: {ev.detail}"[:200])
-            log.warning("aircraft %d: a second agent gave up (%s)", ev.ac_id, ev.detail)
-            return
-        if ev is None or ev.kind != "agent_joined" or ev.ac_id not in self.world.ac:
-            return
-        with self.cond:
-            if ev.ac_id in self.alive:
-                self.ready.add(ev.ac_id)
-                flies = ev.detail.partition("configured: logic ")[2]
-                if flies:
-                    planned = self.world.agent_config(ev.ac_id).logic
-                    if self.agent_logics.get(ev.ac_id) != flies and flies != planned:
-                        self.world.event("info", ev.ac_id, f"its agent flies its own logic {flies} "
-                                                           f"(the scenario's: {planned})"[:200])
-                    self.agent_logics[ev.ac_id] = flies
-                log.info("aircraft %d: agent configured (logic %s)", ev.ac_id, flies or "?")
+                self.node.refused_sessions.setdefault(ac, set()).add(ev.detail)
+                self.world.event("agent_refused", ac, f"a second agent gave up: {ev.detail}"[:200])
+            log.warning("aircraft %d: a second agent gave up (%s)", ac, ev.detail)
+        elif ev.kind == "agent_building":
+            with self.cond:
+                if ac in self.alive and ac not in self.ready:
+                    self.building.setdefault(ac, time.monotonic())
+                    self.cond.notify_all()
+        elif ev.kind == "agent_stopped":
+            with self.cond:
+                self.stopped.add(ac)
                 self.cond.notify_all()
+        elif ev.kind == "agent_joined":
+            self._on_ack(ac, ev.detail)
+        elif ev.kind == "config_conflict":  # another process sent this agent a config: only without --secure
+            with self.cond:
+                self.world.event("config_conflict", ac, ev.detail[:200])
+            log.error("aircraft %d: its agent was sent a different config within the run", ac)
+
+    def _on_ack(self, ac: int, detail: str) -> None:
+        """An agent's acknowledgement of its config: the aircraft is ready, flown by that session
+        alone; an acknowledgement from a second session is refused, and that agent is told."""
+        ack = msg.parse_ack(detail)
+        if ack is None:
+            self.stats.record("Event.detail: not an acknowledgement")
+            return
+        flies, session = ack
+        with self.cond:
+            if ac not in self.alive:
+                return
+            owner = self.node.owner.get(ac)
+            if owner is not None and owner != session:
+                self.node.refuse(ac, session, owner)
+                return
+            self.node.owner[ac] = session
+            self.ready.add(ac)
+            self.building.pop(ac, None)
+            planned = self.world.agent_config(ac).logic
+            if self.agent_logics.get(ac) != flies and flies != planned:
+                self.world.event("info", ac, f"its agent flies its own logic {flies} (the scenario's: {planned})"[:200])
+            self.agent_logics[ac] = flies
+            log.info("aircraft %d: agent configured (logic %s, session %s)", ac, flies, session)
+            self.cond.notify_all()
 
     # -- the run ----------------------------------------------------------------------------------
     def wait_for_agents(self, timeout_s: float, stop: threading.Event | None = None) -> bool:
@@ -351,7 +397,9 @@ class DistributedWorld:
         want = set(self.world.ac)
         with self.cond:
             while not (want <= self.ready and all(s.ready.is_set() for s in self.sims.values())):
-                left = t_end - time.monotonic()
+                # an agent building its logic is waited for, up to BUILD_TIMEOUT_S from its report
+                building = [t for ac, t in self.building.items() if ac in self.alive and ac not in self.ready]
+                left = max([t_end] + [t + BUILD_TIMEOUT_S for t in building]) - time.monotonic()
                 if left <= 0 or (stop is not None and stop.is_set()):
                     return False
                 self._idle_sims()
@@ -375,7 +423,7 @@ class DistributedWorld:
         s = self.world.scenario
         try:
             self.bus.publish(keys.control(self.run_id), codec.encode(
-                msg.RunControl(self.run_id, kind, float(s.duration_s), float(s.dt_s), int(s.seed))))
+                msg.RunControl(self.run_id, kind, float(s.duration_s), float(s.dt_s), int(s.seed), self.world.epoch)))
         except Exception:  # the bus may already be gone at shutdown
             log.debug("could not publish RunControl %s", kind, exc_info=True)
 
@@ -439,7 +487,8 @@ class DistributedWorld:
         ticks = np.asarray(self.tick_wall_s) if self.tick_wall_s else np.zeros(1)
         solve = [t for v in res.solve_times.values() for t in v]
         out["distributed"] = {
-            "status": self.status, "run": self.run_id, "clock": self.clock, "deadline_s": self.deadline_s,
+            "status": self.status, "run": self.run_id, "epoch": self.world.epoch,
+            "authenticated": self.authenticated, "clock": self.clock, "deadline_s": self.deadline_s,
             "speed_factor": self.speed_factor, "steps": int(self.world.k), "wall_s": wall_s,
             "tick_wall_s": {"median": float(np.median(ticks)), "p95": float(np.percentile(ticks, 95)),
                             "max": float(ticks.max()), "total": float(ticks.sum())},
@@ -478,12 +527,25 @@ class DistributedWorld:
         return out
 
     def close(self, kind: str = "stop") -> None:
-        """Tell the agents the run is over and release the bus entities of the run."""
-        for h in (self._live_sub, self._ev_sub, self._join_sub, self._sitl_sub):
-            if h is None:
-                continue
-            h.undeclare()
-        self._control(kind)
+        """Tell the agents the run is over, until every live agent has acknowledged it or left (at
+        most ``STOP_REPEAT_S``: a lossy link loses a stop, not the agents' exit), and release the
+        bus entities of the run."""
+        for h in (self._join_sub, self._sitl_sub):
+            if h is not None:
+                h.undeclare()
+        t_end = time.monotonic() + STOP_REPEAT_S
+        while True:
+            self._control(kind)
+            with self.cond:
+                waiting = self.alive - self.stopped
+                if not waiting or time.monotonic() >= t_end:
+                    break
+                self.cond.wait(STOP_EVERY_S)
+        if waiting:
+            log.warning("aircraft %s: no acknowledgement of the %s after %g s", sorted(waiting), kind, STOP_REPEAT_S)
+        self.stop_unacknowledged = sorted(waiting)
+        self._ev_sub.undeclare()
+        self._live_sub.undeclare()
         self.node.close()
         for sim in self.sims.values():
             sim.close()
