@@ -29,7 +29,8 @@ from bus_schemas import messages as msg
 from bus_schemas.cli_app import App
 from bus_schemas.faults import FaultSpec, FaultyBus
 from bus_schemas.logics import choose_with
-from bus_schemas.security import CredentialsError, aircraft_name, mavlink_key_name, read_mavlink_key, secure_config
+from bus_schemas.security import (CredentialsError, aircraft_name, certificate_problem, mavlink_key_name,
+                                  read_mavlink_key, secure_config, tls_refusal)
 from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, DEFAULT_PORT, ZenohBus
 
 log = logging.getLogger("daa.agent")
@@ -171,6 +172,10 @@ def _main(a: argparse.Namespace) -> int:
                 print(f"error: --secure needs tls/ endpoints, got {', '.join(plain)}", file=sys.stderr)
                 return exit_codes.BAD_INPUT
             extra = secure_config(a.secure, aircraft_name(a.id))
+            problem = certificate_problem(a.secure, aircraft_name(a.id))
+            if problem:
+                print(f"error: --secure: {problem}", file=sys.stderr)
+                return exit_codes.BAD_INPUT
     except CredentialsError as err:
         print(f"error: --secure: {err}", file=sys.stderr)
         return exit_codes.BAD_INPUT
@@ -202,7 +207,9 @@ def _main(a: argparse.Namespace) -> int:
         print(f"error: {err}", file=sys.stderr)
         return exit_codes.BAD_INPUT
     except ConnectionError as err:
-        print(f"error: {err}", file=sys.stderr)
+        why = [r for r in (tls_refusal(ep, a.secure, aircraft_name(a.id)) for ep in connect) if r] \
+            if a.secure is not None else []
+        print(f"error: {'; '.join(why) or err}", file=sys.stderr)
         return exit_codes.FAILED
     session = new_session()
     if auto:  # the world hands out an aircraft that has no agent yet

@@ -273,3 +273,76 @@ def is_loopback(endpoint: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
+
+
+# -- why a secure connection failed ---------------------------------------------------------------
+def certificate_problem(folder: str | os.PathLike, role: str, now: _dt.datetime | None = None) -> str | None:
+    """What is wrong with ``role``'s own certificate in ``folder`` before any connection is tried:
+    not yet valid, expired, or made for another name (an aircraft-1 certificate renamed aircraft-2
+    cannot have aircraft 2's keys: the world's access control admits it by its name). None if fine."""
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
+    path = Path(folder) / f"{role}.pem"
+    try:
+        cert = x509.load_pem_x509_certificate(path.read_bytes())
+    except (OSError, ValueError) as err:
+        return f"{path}: not a readable certificate ({err})"
+    now = now or _dt.datetime.now(_dt.timezone.utc)
+    names = [a.value for a in cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)]
+    if names != [role]:
+        return (f"{path} is the certificate of {', '.join(map(str, names)) or 'no name'}, not of {role}: the world "
+                f"admits a certificate on its own aircraft's keys only")
+    if now < cert.not_valid_before_utc:
+        return f"{path} is not valid yet (from {cert.not_valid_before_utc:%Y-%m-%d %H:%M} UTC): check this host's clock"
+    if now > cert.not_valid_after_utc:
+        return f"{path} expired on {cert.not_valid_after_utc:%Y-%m-%d %H:%M} UTC: make new credentials (`daa keys`)"
+    return None
+
+
+def tls_refusal(endpoint: str, folder: str | os.PathLike, role: str, timeout_s: float = 5.0) -> str | None:
+    """Why a TLS handshake with the world at ``endpoint`` (``tls/HOST:PORT``) fails for ``role``'s
+    credentials, in words (its certificate expired, another CA, the world's name, the world refused
+    ours), by trying one with Python's ssl; None if it succeeds or the endpoint is not tls/."""
+    import socket
+    import ssl
+
+    if not endpoint.startswith("tls/"):
+        return None
+    host, _, port = endpoint[4:].rpartition(":")
+    host = host.strip("[]")
+    folder = Path(folder)
+    try:
+        ctx = ssl.create_default_context(ssl.Purpose.SERVER_AUTH, cafile=str(folder / f"{CA}.pem"))
+        ctx.load_cert_chain(str(folder / f"{role}.pem"), str(folder / f"{role}.key"))
+    except (OSError, ssl.SSLError) as err:
+        return f"the credentials in {folder} cannot be used: {err}"
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout_s) as raw:
+            with ctx.wrap_socket(raw, server_hostname=host) as tls:
+                tls.settimeout(timeout_s)
+                try:  # TLS 1.3: the world's verdict on our certificate comes after the handshake
+                    tls.recv(1)
+                except (TimeoutError, socket.timeout):
+                    return None
+                except ssl.SSLError as err:
+                    return _alert(err)
+                return None
+    except ssl.SSLCertVerificationError as err:
+        return f"the world's certificate at {endpoint} is refused: {err.verify_message} (is it of this run's CA, " \
+               f"for the name {host!r}?)"
+    except ssl.SSLError as err:
+        return _alert(err)
+    except ConnectionRefusedError:
+        return f"nothing listens at {endpoint}"
+    except (OSError, ValueError) as err:
+        return f"cannot reach {endpoint}: {err}"
+
+
+def _alert(err) -> str:
+    reason = getattr(err, "reason", None) or str(err)
+    words = {"UNKNOWN_CA": "it does not know our CA (credentials of another run)",
+             "BAD_CERTIFICATE": "it refused our certificate", "CERTIFICATE_EXPIRED": "our certificate has expired",
+             "CERTIFICATE_REQUIRED": "it wants a certificate", "DECRYPT_ERROR": "our key does not match"}
+    said = next((w for k, w in words.items() if k in str(reason).upper()), str(reason))
+    return f"the world refused the TLS handshake: {said} ({reason})"

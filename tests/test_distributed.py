@@ -73,7 +73,8 @@ def _start(procs, tmp_path, run, scenario=SHORT + ["--equipage", "partial"], n=2
 
 
 def test_killed_agent_is_seen_leaving_and_the_run_is_scored(procs, tmp_path):
-    port, out, w, agents = _start(procs, tmp_path, "kill")
+    # the lock-step clock waits 3 s (--rejoin-wait) for the agent to come back, then flies on without it
+    port, out, w, agents = _start(procs, tmp_path, "kill", extra=["--rejoin-wait", "3"])
     wait_for_line(w.logfile, "t=20 s", 300, w)
     agents[2].send_signal(signal.SIGKILL)  # the equipped aircraft's agent dies mid-run
     t_kill = time.monotonic()
@@ -90,6 +91,8 @@ def test_killed_agent_is_seen_leaving_and_the_run_is_scored(procs, tmp_path):
     missed = [e for e in res["events"] if e["kind"] == "command_missed"]
     assert missed and all(e["ac_id"] == 2 and "(no agent)" in e["detail"] for e in missed)
     assert d["commands_missed_live"] == 0  # the world did not wait for the dead agent's commands
+    (pause,) = d["paused"]  # but its clock waited for the agent to come back, once, 3 s
+    assert pause["not_back"] == [2] and 2.5 < pause["wall_s"] < 10.0
     assert res["solve_time_s"]["1"]["n"] == 200
     assert len(missed) + res["solve_time_s"]["2"]["n"] == 200
     assert procs.wait(agents[1], 30) == 0

@@ -16,6 +16,7 @@ import subprocess
 
 import pytest
 
+from bus_schemas import exit_codes
 from tests.dist_util import Procs, metrics_of
 
 SCENARIO = ["--track", "90", "--speed", "120", "--t-cpa", "150", "--duration", "200", "--equipage", "partial"]
@@ -101,7 +102,7 @@ def test_agents_rejoin_after_the_link_is_down_for_6_s(two_hosts, tmp_path):
         _ip("-n", ns_w, "link", "set", if_w, "down")
         time.sleep(6.0)
         _ip("-n", ns_w, "link", "set", if_w, "up")
-        assert procs.wait(w, 300) == 4, procs.logs()  # completed, degraded
+        assert procs.wait(w, 300) == exit_codes.DEGRADED, procs.logs()  # completed, degraded
         for a in agents:
             assert procs.wait(a, 60) == 0, procs.logs()  # stopped by the world's stop, not "world lost"
             assert "the world is back" in a.logfile.read_text(), procs.logs()
@@ -116,5 +117,39 @@ def test_agents_rejoin_after_the_link_is_down_for_6_s(two_hosts, tmp_path):
             assert dist["without_command"][ac]["last_plan"] > 0  # flew its last plan meanwhile
         joined = [e for e in dist["events"] if e["kind"] == "agent_joined" and "config sent" in e["detail"]]
         assert len(joined) == 4  # each aircraft: the start, and the rejoin
+    finally:
+        procs.close()
+
+
+def test_a_lockstep_clock_pauses_for_a_6_s_partition(two_hosts, tmp_path):
+    """The finding: a 6 s outage in a lock-step run dropped both agents after 3 s, and the world flew
+    the rest of the run without them in milliseconds (88 ticks). The clock now pauses for the agents
+    of the run that are gone, up to --rejoin-wait (60 s): both come back and fly to the end."""
+    import time
+
+    from tests.dist_util import wait_for_line
+
+    ns_w, ns_a, if_w = two_hosts
+    procs = Procs(tmp_path)
+    try:
+        out = tmp_path / "dist.json"
+        scenario = ["--track", "90", "--speed", "120", "--t-cpa", "150", "--duration", "300", "--equipage", "all"]
+        w = procs.world(PORT, out, scenario, run="lspart", host=WORLD_IP, prefix=["ip", "netns", "exec", ns_w],
+                        extra=["--progress", "20"])
+        agents = [procs.agent(i, PORT, run="lspart", host=WORLD_IP, prefix=["ip", "netns", "exec", ns_a])
+                  for i in (1, 2)]
+        wait_for_line(w.logfile, "daa-world: t=40 s", 300, w)
+        _ip("-n", ns_w, "link", "set", if_w, "down")
+        time.sleep(6.0)
+        _ip("-n", ns_w, "link", "set", if_w, "up")
+        assert procs.wait(w, 300) in (exit_codes.OK, exit_codes.DEGRADED), procs.logs()
+        for a in agents:
+            assert procs.wait(a, 60) == 0, procs.logs()
+        d = json.loads(out.read_text())["distributed"]
+        assert d["status"] == "completed" and d["steps"] == 300
+        assert d["paused"] and all(p["not_back"] == [] for p in d["paused"]), d["paused"]
+        assert sum(p["wall_s"] for p in d["paused"]) >= 2.0  # it waited for them, at most 60 s each time
+        assert d["joins"] == {"1": 2, "2": 2}  # each: the start, and the rejoin
+        assert d["commands_missed_live"] <= 4  # the tick(s) of the outage itself, not the rest of the run
     finally:
         procs.close()

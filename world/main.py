@@ -32,14 +32,14 @@ from bus_schemas import messages as msg
 from bus_schemas.cli_app import App
 from bus_schemas.faults import FaultSpec, FaultyBus
 from bus_schemas.security import WORLD as WORLD_ROLE
-from bus_schemas.security import CredentialsError, is_loopback, secure_config
+from bus_schemas.security import CredentialsError, certificate_problem, is_loopback, secure_config
 from bus_schemas.vocabulary import CLOCKS, SITL_HOSTINGS, ZENOH_MODES, one_of
 from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, DEFAULT_PORT, ZenohBus
 from world.encounter import EncounterOptions
 from world.encounter import build_scenario as encounter_scenario
 from world.provenance import package_version
 from world.scenario import Scenario, ScenarioError, to_toml_dict
-from world.session import SITL_BASE_PORT, DistributedWorld, Interrupted
+from world.session import BUILD_TIMEOUT_S, DEFAULT_REJOIN_WAIT_S, SITL_BASE_PORT, DistributedWorld, Interrupted
 
 log = logging.getLogger("daa.world")
 
@@ -101,7 +101,11 @@ def _command(
     speed_factor: float = typer.Option(1.0, "--speed-factor", rich_help_panel=CLOCK_PANEL,
                                        help="realtime: simulated seconds per wall second"),
     join_timeout: float = typer.Option(120.0, "--join-timeout", rich_help_panel=CLOCK_PANEL,
-                                       help="seconds to wait for all agents"),
+                                       help="seconds to wait for all agents (and, beyond it, up to "
+                                            f"{BUILD_TIMEOUT_S:g} s for one that reports it is building its logic)"),
+    rejoin_wait: float = typer.Option(DEFAULT_REJOIN_WAIT_S, "--rejoin-wait", rich_help_panel=CLOCK_PANEL,
+                                      help="lockstep: seconds the clock waits for an agent of the run that is "
+                                           "gone (a partition) before flying on without it; 0: never waits"),
     out: Optional[Path] = typer.Option(None, rich_help_panel=OUTPUT_PANEL, help="write the results (JSON) to this file"),
     record: Optional[Path] = typer.Option(None, metavar="FILE.rrd", rich_help_panel=OUTPUT_PANEL,
                                           help="record the world's side in Rerun (truth, commands issued and in "
@@ -146,6 +150,9 @@ def _network(a: argparse.Namespace, sc: Scenario) -> tuple[list[str], dict | Non
                   "can read the run and steer any aircraft (see `daa keys`)", file=sys.stderr, flush=True)
         return listen, None
     listen = a.listen if a.listen is not None else [f"tls/0.0.0.0:{DEFAULT_PORT}"]
+    problem = certificate_problem(a.secure, WORLD_ROLE)
+    if problem:
+        raise CredentialsError(problem)
     plain = [ep for ep in listen + list(a.connect) if not ep.startswith("tls/")]
     if plain:
         raise ValueError(f"--secure needs tls/ endpoints, got {', '.join(plain)}")
@@ -221,7 +228,8 @@ def _main(a: argparse.Namespace) -> int:
             urls[int(ac)] = url
         dw = DistributedWorld(bus, sc, a.run, clock=a.clock, deadline_s=a.deadline, speed_factor=a.speed_factor,
                               progress_every_s=a.progress, sitl_mavlink=urls, mavlink_keys=a.secure,
-                              sitl_processes=(a.sitl == "process"), authenticated=a.secure is not None)
+                              sitl_processes=(a.sitl == "process"), authenticated=a.secure is not None,
+                              rejoin_wait_s=a.rejoin_wait)
     except (ValueError, RuntimeError, OSError) as err:  # a SITL aircraft that cannot be built or bound
         print(f"error: {err}", file=sys.stderr)
         bus.close()

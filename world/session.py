@@ -85,6 +85,10 @@ def trajectory_digest(res: RunResult) -> str:
 # s an aircraft handed out at join stays reserved for its session while that agent's token has not
 # appeared (ours: an agent configures itself in well under this; then its token holds the aircraft)
 CLAIM_HOLD_S = 15.0
+# s the lock-step clock waits for an agent of the run that is gone before flying on without it: the
+# agents' own rejoin window (agent.session.DEFAULT_REJOIN_TIMEOUT_S), so a partition the agents survive
+# the clock survives too (ours)
+DEFAULT_REJOIN_WAIT_S = 60.0
 STOP_REPEAT_S = 5.0  # s the final stop is repeated for, until every live agent has acknowledged it (ours)
 STOP_EVERY_S = 0.25  # s between repeats
 # s an agent that reported it is building its logic may take beyond the join timeout (ours: a first MPC
@@ -194,7 +198,8 @@ class DistributedWorld:
     def __init__(self, bus: ZenohBus, scenario: Scenario, run_id: str = "dist", *, clock: str = "lockstep",
                  deadline_s: float = 10.0, speed_factor: float = 1.0, progress_every_s: float = 0.0,
                  sitl_mavlink: dict[int, str] | None = None, mavlink_keys: Path | None = None,
-                 sitl_processes: bool = False, authenticated: bool = False):
+                 sitl_processes: bool = False, authenticated: bool = False,
+                 rejoin_wait_s: float = DEFAULT_REJOIN_WAIT_S):
         """``sitl_mavlink``: the MAVLink address each ``dynamics = "sitl"`` aircraft's autopilot listens
         on (default ``udpin:127.0.0.1:{SITL_BASE_PORT + id}``); its agent flies it with ``--autopilot``.
         ``sitl_processes``: those aircraft are flown by ``daa-sitl --world`` processes instead, which
@@ -207,6 +212,11 @@ class DistributedWorld:
             raise ValueError("speed factor must be positive")
         self.bus, self.run_id, self.clock = bus, run_id, clock
         self.authenticated = bool(authenticated)  # --secure: mTLS and access control prove who sent what
+        if not (rejoin_wait_s >= 0 and math.isfinite(rejoin_wait_s)):
+            raise ValueError("--rejoin-wait must be a finite number of seconds >= 0")
+        self.rejoin_wait_s = float(rejoin_wait_s)  # lock-step: the clock's pause for an agent that is gone
+        self.paused: list[dict] = []  # the pauses: t, wall seconds, aircraft waited for, those not back
+        self.given_up: set[int] = set()  # agents waited for in vain: the clock no longer pauses for them
         self.deadline_s, self.speed_factor = float(deadline_s), float(speed_factor)
         if sitl_processes and sitl_mavlink:
             raise ValueError("SITL processes own their MAVLink endpoints (daa-sitl --mavlink): --sitl-mavlink "
@@ -437,10 +447,14 @@ class DistributedWorld:
         self._control("start")
         period = w.dt / self.speed_factor
         t_start = time.monotonic()
+        with self.cond:
+            flown = set(self.ready)  # the aircraft whose agents start the run
         while not w.done:
             if stop.is_set():
                 raise Interrupted()
             k = w.k
+            if self.clock == "lockstep" and self.rejoin_wait_s > 0:
+                self._pause_for_lost(flown, stop)
             with self.cond:
                 self.node.awaited = set(self.alive & self.ready)
             t0 = time.monotonic()
@@ -480,6 +494,30 @@ class DistributedWorld:
         self.status = "completed"
         return w.result()
 
+    def _pause_for_lost(self, flown: set[int], stop: threading.Event) -> None:
+        """Lock-step: an agent of the run that is gone (a partition and a dead agent look the same)
+        pauses the clock until it is back, at most ``rejoin_wait_s`` per outage; the pauses are
+        recorded (``distributed.paused``). Without it the world would fly the rest of the run, with
+        nobody to wait for, in milliseconds. An agent that does not come back in time is flown on
+        without (its last plan, then wings level: ``command_missed``)."""
+        with self.cond:
+            lost = {i for i in flown if i not in self.ready} - self.given_up
+            if not lost:
+                return
+            t0 = time.monotonic()
+            t_end = t0 + self.rejoin_wait_s
+            log.warning("aircraft %s: agent gone at t=%.1f; the clock waits up to %g s for it", sorted(lost),
+                        self.world.t, self.rejoin_wait_s)
+            while lost - self.ready and time.monotonic() < t_end and not stop.is_set():
+                self._idle_sims()
+                self.cond.wait(min(0.2, max(0.0, t_end - time.monotonic())))
+            gone = sorted(lost - self.ready)
+            self.given_up |= set(gone)
+            wall = time.monotonic() - t0
+            self.paused.append({"t": self.world.t, "wall_s": wall, "aircraft": sorted(lost), "not_back": gone})
+            self.world.event("info", None, f"clock paused {wall:.1f} s at t={self.world.t:.0f} for aircraft "
+                             f"{sorted(lost)}" + (f"; {gone} not back" if gone else "; all back"))
+
     def summary(self, res: RunResult, wall_s: float) -> dict:
         out = res.summary()
         out["settings"] = res.scenario
@@ -494,6 +532,7 @@ class DistributedWorld:
                             "max": float(ticks.max()), "total": float(ticks.sum())},
             "solve_time_total_s": float(sum(solve)),
             "joins": {str(k): v for k, v in self.joins.items()},
+            "paused": self.paused, "rejoin_wait_s": self.rejoin_wait_s,
             "agent_logics": {str(k): v for k, v in sorted(self.agent_logics.items())},
             "commands_missed_live": self.missed_live, "commands_late": self.node.late,
             "agents_refused": {str(k): len(v) for k, v in self.node.refused_sessions.items()},
