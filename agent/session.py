@@ -217,6 +217,13 @@ class DistributedAgentNode(AgentNode):
             return
         if self.core is None and self._unconfigured_since is None:
             self._unconfigured_since = time.monotonic()  # the run goes on without us: see duplicate_suspected
+        if p.session and p.session != self.session:  # the world flies this aircraft with another agent
+            self.stats.record("Percept.session: another agent flies this aircraft")
+            if self.core is not None and not self.stop.is_set():
+                print(f"error: aircraft {self.ac_id} already has an agent (session {p.session}): this one stops",
+                      file=sys.stderr)
+                self._finish("refused")
+            return
         if self._decide_inline(p):
             return
         self._enqueue(self._decide_queued, "", p, True)

@@ -176,6 +176,9 @@ class Percept:
     state: AircraftState
     observations: list[Observation]
     epoch: int = 0  # the world's start that sent it (AgentConfig.epoch); 0 in-process
+    # the agent process the world takes this aircraft's commands from ("" before one acknowledged, and
+    # in-process): a second agent for the aircraft sees it is not that one and never decides
+    session: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -442,6 +445,7 @@ RULES: Mapping[str, Rule] = {
     "Tick.seq": Rule(lo=0, hi=SEQ_MAX),
     "epoch": Rule(lo=0, hi=EPOCH_MAX),
     "Intent.session": Rule(pattern=r"[A-Za-z0-9_-]{0,32}"),
+    "Percept.session": Rule(pattern=r"[A-Za-z0-9_-]{0,32}"),
     "AgentConfig.logic": Rule(pattern=r"[a-z][a-z0-9_-]{0,31}"),  # bus_schemas.logics.LOGIC_NAME_PATTERN
     "AgentConfig.policy": Rule(choices=frozenset(POLICIES)),
     "AgentConfig.nominal_delay_s": Rule(lo=0.0),

@@ -317,3 +317,28 @@ def test_a_lost_stop_does_not_keep_the_agents_waiting(tmp_path):
         assert res["distributed"]["epoch"] > 0
     finally:
         procs.close()
+
+
+def test_a_refused_twin_never_steers_its_neighbour(tmp_path):
+    """The finding: two `daa-agent --id 2` with both aircraft equipped; the twin was refused and
+    exited 1, but its intents reached aircraft 1 and the run was not the reference run (HMD apart in
+    the 6th digit). The world now names the session it flies each aircraft with in its percepts:
+    the twin never decides, and the run is the in-process run bit for bit."""
+    from tests.dist_util import metrics_of
+
+    procs = Procs(tmp_path)
+    try:
+        scenario = ["--track", "90", "--speed", "120", "--equipage", "all", "--t-cpa", "100", "--duration", "160"]
+        port, out, ref = free_port(), tmp_path / "dist.json", tmp_path / "ref.json"
+        r = procs.reference(ref, scenario)
+        w = procs.world(port, out, scenario, run="twins")
+        procs.agent(1, port, run="twins")
+        twins = [procs.agent(2, port, run="twins", name=f"agent2{x}") for x in "ab"]
+        assert procs.wait(w, 300) == exit_codes.OK, procs.logs()
+        assert sorted(procs.wait(p, 30) for p in twins) == [exit_codes.OK, exit_codes.FAILED], procs.logs()
+        assert procs.wait(r, 300) == 0
+        res, inproc = json.loads(out.read_text()), json.loads(ref.read_text())
+        assert res["distributed"]["trajectory_sha256"] == inproc["trajectory_sha256"]
+        assert metrics_of(res) == metrics_of(inproc)
+    finally:
+        procs.close()

@@ -295,14 +295,14 @@ class World:
                 return max(-a.max_turn_rate, min(a.max_turn_rate, u)), f"{ON_PLAN} (of t={t0:g})"
         return 0.0, f"{WINGS_LEVEL} (no plan left)"
 
-    def percept(self, ac_id: int) -> msg.Percept:
+    def percept(self, ac_id: int, session: str = "") -> msg.Percept:
         """Everything ``ac_id`` is told at this tick: its own state and its observations. An aircraft
         without a DAA logic (logic "none": unequipped, or flying its route blind) has no surveillance
         and is told no observations: with 10 such aircraft a tick's percepts are 90 observations
         shorter. Every observer-target pair has its own error stream (``SensorErrorModel``), so the
         others' observations are the same draws either way."""
         seen = self.observations(ac_id) if self._daa[ac_id] else []
-        return msg.Percept(self.run_id, ac_id, self.t, self.own_state(ac_id), seen, self.epoch)
+        return msg.Percept(self.run_id, ac_id, self.t, self.own_state(ac_id), seen, self.epoch, session)
 
     # -- advancing the truth --------------------------------------------------------------------
     def step(self, commands: dict[int, float], solve_times: dict[int, float] | None = None) -> None:

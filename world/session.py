@@ -166,8 +166,10 @@ class SessionWorldNode(WorldNode):
         with self.cond:
             self.commands = {}
         w = self.world
+        with self.cond:
+            owners = dict(self.owner)
         for i in sorted(w.ac):  # as WorldNode.tick, outside the lock (commands may arrive meanwhile)
-            self.bus.publish(self.percept_keys[i], codec.encode(w.percept(i)))
+            self.bus.publish(self.percept_keys[i], codec.encode(w.percept(i, owners.get(i, ""))))
 
     def advance(self, live: set[int]) -> int:
         """Step the world with the commands received; return how many live agents missed."""
