@@ -212,9 +212,12 @@ def _main(a: argparse.Namespace) -> int:
         print(f"error: {'; '.join(why) or err}", file=sys.stderr)
         return exit_codes.FAILED
     session = new_session()
-    if auto:  # the world hands out an aircraft that has no agent yet
+    claim = None
+    if auto:  # the world hands out an aircraft that has no agent yet, to a claimant that is there
+        claim = bus.declare_token(keys.claimant(a.run, session))
         answer = ask_for_aircraft(bus, a.run, session, a.connect_timeout)
         if answer is None or answer.ac_id is None:
+            claim.undeclare()
             print("error: --id auto: " + (f"the world of run {a.run!r} did not answer within {a.connect_timeout:g} s"
                                           if answer is None else f"no aircraft left to fly: {answer.detail}"),
                   file=sys.stderr)
@@ -257,6 +260,9 @@ def _main(a: argparse.Namespace) -> int:
                     f"session={node.session}: percepts for this aircraft but no config")))
                 node._finish("refused")
                 break
+            if claim is not None and node.configured.is_set():  # its own token holds the aircraft now
+                claim.undeclare()
+                claim = None
             if not node.configured.is_set() and time.monotonic() - t_token > CONFIG_RETRY_S:
                 log.info("aircraft %d: no config yet; declaring the token again", a.id)
                 token.undeclare()
@@ -264,6 +270,8 @@ def _main(a: argparse.Namespace) -> int:
                 t_token = time.monotonic()
     finally:
         token.undeclare()
+        if claim is not None:
+            claim.undeclare()
         node.close()
         if node.recorder is not None:
             node.recorder.close()  # after the decision thread has stopped: the file gets its footer

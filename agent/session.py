@@ -82,7 +82,10 @@ JOIN_ASK_EVERY_S = 1.0  # s between JoinRequests while the world has not answere
 
 def ask_for_aircraft(bus, run: str, session: str, timeout_s: float) -> msg.Assignment | None:
     """``--id auto`` without credentials: ask the world which aircraft to fly. Returns its answer
-    (``ac_id`` None: every aircraft has an agent), or None if the world did not answer in time."""
+    (``ac_id`` None: every aircraft has an agent), or None if the world did not answer in time.
+    The caller declares its claimant token (``keys.claimant``) first and holds it until it is
+    configured: the world hands out an aircraft only to a live claimant, and frees the claim of one
+    that is gone."""
     got: list[msg.Assignment] = []
     answered = threading.Event()
     stats = codec.DecodeStats()

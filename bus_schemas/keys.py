@@ -16,6 +16,8 @@ Layout (``run`` matches messages.RUN_ID_PATTERN, ``ac`` is an ac_id 0..65535)::
     daa/{run}/events            Event           world -> everyone (written by the world alone)
     daa/{run}/join              JoinRequest     an agent without an id -> world
     daa/{run}/join/{session}    Assignment      world -> that agent (the aircraft it is to fly)
+    daa/{run}/join/{session}/alive  (liveliness token of that agent while it asks and joins: a
+                                    claim counts only while its claimant is there)
     daa/{run}/sitl/{ac}/config  SitlConfig      world -> aircraft ac's daa-sitl process
     daa/{run}/sitl/{ac}/step    SitlStep        world -> that process (its clock)
     daa/{run}/sitl/{ac}/state   SitlState       that process -> world only (the aircraft's truth)
@@ -51,6 +53,9 @@ __all__ = [
     "run_all",
     "join",
     "assignment",
+    "claimant",
+    "claimant_all",
+    "parse_claimant",
     "sitl_config",
     "sitl_step",
     "sitl_state",
@@ -165,6 +170,21 @@ def assignment(run: str, session: str) -> str:
     if not isinstance(session, str) or re.fullmatch(SESSION_PATTERN, session) is None:
         raise ValueError(f"invalid session {session!r}: must match {SESSION_PATTERN}")
     return f"{ROOT}/{_run(run)}/join/{session}"
+
+
+def claimant(run: str, session: str) -> str:
+    """Liveliness token key of the agent process ``session`` while it asks for an aircraft."""
+    return f"{assignment(run, session)}/alive"
+
+
+def claimant_all(run: str) -> str:
+    return f"{ROOT}/{_run(run)}/join/*/alive"
+
+
+def parse_claimant(key: str) -> str | None:
+    """The session of a claimant's token key, else None."""
+    m = re.fullmatch(rf"{ROOT}/{RUN_ID_PATTERN}/join/({SESSION_PATTERN})/alive", key)
+    return m.group(1) if m else None
 
 
 def _sitl(run: str, ac: int, leaf: str) -> str:

@@ -342,3 +342,31 @@ def test_a_refused_twin_never_steers_its_neighbour(tmp_path):
         assert metrics_of(res) == metrics_of(inproc)
     finally:
         procs.close()
+
+
+def test_a_join_claim_counts_only_while_its_claimant_is_there(pair):
+    """The finding: without --secure, a client sending join requests under made-up sessions took
+    both aircraft from real `--id auto` agents. A claim now needs the claimant's own live token, and
+    a claimant that goes frees its unused claim."""
+    router, client = pair
+    run = "claims"
+    dw = DistributedWorld(router, paper_encounter(90, 120, duration=10.0), run)
+    answers = []
+    subs = [client.subscribe(keys.assignment(run, s), lambda k, p: answers.append(codec.decode(p, msg.Assignment)))
+            for s in ("madeup", "real")]
+    try:
+        time.sleep(0.3)
+        client.publish(keys.join(run), codec.encode(msg.JoinRequest(run, "madeup")))
+        assert _until(lambda: dw.stats.snapshot().get("JoinRequest.session: no live claimant token") == 1)
+        time.sleep(0.3)
+        assert answers == [] and dw.claims == {}
+        tok = client.declare_token(keys.claimant(run, "real"))
+        assert _until(lambda: "real" in dw.claimants)
+        client.publish(keys.join(run), codec.encode(msg.JoinRequest(run, "real")))
+        assert _until(lambda: len(answers) == 1) and answers[0].ac_id == 1 and dw.claims[1][0] == "real"
+        tok.undeclare()  # it went before joining: aircraft 1 is free again
+        assert _until(lambda: dw.claims == {} and "real" not in dw.claimants)
+    finally:
+        for s in subs:
+            s.undeclare()
+        dw.close()

@@ -256,6 +256,8 @@ class DistributedWorld:
         self._ev_sub = bus.subscribe(keys.agent_events_all(run_id), self._on_event)
         self._live_sub = bus.subscribe_liveliness(keys.alive_all(run_id), self._on_liveliness, history=True)
         self.claims: dict[int, tuple[str, float]] = {}  # aircraft -> (session, monotonic s) handed out at join
+        self.claimants: set[str] = set()  # sessions whose claimant token is alive (keys.claimant)
+        self._claimant_sub = bus.subscribe_liveliness(keys.claimant_all(run_id), self._on_claimant, history=True)
         self._join_sub = bus.subscribe(keys.join(run_id), self._on_join)
         self._sitl_sub = (bus.subscribe_liveliness(keys.sitl_alive_all(run_id), self._on_sitl_liveliness, history=True)
                           if self.sitl_processes else None)
@@ -290,10 +292,27 @@ class DistributedWorld:
         agent needs that autopilot's address, so it is started with its id)."""
         return [i for i in sorted(self.world.ac) if i not in self.sims]
 
+    def _on_claimant(self, key: str, alive: bool) -> None:
+        """An agent asking for an aircraft came or went: a gone claimant's unused claim is freed."""
+        session = keys.parse_claimant(key)
+        if session is None:
+            return
+        with self.cond:
+            if alive:
+                self.claimants.add(session)
+                return
+            self.claimants.discard(session)
+            for ac in [i for i, (s, _) in self.claims.items() if s == session and i not in self.alive]:
+                del self.claims[ac]
+
     def _on_join(self, key: str, payload: bytes) -> None:
         req = codec.safe_decode(payload, msg.JoinRequest, self.stats, log, key=key)
         if req is None or req.run != self.run_id:
             return
+        with self.cond:
+            if req.session not in self.claimants:  # no live token of its own: a claim made up, never granted
+                self.stats.record("JoinRequest.session: no live claimant token")
+                return
         now = time.monotonic()
         with self.cond:
             mine = [i for i, (s, _) in self.claims.items() if s == req.session]
@@ -571,7 +590,7 @@ class DistributedWorld:
         """Tell the agents the run is over, until every live agent has acknowledged it or left (at
         most ``STOP_REPEAT_S``: a lossy link loses a stop, not the agents' exit), and release the
         bus entities of the run."""
-        for h in (self._join_sub, self._sitl_sub):
+        for h in (self._join_sub, self._claimant_sub, self._sitl_sub):
             if h is not None:
                 h.undeclare()
         t_end = time.monotonic() + STOP_REPEAT_S
