@@ -114,3 +114,14 @@ class AcasXuSettings(LogicSettings):
     # Network Y index - 1 (the network README, "File indices X and Y"): 0 = co-altitude, the paper's.
     tau_index: int = Field(0, ge=0, le=8)
     multi_threat: MultiThreat = "sum"  # several intruders: summed scores, or the worst one alone
+
+
+# -- BlueSky's MVP resolver (agent/mvp.py) --------------------------------------------------------------
+class MvpSettings(LogicSettings):
+    """The Modified Voltage Potential resolver as BlueSky implements it (``traffic/asas/mvp.py`` and
+    ``resolution.py``), heading only: named after BlueSky's commands, defaults matched to the paper's
+    rho and a 120 s look-ahead (the figures of domain-notes, "A peer to beat")."""
+
+    zoner_m: float = Field(1.8 * 1852.0, gt=0.0)  # ZONER: the protected zone's radius; the paper's rho (§IV)
+    dtlook_s: float = Field(120.0, gt=0.0, le=600.0)  # DTLOOK: the conflict look-ahead (paper §IV's N)
+    resofach: float = Field(1.01, ge=1.0, le=2.0)  # RFACH: the resolution's margin on ZONER (asas_mar, BlueSky)
