@@ -36,6 +36,7 @@ from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, DEFAULT_PORT, ZenohBus
 log = logging.getLogger("daa.agent")
 
 EXIT_NO_AIRCRAFT = exit_codes.NO_AGENTS  # --id auto: every aircraft of the run already has an agent
+ACK_REPEAT_S = 1.0  # s between acknowledgements of the config until the first percept comes (ours)
 
 
 # --- command line --------------------------------------------------------------------------------
@@ -245,7 +246,7 @@ def _main(a: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: node._finish("SIGTERM"))
     signal.signal(signal.SIGINT, lambda *_: node._finish("SIGINT"))
     token = bus.declare_token(keys.alive(a.run, a.id))
-    t_token = time.monotonic()
+    t_token = t_ack = time.monotonic()
     log.info("aircraft %d: connected to %s, token declared", a.id, ", ".join(connect))
     try:
         while not node.stop.wait(0.5):
@@ -260,6 +261,9 @@ def _main(a: argparse.Namespace) -> int:
                     f"session={node.session}: percepts for this aircraft but no config")))
                 node._finish("refused")
                 break
+            if time.monotonic() - t_ack >= ACK_REPEAT_S:
+                node.ack_again()
+                t_ack = time.monotonic()
             if claim is not None and node.configured.is_set():  # its own token holds the aircraft now
                 claim.undeclare()
                 claim = None

@@ -155,6 +155,7 @@ class DistributedAgentNode(AgentNode):
         self.own_logic = logic
         self._world_logic = None
         self.refused: dict[int, set[str]] = {}  # neighbour -> sessions the world refused for it
+        self.percepts_seen = threading.Event()  # a percept came: the world took this agent's acknowledgement
         # this process, in its commands: the world keeps one agent per aircraft
         self.session = session or new_session()
         self._unconfigured_since: float | None = None
@@ -220,6 +221,7 @@ class DistributedAgentNode(AgentNode):
             return
         if self.core is None and self._unconfigured_since is None:
             self._unconfigured_since = time.monotonic()  # the run goes on without us: see duplicate_suspected
+        self.percepts_seen.set()  # the world has it: no more acknowledgements needed (agent.main)
         if p.session and p.session != self.session:  # the world flies this aircraft with another agent
             self.stats.record("Percept.session: another agent flies this aircraft")
             if self.core is not None and not self.stop.is_set():
@@ -421,6 +423,13 @@ class DistributedAgentNode(AgentNode):
         logic, policy, settings = self.own_logic
         self._world_logic = (cfg.logic, cfg.policy, cfg.settings)  # what the world sent, for a rejoin's match
         return dataclasses.replace(cfg, logic=logic, policy=policy, settings=settings)
+
+    def ack_again(self) -> None:
+        """The acknowledgement once more, while no percept has come: an acknowledgement put before
+        the client learned of the world's subscriber is dropped by Zenoh at the publisher, and the
+        world would wait for it until its join timeout."""
+        if self.core is not None and self.configured.is_set() and not self.percepts_seen.is_set():
+            self._ack_config()
 
     def _ack_config(self) -> None:
         # the logic it flies travels in the acknowledgement: the world records it (it may be the agent's own)

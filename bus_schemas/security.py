@@ -346,3 +346,18 @@ def _alert(err) -> str:
              "CERTIFICATE_REQUIRED": "it wants a certificate", "DECRYPT_ERROR": "our key does not match"}
     said = next((w for k, w in words.items() if k in str(reason).upper()), str(reason))
     return f"the world refused the TLS handshake: {said} ({reason})"
+
+
+# -- rate limits ------------------------------------------------------------------------------------
+# Puts a second an agent's link may make on each of its keys (intent, cmd, events), at the world's
+# router: Zenoh's downsampling, kept per link and key, drops the excess, so a flood from one client
+# costs the others nothing. Twice the fastest lock-step tick measured (0.9 ms with 2 route followers,
+# benchmarks/results/distributed_s13.json): a real agent puts one of each a tick, never faster (ours).
+AGENT_MAX_PUT_HZ = 2000.0
+
+
+def rate_limits() -> list[dict]:
+    """The world router's ``downsampling`` section: every agent key an agent puts on, at most
+    ``AGENT_MAX_PUT_HZ`` per link and key (both modes: without --secure too)."""
+    return [{"id": "agent puts", "messages": ["put"], "flows": ["ingress"],
+             "rules": [{"key_expr": f"{ROOT}/*/ac/*/{leaf}", "freq": AGENT_MAX_PUT_HZ} for leaf in keys.AGENT_PUTS]}]

@@ -264,8 +264,11 @@ def _rss_mb(pid: int) -> float:
     raise AssertionError("no VmRSS")
 
 
+FLOOD_S = 30.0  # the probe's flood (issue 27)
+
+
 def test_a_flood_from_a_credentialed_client_is_bounded_and_counted(creds, tmp_path):
-    """10 s of what aircraft 2's credentials may publish (a stolen key, or a second agent): garbage on
+    """30 s of what aircraft 2's credentials may publish (a stolen key, or a second agent): garbage on
     its command, intent and event keys and well-formed 0.5 rad/s commands of another session, as fast
     as one process can, into a secure real-time run of aircraft 1 and 2. The world completes, its
     memory grows by less than 64 MB and the garbage is counted as rejected. Credentials are the
@@ -277,7 +280,7 @@ def test_a_flood_from_a_credentialed_client_is_bounded_and_counted(creds, tmp_pa
     flood = None
     try:
         port, out = free_port(), tmp_path / "dist.json"
-        scen = ["--track", "90", "--speed", "120", "--t-cpa", "100", "--duration", "150", "--equipage", "partial"]
+        scen = ["--track", "90", "--speed", "120", "--t-cpa", "150", "--duration", "250", "--equipage", "partial"]
         w = procs.start("world", [PY, "-m", "world.main", "--secure", str(creds), "--listen", f"tls/127.0.0.1:{port}",
                                   "--run", "flood", "--out", str(out), "--clock", "realtime", "--speed-factor", "5",
                                   *scen])
@@ -292,19 +295,20 @@ def test_a_flood_from_a_credentialed_client_is_bounded_and_counted(creds, tmp_pa
                          open_timeout_s=10)
         outsider = ZenohBus(connect=[f"tls/127.0.0.1:{port}"], extra_config=secure_config(creds, "aircraft-3"),
                             open_timeout_s=10)
-        junk, n, t_end = b"\xc1" * 1024, 0, time.monotonic() + 10.0
+        junk, n, t_end = b"\xc1" * 1024, 0, time.monotonic() + FLOOD_S
         while time.monotonic() < t_end:
-            for key in (keys.cmd("flood", 2), keys.intent("flood", 2), keys.events("flood")):
+            for key in (keys.cmd("flood", 2), keys.intent("flood", 2), keys.agent_events("flood", 2),
+                        keys.events("flood")):
                 flood.publish(key, junk)
             t = float(int(time.monotonic()) % 100)
             flood.publish(keys.cmd("flood", 2), codec.encode(msg.Command("flood", 2, t, 0.5, 0.0, "ok", "attacker")))
             outsider.publish(keys.cmd("flood", 3), junk)  # not a run's aircraft: denied by the access control
-            n += 5
+            n += 6
         outsider.close()
         rss1 = _rss_mb(w.pid)
         flood.close()
         flood = None
-        assert procs.wait(w, 300) in (0, 4), procs.logs()
+        assert procs.wait(w, 300) in (0, 3), procs.logs()
         res = json.loads(out.read_text())
         assert res["distributed"]["status"] == "completed"
         assert rss1 - rss0 < 64.0, (rss0, rss1)
@@ -315,7 +319,11 @@ def test_a_flood_from_a_credentialed_client_is_bounded_and_counted(creds, tmp_pa
         if not res["absent"]:  # the real agent held aircraft 2 throughout: no forged command got in
             assert clipped == 0, res["absent"]
         assert res["commands_clipped"]["1"] == 0
-        print(f"flood: {n} messages in 10 s; world RSS {rss0:.0f} -> {rss1:.0f} MB; rejected {rejected}; "
+        # aircraft 1, whose link is not flooded, missed no command: the router's per-link rate limit
+        # (security.rate_limits) keeps aircraft 2's flood from costing it anything
+        missed1 = [e for e in res["events"] if e["kind"] == "command_missed" and e["ac_id"] == 1]
+        assert missed1 == [], missed1[:5]
+        print(f"flood: {n} messages in {FLOOD_S:g} s; world RSS {rss0:.0f} -> {rss1:.0f} MB; rejected {rejected}; "
               f"forged commands flown (clipped) {clipped}; absent {res['absent']}")
     finally:
         if flood is not None:

@@ -32,7 +32,7 @@ from bus_schemas import messages as msg
 from bus_schemas.cli_app import App
 from bus_schemas.faults import FaultSpec, FaultyBus
 from bus_schemas.security import WORLD as WORLD_ROLE
-from bus_schemas.security import CredentialsError, certificate_problem, is_loopback, secure_config
+from bus_schemas.security import CredentialsError, certificate_problem, is_loopback, rate_limits, secure_config
 from bus_schemas.vocabulary import CLOCKS, SITL_HOSTINGS, ZENOH_MODES, one_of
 from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, DEFAULT_PORT, ZenohBus
 from world.encounter import EncounterOptions
@@ -206,6 +206,7 @@ def _main(a: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     try:
         listen, extra = _network(a, sc)
+        extra = {**(extra or {}), "downsampling": rate_limits()}  # a flood from one link costs the others nothing
         bus = ZenohBus(mode=a.mode, listen=listen, connect=a.connect, lease_ms=a.lease_ms, extra_config=extra,
                        config_file=a.zenoh_config)
         if faults is not None:
