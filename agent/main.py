@@ -262,6 +262,7 @@ def _main(a: argparse.Namespace) -> int:
                 node._finish("refused")
                 break
             if time.monotonic() - t_ack >= ACK_REPEAT_S:
+                node.building_again()
                 node.ack_again()
                 t_ack = time.monotonic()
             if claim is not None and node.configured.is_set():  # its own token holds the aircraft now

@@ -156,6 +156,7 @@ class DistributedAgentNode(AgentNode):
         self._world_logic = None
         self.refused: dict[int, set[str]] = {}  # neighbour -> sessions the world refused for it
         self.percepts_seen = threading.Event()  # a percept came: the world took this agent's acknowledgement
+        self.building: str | None = None  # the logic being built, while it is
         # this process, in its commands: the world keeps one agent per aircraft
         self.session = session or new_session()
         self._unconfigured_since: float | None = None
@@ -365,7 +366,7 @@ class DistributedAgentNode(AgentNode):
                 log.exception("aircraft %d: handler failed on %s", self.ac_id, key)
 
     def _on_config(self, key: str, payload: bytes) -> None:
-        cfg = codec.safe_decode(payload, msg.AgentConfig, None, log, key=key)
+        cfg = self._decode(payload, msg.AgentConfig)  # counted when refused
         if cfg is None or cfg.ac_id != self.ac_id:
             return
         if self.core is not None and cfg == self._config:
@@ -387,10 +388,13 @@ class DistributedAgentNode(AgentNode):
             with self._cv:
                 self._pending, self._seen, self._prev = [], {}, []
                 self.refused = {}
-        self.bus.publish(keys.agent_events(self.run, self.ac_id), codec.encode(msg.Event(
-            self.run, 0.0, "agent_building", self.ac_id, f"logic {cfg.logic}")))
+        self.building = cfg.logic
+        self.building_again()
         old = self.core
-        super()._on_config(key, payload)
+        try:
+            super()._on_config(key, payload)
+        finally:
+            self.building = None
         if self.failure is not None and self.core is None:
             print(f"error: {self.failure}", file=sys.stderr)
             self._finish("logic failed")  # exit 1; the world does not see it join and fails the run
@@ -423,6 +427,14 @@ class DistributedAgentNode(AgentNode):
         logic, policy, settings = self.own_logic
         self._world_logic = (cfg.logic, cfg.policy, cfg.settings)  # what the world sent, for a rejoin's match
         return dataclasses.replace(cfg, logic=logic, policy=policy, settings=settings)
+
+    def building_again(self) -> None:
+        """Tell the world this agent is building its logic (again each second while it does, from
+        agent.main: a first put may be dropped before the client knows the world's subscriber)."""
+        logic = self.building
+        if logic is not None:
+            self.bus.publish(keys.agent_events(self.run, self.ac_id), codec.encode(msg.Event(
+                self.run, 0.0, "agent_building", self.ac_id, f"logic {logic}")))
 
     def ack_again(self) -> None:
         """The acknowledgement once more, while no percept has come: an acknowledgement put before

@@ -370,3 +370,22 @@ def test_a_join_claim_counts_only_while_its_claimant_is_there(pair):
         for s in subs:
             s.undeclare()
         dw.close()
+
+
+def test_two_truths_for_one_sitl_aircraft_are_caught():
+    """Without --secure any process may publish a SITL aircraft's state: two that disagree at one
+    time are counted (the run's result says degraded, ``sitl_truth_conflict``)."""
+    from types import SimpleNamespace
+
+    from world.sitl.remote import RemoteSitl
+
+    bus = InMemoryBus()
+    spec = SimpleNamespace(id=2, x_m=0.0, y_m=0.0, z=2438.4, sigma=0.0, speed=61.7)
+    sim = RemoteSitl(bus, "r", spec, SimpleNamespace(lat_deg=47.0, lon_deg=8.0, alt_m=0.0), "model")
+    state = msg.SitlState("r", 2, 5.0, 100.0, 0.0, 2438.4, 0.0, 61.7, 5, 0, 5)
+    for st in (state, state, dataclasses.replace(state, guidance_received=6)):  # the same truth again
+        bus.publish(keys.sitl_state("r", 2), codec.encode(st))
+    assert sim.truth_conflicts == 0
+    bus.publish(keys.sitl_state("r", 2), codec.encode(dataclasses.replace(state, x=900.0)))
+    assert sim.truth_conflicts == 1 and sim.report()["truth_conflicts"] == 1
+    sim.close()

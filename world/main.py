@@ -150,14 +150,15 @@ def _network(a: argparse.Namespace, sc: Scenario) -> tuple[list[str], dict | Non
                   "can read the run and steer any aircraft (see `daa keys`)", file=sys.stderr, flush=True)
         return listen, None
     listen = a.listen if a.listen is not None else [f"tls/0.0.0.0:{DEFAULT_PORT}"]
-    problem = certificate_problem(a.secure, WORLD_ROLE)
-    if problem:
-        raise CredentialsError(problem)
     plain = [ep for ep in listen + list(a.connect) if not ep.startswith("tls/")]
     if plain:
         raise ValueError(f"--secure needs tls/ endpoints, got {', '.join(plain)}")
     sitl = [ac.id for ac in sc.aircraft if ac.dynamics == "sitl"] if a.sitl == "process" else []
-    return listen, secure_config(a.secure, WORLD_ROLE, [ac.id for ac in sc.aircraft], sitl)
+    cfg = secure_config(a.secure, WORLD_ROLE, [ac.id for ac in sc.aircraft], sitl)  # names a missing file
+    problem = certificate_problem(a.secure, WORLD_ROLE)  # an expired or another's certificate, before listening
+    if problem:
+        raise CredentialsError(problem)
+    return listen, cfg
 
 
 def _write(out: Path | None, summary: dict) -> None:

@@ -218,6 +218,7 @@ class DistributedWorld:
             raise ValueError("--rejoin-wait must be a finite number of seconds >= 0")
         self.rejoin_wait_s = float(rejoin_wait_s)  # lock-step: the clock's pause for an agent that is gone
         self.paused: list[dict] = []  # the pauses: t, wall seconds, aircraft waited for, those not back
+        self.ready_after_s: float | None = None  # wall s from waiting for the agents to all of them ready
         self.given_up: set[int] = set()  # agents waited for in vain: the clock no longer pauses for them
         self.deadline_s, self.speed_factor = float(deadline_s), float(speed_factor)
         if sitl_processes and sitl_mavlink:
@@ -424,7 +425,8 @@ class DistributedWorld:
     # -- the run ----------------------------------------------------------------------------------
     def wait_for_agents(self, timeout_s: float, stop: threading.Event | None = None) -> bool:
         """Wait until every aircraft has a ready agent; False on timeout."""
-        t_end = time.monotonic() + timeout_s
+        t0 = time.monotonic()
+        t_end = t0 + timeout_s
         want = set(self.world.ac)
         with self.cond:
             while not (want <= self.ready and all(s.ready.is_set() for s in self.sims.values())):
@@ -435,6 +437,7 @@ class DistributedWorld:
                     return False
                 self._idle_sims()
                 self.cond.wait(min(left, 0.02 if self.sims else 0.2))
+        self.ready_after_s = time.monotonic() - t0
         return True
 
     def _idle_sims(self) -> None:
@@ -553,7 +556,7 @@ class DistributedWorld:
                             "max": float(ticks.max()), "total": float(ticks.sum())},
             "solve_time_total_s": float(sum(solve)),
             "joins": {str(k): v for k, v in self.joins.items()},
-            "paused": self.paused, "rejoin_wait_s": self.rejoin_wait_s,
+            "paused": self.paused, "rejoin_wait_s": self.rejoin_wait_s, "ready_after_s": self.ready_after_s,
             "agent_logics": {str(k): v for k, v in sorted(self.agent_logics.items())},
             "commands_missed_live": self.missed_live, "commands_late": self.node.late,
             "agents_refused": {str(k): len(v) for k, v in self.node.refused_sessions.items()},
@@ -567,6 +570,9 @@ class DistributedWorld:
             if any(sim.guidance_missed for sim in self.sims.values()):
                 out["status"] = "degraded"
                 out["degraded"] = out["degraded"] + ["guidance_missed"]
+            if any(getattr(sim, "truth_conflicts", 0) for sim in self.sims.values()):
+                out["status"] = "degraded"
+                out["degraded"] = out["degraded"] + ["sitl_truth_conflict"]
         return out
 
     def absent_intervals(self) -> dict[str, list[list[float]]]:

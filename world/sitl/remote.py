@@ -52,6 +52,7 @@ class RemoteSitl:
         self.ready = threading.Event()
         self.on_ready = None  # called with the aircraft id when the process first reports ready
         self.stats = codec.DecodeStats()
+        self.truth_conflicts = 0  # states of one t that disagree: a second process for the aircraft
         self._cv = threading.Condition()
         self._sub = bus.subscribe(keys.sitl_state(run, spec.id), self._on_state)
 
@@ -68,7 +69,14 @@ class RemoteSitl:
         if st is None or st.run != self.run or st.ac_id != self.id:
             return
         with self._cv:
-            if self.state is None or st.t >= self.state.t:
+            old = self.state
+            if old is not None and st.t == old.t and (st.x, st.y, st.z, st.sigma, st.speed) != \
+                    (old.x, old.y, old.z, old.sigma, old.speed):
+                # two truths of one aircraft at one time: two processes claim it (possible only without
+                # --secure, where any process may publish its state); the run is degraded, not trusted
+                self.truth_conflicts += 1
+                log.error("aircraft %d: two different truths at t=%g (a second daa-sitl process?)", self.id, st.t)
+            if old is None or st.t >= old.t:
                 self.state = st
             self._cv.notify_all()
         if st.t == 0.0 and not self.ready.is_set():
@@ -103,7 +111,8 @@ class RemoteSitl:
     def report(self) -> dict:
         st = self.state
         return {"mavlink": self.url, "process": True, "guidance_received": 0 if st is None else st.guidance_received,
-                "guidance_missed": self.guidance_missed, "acks": 0 if st is None else st.acks}
+                "guidance_missed": self.guidance_missed, "acks": 0 if st is None else st.acks,
+                "truth_conflicts": self.truth_conflicts}
 
     def idle(self) -> None:  # the process keeps its own endpoint answering
         pass
