@@ -444,6 +444,7 @@ class DistributedAgentNode(AgentNode):
             self._ack_config()
 
     def _ack_config(self) -> None:
+        self.percepts_seen.clear()  # acknowledged again (agent.main) until this world's first percept
         # the logic it flies travels in the acknowledgement: the world records it (it may be the agent's own)
         # and the session: the world takes this aircraft's commands from that session alone
         logic = self.core.cfg.logic if self.core is not None else "?"

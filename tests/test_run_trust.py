@@ -389,3 +389,37 @@ def test_two_truths_for_one_sitl_aircraft_are_caught():
     bus.publish(keys.sitl_state("r", 2), codec.encode(dataclasses.replace(state, x=900.0)))
     assert sim.truth_conflicts == 1 and sim.report()["truth_conflicts"] == 1
     sim.close()
+
+
+def test_a_world_killed_and_started_again_is_flown_afresh_end_to_end(tmp_path):
+    """The finding, end to end: the world is killed mid-run and a new one started with the same
+    options within the agents' 60 s rejoin window. The agents used to "rejoin" with the old run's
+    state (every MPC decision failed, 10 s a tick, NMAC). Now they build new logics for the new
+    epoch: the second run completes clean, and it is the in-process run bit for bit."""
+    import signal
+
+    from tests.dist_util import wait_for_line
+
+    procs = Procs(tmp_path)
+    try:
+        scenario = ["--track", "90", "--speed", "120", "--equipage", "all", "--t-cpa", "100", "--duration", "160"]
+        port, out, ref = free_port(), tmp_path / "dist.json", tmp_path / "ref.json"
+        r = procs.reference(ref, scenario)
+        first = procs.world(port, tmp_path / "first.json", scenario, run="again", extra=["--progress", "20"],
+                            name="world1")
+        agents = [procs.agent(i, port, run="again") for i in (1, 2)]
+        wait_for_line(first.logfile, "daa-world: t=40 s", 300, first)
+        first.send_signal(signal.SIGKILL)
+        procs.wait(first, 30)
+        second = procs.world(port, out, scenario, run="again", name="world2")
+        assert procs.wait(second, 300) == exit_codes.OK, procs.logs()
+        for a in agents:
+            assert procs.wait(a, 60) == exit_codes.OK, procs.logs()
+            assert "the world started again" in a.logfile.read_text()
+        assert procs.wait(r, 300) == 0
+        res, inproc = json.loads(out.read_text()), json.loads(ref.read_text())
+        assert res["status"] == "ok" and not res["nmac"] and res["distributed"]["status"] == "completed"
+        assert res["distributed"]["tick_wall_s"]["max"] < 5.0  # no tick waited out a 10 s deadline
+        assert res["distributed"]["trajectory_sha256"] == inproc["trajectory_sha256"]
+    finally:
+        procs.close()
