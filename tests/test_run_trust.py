@@ -13,14 +13,12 @@ import json
 import threading
 import time
 
-import pytest
 
 from agent.node import AgentNode
 from agent.session import DistributedAgentNode
 from bus_schemas import codec, exit_codes, keys
 from bus_schemas import messages as msg
 from bus_schemas.bus import InMemoryBus
-from bus_schemas.zenoh_bus import ZenohBus
 from tests.dist_util import Procs, free_port
 from world.engine import World
 from world.grid import paper_encounter
@@ -28,15 +26,6 @@ from world.session import DistributedWorld
 
 SHORT = ["--track", "90", "--speed", "120", "--t-cpa", "60", "--duration", "90"]
 
-
-@pytest.fixture
-def pair():
-    port = free_port()
-    router = ZenohBus(mode="router", listen=[f"tcp/127.0.0.1:{port}"])
-    client = ZenohBus(mode="client", connect=[f"tcp/127.0.0.1:{port}"], open_timeout_s=10)
-    yield router, client
-    client.close()
-    router.close()
 
 
 def _until(pred, timeout=10.0):

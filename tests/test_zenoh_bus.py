@@ -22,15 +22,6 @@ def _until(pred, timeout=10.0):
     return pred()
 
 
-@pytest.fixture
-def pair():
-    port = free_port()
-    router = ZenohBus(mode="router", listen=[f"tcp/127.0.0.1:{port}"])
-    client = ZenohBus(mode="client", connect=[f"tcp/127.0.0.1:{port}"], open_timeout_s=10)
-    yield router, client
-    client.close()
-    router.close()
-
 
 def test_is_a_bus_and_keeps_order_across_keys(pair):
     router, client = pair
