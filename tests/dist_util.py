@@ -99,6 +99,16 @@ def wait_for_line(path: Path, text: str, timeout: float, proc: subprocess.Popen 
     raise AssertionError(f"{text!r} not in {path} after {timeout:.0f} s:\n{path.read_text() if path.exists() else ''}")
 
 
+def until(pred, timeout: float = 10.0) -> bool:
+    """Poll ``pred`` until it holds or ``timeout`` s pass; its last value."""
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return pred()
+
+
 def metrics_of(summary: dict) -> dict:
     return {k: summary[k] for k in METRIC_KEYS}
 

@@ -19,22 +19,13 @@ from agent.session import DistributedAgentNode
 from bus_schemas import codec, exit_codes, keys
 from bus_schemas import messages as msg
 from bus_schemas.bus import InMemoryBus
-from tests.dist_util import Procs, free_port
+from tests.dist_util import free_port, Procs, until as _until
 from world.engine import World
 from world.grid import paper_encounter
 from world.session import DistributedWorld
 
 SHORT = ["--track", "90", "--speed", "120", "--t-cpa", "60", "--duration", "90"]
 
-
-
-def _until(pred, timeout=10.0):
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return pred()
 
 
 def _event(run, ac, kind, detail):

@@ -10,16 +10,7 @@ from bus_schemas import codec, keys
 from bus_schemas import messages as msg
 from bus_schemas.bus import Bus
 from bus_schemas.zenoh_bus import ZenohBus, zenoh_config
-from tests.dist_util import free_port
-
-
-def _until(pred, timeout=10.0):
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
+from tests.dist_util import free_port, until as _until
 
 
 

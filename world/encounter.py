@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from bus_schemas.logics import LogicError, Preset, choose, choose_with, logic_spec
+from bus_schemas.logics import Preset, choose, choose_with
 from bus_schemas.vocabulary import DYNAMICS, EQUIPAGES, POLICIES, SITL, SOLVERS, delay_value, one_of
 from world.grid import AC2_SPEEDS_KT, DURATION_S, RELATIVE_TRACKS_DEG, T_CPA_S, check_on_grid, paper_encounter
 from world.scenario import Scenario, load_scenario, scenario_from_dict, to_toml_dict
@@ -111,4 +111,4 @@ def describe_logic(sc: Scenario) -> str:
     return f"logic={sc.logic}{variant}  policy={sc.policy}"
 
 
-__all__ = ["EncounterOptions", "build_scenario", "logic_choice", "describe_logic", "LogicError", "logic_spec"]
+__all__ = ["EncounterOptions", "build_scenario", "logic_choice", "describe_logic"]
