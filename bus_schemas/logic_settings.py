@@ -17,6 +17,7 @@ from typing import Any, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from bus_schemas.units import FT, NM
 from bus_schemas.vocabulary import (MAX_HORIZON, MIN_HORIZON, PAPER_HORIZON, MultiThreat, Reference, Solver,
                                     Variant)
 
@@ -122,6 +123,49 @@ class MvpSettings(LogicSettings):
     ``resolution.py``), heading only: named after BlueSky's commands, defaults matched to the paper's
     rho and a 120 s look-ahead (the figures of domain-notes, "A peer to beat")."""
 
-    zoner_m: float = Field(1.8 * 1852.0, gt=0.0)  # ZONER: the protected zone's radius; the paper's rho (§IV)
+    zoner_m: float = Field(1.8 * NM, gt=0.0)  # ZONER: the protected zone's radius; the paper's rho (§IV)
     dtlook_s: float = Field(120.0, gt=0.0, le=600.0)  # DTLOOK: the conflict look-ahead (paper §IV's N)
     resofach: float = Field(1.01, ge=1.0, le=2.0)  # RFACH: the resolution's margin on ZONER (asas_mar, BlueSky)
+
+
+# -- DAIDALUS-style direction bands (agent/bands.py) ---------------------------------------------------
+class BandsSettings(LogicSettings):
+    """Horizontal direction bands against the DO-365 well-clear volume, as NASA DAIDALUS computes
+    them, with its resolution, recovery and persistence rules (agent/bands.py). Named after the keys
+    of DAIDALUS's ``Configurations/DO_365B_no_SUM.conf``; its values unless said otherwise."""
+
+    # The corrective alert (DO_365B's DWC_Phase_I alert 2): it is raised when the route ahead loses
+    # well clear within alerting_time (55 s), and the bands are computed over early_alerting_time
+    # (75 s), so that a resolution clears the alert with room to spare. (The file's lookahead_time,
+    # 180 s, bounds every alert level.)
+    alerting_time_s: float = Field(55.0, gt=0.0, le=600.0)
+    early_alerting_time_s: float = Field(75.0, gt=0.0, le=600.0)
+    # WCV_TAUMOD DTHR: DO_365B writes 0.66 nmi (1222.3 m); DO-365 Phase I's DMOD = HMD* is 4000 ft
+    # (1219.2 m), the volume the world scores (bus_schemas.well_clear): that one, so the logic flies
+    # the volume it is judged by.
+    dthr_m: float = Field(4000.0 * FT, gt=0.0, le=20000.0)
+    tthr_s: float = Field(35.0, ge=0.0, le=120.0)  # WCV_TAUMOD TTHR (DO-365 TAUMOD)
+    step_hdir_deg: float = Field(1.0, gt=0.0, le=10.0)  # step_hdir: the bands' resolution
+    # turn_rate: DAIDALUS's kinematic turn (DO_365B: 3 deg/s); None = the aircraft's own limit (ours is
+    # 2 deg/s, paper §IV), since a band must be flyable by the aircraft that flies it.
+    turn_rate_deg_s: Optional[float] = Field(None, gt=0.0, le=10.0)
+    # Recovery bands, when no direction stays well clear: directions that keep this distance over the
+    # look-ahead (min_horizontal_recovery = 0.66 nmi), shrunk by ca_factor (0.1) a step down to the
+    # NMAC radius (horizontal_nmac = 500 ft) until some direction does.
+    min_horizontal_recovery_m: float = Field(0.66 * NM, gt=0.0, le=20000.0)
+    ca_factor: float = Field(0.1, gt=0.0, lt=1.0)
+    horizontal_nmac_m: float = Field(500.0 * FT, gt=0.0, le=2000.0)
+    # Persistence and hysteresis (DO_365B: hysteresis_time 5 s, persistence_time 4 s,
+    # persistence_preferred_hdir 15 deg): a side of the conflict, once taken, is kept for at least
+    # persistence_time and then left only for a resolution better by more than persistence_preferred_hdir;
+    # the route is resumed only after it has been conflict-free for hysteresis_time.
+    hysteresis_time_s: float = Field(5.0, ge=0.0, le=60.0)
+    persistence_time_s: float = Field(4.0, ge=0.0, le=60.0)
+    persistence_preferred_hdir_deg: float = Field(15.0, ge=0.0, le=180.0)
+
+    @model_validator(mode="after")
+    def _times(self):
+        if self.early_alerting_time_s < self.alerting_time_s:
+            raise ValueError(f"early_alerting_time_s ({self.early_alerting_time_s}) must be at least "
+                             f"alerting_time_s ({self.alerting_time_s}), as in DAIDALUS")
+        return self

@@ -38,7 +38,8 @@ from typing import Optional
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from bus_schemas.logic_settings import AcasXuSettings, LogicSettings, MpcSettings, MvpSettings, NoSettings
+from bus_schemas.logic_settings import (AcasXuSettings, BandsSettings, LogicSettings, MpcSettings, MvpSettings,
+                                        NoSettings)
 from bus_schemas.vocabulary import NO_LOGIC, POLICIES, Policy
 
 log = logging.getLogger("daa.logics")
@@ -84,6 +85,7 @@ BUILTIN: tuple[LogicSpec, ...] = (
     LogicSpec("mpc", MpcSettings, "agent.mpc_logic:build", "predict", "intent-aware MPC (paper eq. (2); ours: sided)"),
     LogicSpec("acasxu", AcasXuSettings, "agent.acasxu.logic:build", "common", "ACAS Xu research networks"),
     LogicSpec("mvp", MvpSettings, "agent.mvp:build", "common", "BlueSky's Modified Voltage Potential, heading only"),
+    LogicSpec("bands", BandsSettings, "agent.bands:build", "common", "DAIDALUS-style DO-365 direction bands"),
     LogicSpec(NO_LOGIC, NoSettings, "agent.core:build_route_follower", "common", "no DAA: flies its route, blind"),
 )
 
