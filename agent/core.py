@@ -101,6 +101,7 @@ class AgentCore:
             usable = self._intents_before(o.target, t)
             wp = plan = None
             queued: tuple[float, ...] = ()
+            sense, since = 0, 0.0
             if usable:
                 it = usable[-1]
                 if 0 <= it.next_wp < len(it.route):
@@ -108,7 +109,8 @@ class AgentCore:
                     wp = Pose(w.x, w.y, w.sigma)
                 plan = self._plan(usable)
                 queued = tuple(it.queued_turn_rates)
-            out.append(Track(o.target, o.t, o.x, o.y, o.vx, o.vy, wp, plan, queued))
+                sense, since = it.sense, it.sense_since
+            out.append(Track(o.target, o.t, o.x, o.y, o.vx, o.vy, wp, plan, queued, sense, since))
         return out
 
     def step(self, state: msg.AircraftState, observations: list[msg.Observation]
@@ -128,7 +130,8 @@ class AgentCore:
         next_wp = route_tracker.index if route_tracker is not None else 0
         queued = [float(u) for u in getattr(self.logic, "queue", [])]
         intent = msg.Intent(cfg.run, cfg.ac_id, state.t, cfg.speed, list(cfg.route),
-                            min(next_wp, len(cfg.route)), plan, queued, cfg.epoch, self.session)
+                            min(next_wp, len(cfg.route)), plan, queued, cfg.epoch, self.session,
+                            int(getattr(self.logic, "sense", 0)), float(getattr(self.logic, "sense_since", 0.0)))
         return cmd, intent
 
 

@@ -44,7 +44,9 @@ class Logic(Protocol):
     - ``reads_intents`` (default False): True to be given the neighbours' published intents;
     - ``publishes_plan`` (default False): True to publish ``Decision.plan_states`` as its plan;
     - ``route`` (an ``agent.route.RouteTracker``): its ``index`` is published as the next waypoint;
-    - ``queue``: the commands issued and not yet acting, published as queued turn rates.
+    - ``queue``: the commands issued and not yet acting, published as queued turn rates;
+    - ``sense``, ``sense_since``: the horizontal sense of the resolution it flies (+1 left, -1 right,
+      0 none) and when it took it, published for coordination (``Track.sense`` on the other side).
     """
 
     def decide(self, own: OwnState, tracks: list[Track]) -> Decision: ...

@@ -65,6 +65,8 @@ class Track:
     waypoint: Pose | None = None
     plan: TrackPlan | None = None
     queued_turn_rates: tuple[float, ...] = ()  # commands it announced as already on their way
+    sense: int = 0  # the resolution sense it announced (+1 left, -1 right, 0 none; Intent.sense)
+    sense_since: float = 0.0  # when it took that sense (s)
 
     @property
     def speed(self) -> float:

@@ -18,8 +18,8 @@ from typing import Any, Optional
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from bus_schemas.units import FT, NM
-from bus_schemas.vocabulary import (MAX_HORIZON, MIN_HORIZON, PAPER_HORIZON, MultiThreat, Reference, Solver,
-                                    Variant)
+from bus_schemas.vocabulary import (MAX_HORIZON, MIN_HORIZON, PAPER_HORIZON, MultiThreat, Reference, Resume,
+                                    Solver, Variant)
 
 
 class LogicSettings(BaseModel):
@@ -115,6 +115,12 @@ class AcasXuSettings(LogicSettings):
     # Network Y index - 1 (the network README, "File indices X and Y"): 0 = co-altitude, the paper's.
     tau_index: int = Field(0, ge=0, le=8)
     multi_threat: MultiThreat = "sum"  # several intruders: summed scores, or the worst one alone
+    # ACAS X style coordination of equipped pairs: the aircraft that alerted first (at the same tick:
+    # the lower id) keeps its sense, the other takes the complementary one (agent/acasxu/logic.py).
+    coordination: bool = True
+    # After clear of conflict: "direct" turns back to the route at once (the paper's, and the source of
+    # its livelock); "clear" holds the track until the networks, flown along the way back, stay clear.
+    resume: Resume = "clear"
 
 
 # -- BlueSky's MVP resolver (agent/mvp.py) --------------------------------------------------------------

@@ -22,9 +22,10 @@ import numpy as np
 
 from bus_schemas.vocabulary import CLOCKS, POLICIES
 
-SCHEMA_VERSION = 5  # 2: one Percept per aircraft and tick; 3: JoinRequest / Assignment, SitlConfig / SitlStep / SitlState;
+SCHEMA_VERSION = 6  # 2: one Percept per aircraft and tick; 3: JoinRequest / Assignment, SitlConfig / SitlStep / SitlState;
 # 4: Plan.xy packed (PackedXY); 5: AgentConfig.settings (the logic's, typed: bus_schemas.logic_settings),
-# AgentConfig.clock and AgentConfig.origin in fields of their own (were untyped "params")
+# AgentConfig.clock and AgentConfig.origin in fields of their own (were untyped "params");
+# 6: Intent.sense and Intent.sense_since (horizontal resolution coordination, ACAS X style)
 
 # --- limits ------------------------------------------------------------------------------------
 AC_ID_MAX = 65535  # ac_id is in 0..AC_ID_MAX
@@ -187,6 +188,9 @@ class Intent:
 
     ``next_wp`` indexes ``route``; ``next_wp == len(route)`` means the route is complete.
     ``queued_turn_rates`` are commands already issued but not yet in effect (response delay).
+    ``sense`` is the horizontal sense of the resolution the aircraft is flying (+1 left, -1 right,
+    0 none) and ``sense_since`` the time it took it: what a coordinating logic reads to take the
+    complementary sense (ACAS X coordination; agent.acasxu.logic).
     """
 
     run: str
@@ -199,6 +203,8 @@ class Intent:
     queued_turn_rates: list[float]
     epoch: int = 0  # the run (AgentConfig.epoch) its agent was configured for
     session: str = ""  # its agent process (Command.session): a refused second agent's intents are dropped
+    sense: int = 0
+    sense_since: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -439,6 +445,8 @@ RULES: Mapping[str, Rule] = {
     "Intent.next_wp": Rule(lo=0, hi=MAX_WAYPOINTS),
     "Intent.queued_turn_rates": Rule(max_len=MAX_QUEUED),
     "Intent.queued_turn_rates[]": _TURN_RATE,
+    "Intent.sense": Rule(lo=-1, hi=1),
+    "Intent.sense_since": _TIME,
     "Command.solve_time_s": Rule(lo=0.0),
     "Command.status": Rule(max_len=MAX_STR_LEN),
     "Command.session": Rule(pattern=r"[A-Za-z0-9_-]{0,32}"),

@@ -50,6 +50,9 @@ REFERENCES: tuple[str, ...] = get_args(Reference)
 # ACAS Xu's combination of several intruders' scores (agent/acasxu/logic.py, step 3).
 MultiThreat = Literal["sum", "worst"]
 MULTI_THREAT_MODES: tuple[str, ...] = get_args(MultiThreat)
+# How ACAS Xu returns to its route after clear of conflict (agent/acasxu/logic.py).
+Resume = Literal["direct", "clear"]
+RESUME_RULES: tuple[str, ...] = get_args(Resume)
 
 # A distributed run's clock (world/session.py): deterministic lock-step, or wall-clock real time.
 Clock = Literal["lockstep", "realtime"]

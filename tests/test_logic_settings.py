@@ -67,7 +67,8 @@ def test_settings_are_held_resolved_and_round_trip(tmp_path):
     data = to_toml_dict(sc)
     data["aircraft"][0] |= {"logic": "acasxu", "logic_settings": {"multi_threat": "worst"}}
     other = scenario_from_dict(data)
-    assert other.aircraft_settings(other.aircraft[0]) == {"tau_index": 0, "multi_threat": "worst"}
+    assert other.aircraft_settings(other.aircraft[0]) == {"tau_index": 0, "multi_threat": "worst",
+                                                          "coordination": True, "resume": "clear"}
     data["aircraft"][0]["logic_settings"] = {"multi_threat": "max"}
     with pytest.raises(ScenarioError, match="aircraft id 1: logic acasxu settings: multi_threat"):
         scenario_from_dict(data)
@@ -124,7 +125,7 @@ def test_a_logic_configuration_file_and_set(tmp_path):
     with pytest.raises(LogicError, match="both name the logic"):
         choose_with("mpc", str(f))
     _, s = choose_with("acasxu", None, ["multi_threat=worst", "tau_index=2"])
-    assert s == {"tau_index": 2, "multi_threat": "worst"}
+    assert s == {"tau_index": 2, "multi_threat": "worst", "coordination": True, "resume": "clear"}
 
 
 def test_the_cli_shares_one_set_of_encounter_options(tmp_path):

@@ -33,10 +33,24 @@ One decision (one call of :meth:`AcasXuLogic.decide`, 1 Hz):
 4. The advisory is the argmin (lower is better, README "Outputs and advisory choice"). Its turn rate
    (0, +-1.5, +-3 deg/s, positive = left, README) is clipped to ``max_turn_rate``, the cap the paper
    applies to both logics (2 deg/s, paper §IV).
-5. While the advisory is COC the aircraft steers back to its route: the first turn rate of the
+5. Coordination (``coordination``, on by default): an equipped pair takes complementary senses, as
+   ACAS X coordination does. Each aircraft publishes the sense it flies (``Intent.sense``: +1 left,
+   -1 right) and when it took it. An aircraft whose neighbour took a sense first (at the same tick:
+   the neighbour with the lower id) keeps to the complementary sense: its advisory is the best-scored
+   one of that sense whenever its network alerts (COC stays COC). Complementary means that both
+   turns move the predicted miss vector to the same side (:func:`complementary_sense`): in a
+   head-on both turn left or both right, never one each. A neighbour that publishes no intent (not
+   equipped, or lost) leaves the aircraft uncoordinated.
+6. While the advisory is COC the aircraft steers back to its route: the first turn rate of the
    Dubins path to its next waypoint (``agent.prediction.intent_path``), within the turn-rate limit.
-   That return to course is where livelock comes from (the paper's introduction, after Stroeve et
-   al.); it is deliberately not suppressed.
+   Turning back at once (``resume = "direct"``) is where the livelock of the paper's introduction
+   comes from (after Stroeve et al.): with the research networks the same-speed 45 and 90 deg
+   crossings flew 16-29 km of extra distance that way. ``resume = "clear"`` (the default) turns back
+   only when the way back is clear: the COC network, evaluated every ``RESUME_STEP_S`` along the
+   Dubins path back for ``RESUME_LOOKAHEAD_S`` with the intruders flying straight, advises COC
+   throughout; until then the aircraft holds its track. (Holding until the intruders diverge, as
+   BlueSky's resume-to-route does, did not help: a pair flying side by side is not closing, and the
+   turn back alerted again.)
 
 No plan, no delay compensation: ``plan_u``/``plan_states`` are None and ``queue`` stays empty. The
 response delay is applied by the world's delay line exactly as for the MPC under pi_common: the
@@ -52,11 +66,11 @@ import numpy as np
 
 from agent.acasxu.geometry import M_PER_FT, acas_inputs
 from agent.acasxu.nnet import ADVISORIES, TAUS_S, TURN_RATES_DEG, NetworkBank, network_dir
-from agent.prediction import intent_turn_rates
+from agent.prediction import intent_path, intent_turn_rates
 from agent.route import RouteTracker
 from agent.types import Decision, OwnState, Pose, Track
 from bus_schemas.logic_settings import AcasXuSettings
-from bus_schemas.vocabulary import MAX_TURN_RATE_RAD, MULTI_THREAT_MODES  # MULTI_THREAT_MODES: module docstring, step 3
+from bus_schemas.vocabulary import MAX_TURN_RATE_RAD, MULTI_THREAT_MODES, RESUME_RULES  # module docstring, steps 3, 6
 
 __all__ = [
     "COC",
@@ -80,7 +94,7 @@ CONSIDERATION_RANGE_M = 60760.0 * M_PER_FT
 
 @dataclass(frozen=True)
 class AcasXuConfig:
-    """Settings of the ACAS Xu logic.
+    """Settings of the ACAS Xu logic (coordination and resume: module docstring, steps 5 and 6).
 
     max_turn_rate: cap on the commanded turn rate (rad/s), paper §IV (2 deg/s for both logics).
     network_dir: folder with the 45 networks; None = ``network_dir()`` default
@@ -93,6 +107,8 @@ class AcasXuConfig:
     network_dir: str | None = None
     tau_index: int = 0
     multi_threat: str = "sum"
+    coordination: bool = True
+    resume: str = "clear"
 
     def __post_init__(self):
         if not (math.isfinite(self.max_turn_rate) and self.max_turn_rate > 0.0):
@@ -102,6 +118,8 @@ class AcasXuConfig:
             raise ValueError(f"tau_index must be an int in 0..{len(TAUS_S) - 1}, got {self.tau_index!r}")
         if self.multi_threat not in MULTI_THREAT_MODES:
             raise ValueError(f"multi_threat must be one of {MULTI_THREAT_MODES}, got {self.multi_threat!r}")
+        if self.resume not in RESUME_RULES:
+            raise ValueError(f"resume must be one of {RESUME_RULES}, got {self.resume!r}")
 
 
 def advisory_turn_rate(advisory: int, max_turn_rate: float) -> float:
@@ -130,6 +148,48 @@ def combine_scores(scores: np.ndarray, mode: str) -> tuple[int, np.ndarray]:
     return int(np.argmin(combined)), combined
 
 
+# The way back is checked this far ahead, at this step (ours: two minutes, the paper's horizon N,
+# paper §IV; every 5 s keeps it to 24 network evaluations per intruder and tick).
+RESUME_LOOKAHEAD_S = 120
+RESUME_STEP_S = 5
+MISS_DIRECTION_MIN_M = 1.0  # m: a predicted miss shorter than this has no direction; the normal of vrel is used
+
+
+def advisory_sense(advisory: int) -> int:
+    """+1 for a left turn advisory, -1 for a right one, 0 for COC (README's turn rates' signs)."""
+    return int(np.sign(TURN_RATES_DEG[advisory]))
+
+
+def complementary_sense(own_xy, own_v, peer_xy, peer_v, peer_sense: int) -> int:
+    """The own sense that moves the predicted miss vector the same way as the peer's turn; 0 if the
+    own turn cannot move it (then the own aircraft is free to choose).
+
+    With m the peer's position relative to the own at the closest approach and n its direction, a
+    turn of sense s changes the peer's velocity by s w perp(v_peer) and the own's by s w perp(v_own);
+    m moves along n by ``s_peer perp(v_peer).n`` and by ``-s_own perp(v_own).n``: the two agree for
+    ``s_own = -s_peer sign(perp(v_peer).n) sign(perp(v_own).n)``, which is the same whichever way n
+    points, so both aircraft reach it from the same data (n is taken from the relative motion when m
+    is too short to have a direction: an exact head-on).
+    """
+    r = np.asarray(peer_xy, float) - np.asarray(own_xy, float)
+    vo, vp = np.asarray(own_v, float), np.asarray(peer_v, float)
+    vrel = vp - vo
+    vv = float(vrel @ vrel)
+    tcpa = max(0.0, -float(r @ vrel) / vv) if vv > 1e-9 else 0.0
+    m = r + vrel * tcpa
+    if float(np.hypot(*m)) >= MISS_DIRECTION_MIN_M:
+        n = m
+    elif vv > 1e-9:
+        n = np.array([-vrel[1], vrel[0]])
+    else:
+        n = np.array([-r[1], r[0]])
+    a = float(np.array([-vp[1], vp[0]]) @ n)  # perp(v_peer) . n
+    b = float(np.array([-vo[1], vo[0]]) @ n)  # perp(v_own) . n
+    if abs(b) < 1e-9 or abs(a) < 1e-9 or peer_sense == 0:
+        return 0
+    return int(-peer_sense * np.sign(a) * np.sign(b))
+
+
 class AcasXuLogic:
     """One aircraft's ACAS Xu stand-in: keeps its route, its previous advisory and the networks."""
 
@@ -145,6 +205,31 @@ class AcasXuLogic:
         for adv in range(len(ADVISORIES)):
             self.bank.get(adv, self.cfg.tau_index)
         self.prev_advisory = COC  # README: network X = previous advisory + 1, starting at COC
+        self.reads_intents = self.cfg.coordination  # the neighbours' senses (agent.logic.Logic)
+        self.sense, self.sense_since = 0, 0.0  # published (Intent.sense): module docstring, step 5
+        self.holding = False  # clear of conflict, the way back not yet clear (step 6)
+
+    def _required_sense(self, own: OwnState, near: list[Track]) -> tuple[int, int | None]:
+        """The sense a neighbour that took one first leaves this aircraft (0: free), and its id."""
+        v = (own.speed * math.cos(own.sigma), own.speed * math.sin(own.sigma))
+        for tr in sorted(near, key=lambda tr: math.hypot(tr.x - own.x, tr.y - own.y)):
+            if tr.sense == 0:
+                continue
+            first = self.sense == 0 or tr.sense_since < self.sense_since or \
+                (tr.sense_since == self.sense_since and tr.ac_id < self.ac_id)
+            if first:
+                return complementary_sense((own.x, own.y), v, (tr.x, tr.y), (tr.vx, tr.vy), tr.sense), tr.ac_id
+        return 0, None
+
+    def _way_back_clear(self, own: OwnState, waypoint, near: list[Track]) -> bool:
+        """Does the COC network advise COC all along the Dubins path back (step 6)?"""
+        states, _ = intent_path(own.pose, waypoint, self.speed, self.cfg.max_turn_rate, RESUME_LOOKAHEAD_S)
+        ks = np.arange(RESUME_STEP_S, RESUME_LOOKAHEAD_S + 1, RESUME_STEP_S)
+        x = np.stack([acas_inputs((states[k, 0], states[k, 1]), states[k, 2], self.speed,
+                                  (tr.x + tr.vx * k, tr.y + tr.vy * k), (tr.vx, tr.vy))
+                      for k in ks for tr in near])
+        scores = self.bank.get(COC, self.cfg.tau_index).evaluate(x).reshape(len(ks), len(near), -1)
+        return all(combine_scores(sc, self.cfg.multi_threat)[0] == COC for sc in scores)
 
     def decide(self, own: OwnState, tracks: list[Track]) -> Decision:
         t0 = time.perf_counter()
@@ -159,15 +244,30 @@ class AcasXuLogic:
             scores = net.evaluate(x)
             advisory, combined = combine_scores(scores, self.cfg.multi_threat)
             info.update(network=net.name, scores=combined.tolist())
+            if self.cfg.coordination and advisory != COC:
+                required, peer = self._required_sense(own, near)
+                if required and advisory_sense(advisory) != required:
+                    advisory = min((a for a in range(len(ADVISORIES)) if advisory_sense(a) == required),
+                                   key=lambda a: combined[a])
+                    info.update(coordinated_with=peer)
         else:
             advisory = COC
-        if advisory == COC:
-            u = intent_turn_rates(own.pose, waypoint, self.speed, umax, 1)  # intent_path's, without the states
-            turn_rate = float(np.clip(u[0], -umax, umax))
-        else:
+        if advisory != COC:
+            sense = advisory_sense(advisory)
+            if sense != self.sense:
+                self.sense, self.sense_since = sense, own.t
+            self.holding = self.cfg.resume == "clear"
             turn_rate = advisory_turn_rate(advisory, umax)
+        else:
+            self.sense, self.sense_since = 0, 0.0
+            if self.holding and near and not self._way_back_clear(own, waypoint, near):
+                turn_rate = 0.0  # hold the track: turning back now would alert again
+            else:
+                self.holding = False
+                u = intent_turn_rates(own.pose, waypoint, self.speed, umax, 1)  # intent_path's, without the states
+                turn_rate = float(np.clip(u[0], -umax, umax))
         self.prev_advisory = advisory
-        name = ADVISORIES[advisory]
+        name = ADVISORIES[advisory] if advisory != COC or not self.holding else "COC-hold"
         info.update(advisory=name, status=f"acasxu:{name}", solve_time_s=time.perf_counter() - t0)
         return Decision(turn_rate=turn_rate, plan_u=None, plan_states=None, info=info)
 
@@ -176,5 +276,6 @@ def build(setup, settings: AcasXuSettings) -> AcasXuLogic:
     """The factory of the logic ``acasxu`` (bus_schemas.logics): ``setup`` is an agent.logic.LogicSetup;
     the network folder is ``settings.network_dir``, else DAA_ACASXU_DIR, else ../shared/acasxu."""
     config = AcasXuConfig(max_turn_rate=float(setup.max_turn_rate), network_dir=settings.network_dir,
-                          tau_index=settings.tau_index, multi_threat=settings.multi_threat)
+                          tau_index=settings.tau_index, multi_threat=settings.multi_threat,
+                          coordination=settings.coordination, resume=settings.resume)
     return AcasXuLogic(setup.ac_id, setup.speed, list(setup.route), config)
