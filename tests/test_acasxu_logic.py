@@ -254,3 +254,99 @@ def test_empty_network_folder_fails_at_construction(tmp_path):
     with pytest.raises(FileNotFoundError, match="empty_acasxu") as exc:
         AcasXuLogic(2, V, FAR_ROUTE, AcasXuConfig(network_dir=str(empty)))
     assert "45" in str(exc.value)
+
+
+# --- coordination (module docstring, step 5) and the return to the route (step 6) ------------------
+def test_complementary_senses_by_hand():
+    from agent.acasxu.logic import complementary_sense
+
+    # head-on, A east-bound at the origin, B west-bound 6 km east: the miss vector has no direction,
+    # and either way both turn left or both right (perp(v_B).n and perp(v_A).n have opposite signs)
+    a, va, b, vb = (0.0, 0.0), (V, 0.0), (6000.0, 0.0), (-V, 0.0)
+    for s in (+1, -1):
+        assert complementary_sense(a, va, b, vb, s) == s and complementary_sense(b, vb, a, va, s) == s
+    # 90 deg crossing: A north-bound at the origin, B west-bound at (6000, 6500): at the closest approach
+    # B is at m = (-250, 250) from A (north-west); B turning left (south) moves m toward (+1, -1), to
+    # pass behind A, and so does A turning left (west): complementary = left for left
+    a, va, b, vb = (0.0, 0.0), (0.0, 60.0), (6000.0, 6500.0), (-60.0, 0.0)
+    assert complementary_sense(a, va, b, vb, +1) == +1 and complementary_sense(a, va, b, vb, -1) == -1
+    assert complementary_sense(a, va, b, vb, 0) == 0
+
+
+def test_both_aircraft_reach_complementary_senses_from_the_same_data():
+    from agent.acasxu.logic import complementary_sense
+
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        a, b = rng.uniform(-8000, 8000, 2), rng.uniform(-8000, 8000, 2)
+        va, vb = rng.uniform(-70, 70, 2), rng.uniform(-70, 70, 2)
+        for s in (+1, -1):
+            sb = complementary_sense(a, va, b, vb, s)  # B's answer to A's sense s ...
+            if sb:  # ... and A's answer to that is s again: one pair of senses, whoever answers
+                assert complementary_sense(b, vb, a, va, sb) == s
+
+
+def _head_on_pair():
+    own = own_at()
+    return own, lambda sense, since: Track(1, 0.0, 0.0, 5000.0, 0.0, -V, sense=sense, sense_since=since)
+
+
+def test_a_neighbour_that_took_a_sense_first_is_complemented(bank):
+    own, peer = _head_on_pair()
+    free = AcasXuLogic(2, V, FAR_ROUTE, AcasXuConfig())
+    mine = free.decide(own, [peer(0, 0.0)])  # no sense announced: the network's own choice
+    assert mine.info["advisory"] != "COC" and "coordinated_with" not in mine.info
+    theirs = -int(np.sign(mine.turn_rate))  # the neighbour (lower id) announced the other sense, earlier
+    logic = AcasXuLogic(2, V, FAR_ROUTE, AcasXuConfig())
+    d = logic.decide(own, [peer(theirs, 0.0)])
+    assert np.sign(d.turn_rate) == theirs and d.info["coordinated_with"] == 1  # head-on: the same sense
+    assert logic.sense == theirs and logic.sense_since == own.t
+    # a neighbour that took its sense after this aircraft does not move it
+    later = AcasXuLogic(2, V, FAR_ROUTE, AcasXuConfig())
+    later.decide(own, [peer(0, 0.0)])
+    d = later.decide(own_at(t=1.0), [peer(theirs, 1.0)])
+    assert np.sign(d.turn_rate) == -theirs and "coordinated_with" not in d.info
+
+
+def test_without_coordination_or_intent_the_choice_is_the_network_s(bank):
+    own, peer = _head_on_pair()
+    free = AcasXuLogic(2, V, FAR_ROUTE, AcasXuConfig()).decide(own, [peer(0, 0.0)])
+    off = AcasXuLogic(2, V, FAR_ROUTE, AcasXuConfig(coordination=False))
+    assert off.reads_intents is False
+    d = off.decide(own, [peer(-int(np.sign(free.turn_rate)), 0.0)])
+    assert d.turn_rate == free.turn_rate
+
+
+def test_coordination_ends_the_head_on_turn_into_each_other():
+    """The 180 deg, 120 kt, slow-delay encounter with both aircraft equipped: uncoordinated, both
+    turned west and flew 54.7 km of extra distance (losing well clear); coordinated, they do not."""
+    out = {}
+    for coordination, resume in ((False, "direct"), (True, "clear")):
+        sc = paper_encounter(180, 120, "all", logic="acasxu", policy="common", delay="slow",
+                             logic_settings={"coordination": coordination, "resume": resume})
+        out[coordination] = run_inprocess(sc).metrics
+    assert out[False].afd_m > 20_000.0
+    assert not out[True].ldwc and not out[True].nmac and out[True].afd_m < 0.1 * out[False].afd_m
+
+
+def test_the_way_back_is_taken_only_when_clear(bank):
+    """After clear of conflict with resume = clear the aircraft holds its track while the COC network
+    would alert along the way back; with nothing near it turns back at once."""
+    logic = AcasXuLogic(2, V, FAR_ROUTE, AcasXuConfig())
+    logic.holding = True  # as after an alert
+    # 2 km west of its route, heading north; an intruder set to meet it head-on on its way back, 60 s on
+    own = own_at(x=-2000.0)
+    states, u = intent_path(own.pose, FAR_ROUTE[0], V, logic.cfg.max_turn_rate, 60)
+    h = states[60, 2]
+    meet = Track(1, 0.0, states[60, 0] + 60 * V * math.cos(h), states[60, 1] + 60 * V * math.sin(h),
+                 -V * math.cos(h), -V * math.sin(h))
+    assert logic._way_back_clear(own, FAR_ROUTE[0], [meet]) is False
+    far = Track(1, 0.0, 0.0, -15_000.0, 0.0, -V)  # behind, flying away
+    assert logic._way_back_clear(own, FAR_ROUTE[0], [far]) is True
+    d = logic.decide(own, [far])
+    assert d.info["advisory"] == "COC" and d.turn_rate == pytest.approx(float(u[0])) and logic.holding is False
+    logic.holding = True
+    d = logic.decide(own_at(x=-2000.0, t=1.0), [meet])
+    assert d.info["advisory"] in ("COC-hold", "WL", "WR", "SL", "SR")
+    if d.info["advisory"] == "COC-hold":
+        assert d.turn_rate == 0.0 and logic.holding
