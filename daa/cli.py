@@ -526,6 +526,27 @@ def merge_recordings_cmd(
     typer.echo(f"merged {len(inputs)} file(s) into {out}")
 
 
+@app.command("report")
+def report_cmd(
+    check: bool = typer.Option(False, "--check", help="rewrite nothing; exit code 1 if a generated block "
+                                                     "differs from what the result files give"),
+) -> None:
+    """Rewrite the generated blocks of the README (the headline results) from the files in
+    docs/results, so that no published figure disagrees with its file."""
+    from daa.report import ReportError, report
+
+    try:
+        stale = report(check=check)
+    except ReportError as err:
+        _fail(str(err))
+    for name in stale:
+        typer.echo(f"{'stale' if check else 'rewritten'}: {name}")
+    if check and stale:
+        raise typer.Exit(exit_codes.FAILED)
+    if not stale:
+        typer.echo("every generated block agrees with its result files")
+
+
 EXIT_SIGINT, EXIT_SIGTERM = exit_codes.INTERRUPTED, exit_codes.TERMINATED
 
 
