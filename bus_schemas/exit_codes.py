@@ -1,5 +1,5 @@
 """The exit codes of every command of the project (`daa`, `daa-world`, `daa-agent`, `daa-sitl`),
-one table for all four (README, "Exit codes"). A script may trust a result only on OK."""
+one table for all four (docs/commands.md, "Exit codes"). A script may trust a result only on OK."""
 from __future__ import annotations
 
 OK = 0  # done; the results are clean

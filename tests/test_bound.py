@@ -16,6 +16,8 @@ from world.engine import MAX_TURN_RATE_RAD_S, World
 from world.grid import paper_encounter
 from world.scenario import scenario_from_dict
 
+pytestmark = pytest.mark.slow  # the quick tier (-m "not slow") leaves these out: docs/contributing.md
+
 
 def _stationary_intruder(D: float):
     """AC2 at 120 kt flies north through a (nearly) stationary AC1 at the origin, its route ending D

@@ -17,6 +17,8 @@ from daa.runner import run_inprocess
 from world.grid import AC2_SPEEDS_KT, RELATIVE_TRACKS_DEG, paper_encounter
 from world.metrics import direction_changes, full_reversals
 
+pytestmark = pytest.mark.slow  # the quick tier (-m "not slow") leaves these out: docs/contributing.md
+
 DEG = math.pi / 180.0
 
 

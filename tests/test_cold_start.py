@@ -8,6 +8,9 @@ import json
 
 from bus_schemas import exit_codes
 from tests.dist_util import Procs, free_port
+import pytest
+
+pytestmark = pytest.mark.slow  # the quick tier (-m "not slow") leaves these out: docs/contributing.md
 
 
 def test_three_cold_mpc_agents_are_waited_for(tmp_path, monkeypatch):

@@ -5,6 +5,8 @@ import pytest
 from daa.runner import run_inprocess
 from world.grid import paper_encounter
 
+pytestmark = pytest.mark.slow  # the quick tier (-m "not slow") leaves these out: docs/contributing.md
+
 DELAY_S = 4  # the paper's "quick" delay: 4 whole steps
 
 

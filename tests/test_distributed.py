@@ -18,6 +18,9 @@ import pytest
 
 from tests.dist_util import PY, Procs, free_port, metrics_of, wait_for_line
 from bus_schemas import exit_codes
+
+pytestmark = pytest.mark.slow  # the quick tier (-m "not slow") leaves these out: docs/contributing.md
+
 EXIT_DEGRADED = exit_codes.DEGRADED
 
 SHORT = ["--track", "90", "--speed", "120", "--t-cpa", "150", "--duration", "200"]

@@ -8,6 +8,8 @@ import pytest
 
 from tests.dist_util import Procs, free_port
 
+pytestmark = pytest.mark.slow  # the quick tier (-m "not slow") leaves these out: docs/contributing.md
+
 RHO_M = 3334.0  # the MPC's separation, m (domain-notes)
 
 

@@ -4,6 +4,8 @@ import pytest
 from daa.runner import run_inprocess
 from world.grid import paper_encounter
 
+pytestmark = pytest.mark.slow  # the quick tier (-m "not slow") leaves these out: docs/contributing.md
+
 RHO = 1.8 * 1852.0
 
 

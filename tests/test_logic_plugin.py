@@ -18,6 +18,8 @@ import pytest
 
 from tests.dist_util import Procs, free_port
 
+pytestmark = pytest.mark.slow  # the quick tier (-m "not slow") leaves these out: docs/contributing.md
+
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "daa-geometric"
 BIN = Path(sys.executable).parent

@@ -19,6 +19,8 @@ import pytest
 from bus_schemas import exit_codes
 from tests.dist_util import Procs, metrics_of
 
+pytestmark = pytest.mark.slow  # the quick tier (-m "not slow") leaves these out: docs/contributing.md
+
 SCENARIO = ["--track", "90", "--speed", "120", "--t-cpa", "150", "--duration", "200", "--equipage", "partial"]
 WORLD_IP, AGENT_IP, PREFIX = "10.231.0.1", "10.231.0.2", 30
 PORT = 7447

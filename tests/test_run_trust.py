@@ -23,6 +23,9 @@ from tests.dist_util import free_port, Procs, until as _until
 from world.engine import World
 from world.grid import paper_encounter
 from world.session import DistributedWorld
+import pytest
+
+pytestmark = pytest.mark.slow  # the quick tier (-m "not slow") leaves these out: docs/contributing.md
 
 SHORT = ["--track", "90", "--speed", "120", "--t-cpa", "60", "--duration", "90"]
 

@@ -198,20 +198,19 @@ def test_no_help_lists_a_value_for_an_on_off_flag(capsys):
     assert [h for h in helps if "<bool>" in h] == []
 
 
-def test_the_readme_scenario_example_is_a_valid_scenario(tmp_path):
+def test_the_manual_s_scenario_example_is_a_valid_scenario(tmp_path):
     import re
     from pathlib import Path
 
     from world.scenario import load_scenario
 
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    section = readme.split("## Scenario files", 1)[1]
-    block = re.search(r"```toml\n(.*?)```", section, re.S).group(1)
+    readme = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text()
+    block = re.search(r"```toml\n(.*?)```", readme, re.S).group(1)
     f = tmp_path / "example.toml"
     f.write_text(block)
     sc = load_scenario(f)
     assert sc.name == "paper-90deg-120kt-partial" and [a.id for a in sc.aircraft] == [1]
-    assert "aircraft.1 (id 2)" in readme  # the error naming the README describes
+    assert "aircraft.1 (id 2)" in readme  # the error naming the page describes
 
 
 def test_run_shows_progress_on_a_terminal_only(tmp_path):

@@ -20,6 +20,8 @@ from world.engine import World
 from world.grid import paper_encounter
 from world.node import WorldNode
 
+pytestmark = pytest.mark.slow  # the quick tier (-m "not slow") leaves these out: docs/contributing.md
+
 SHORT = ["--track", "90", "--speed", "120", "--t-cpa", "60", "--duration", "90"]
 
 

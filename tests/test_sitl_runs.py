@@ -13,6 +13,8 @@ from world.engine import World
 from world.grid import paper_encounter
 from world.scenario import ScenarioError, dump_toml, load_scenario, scenario_from_dict, to_toml_dict
 
+pytestmark = pytest.mark.slow  # the quick tier (-m "not slow") leaves these out: docs/contributing.md
+
 RHO_M = 3334.0  # DO-365 horizontal threshold (domain-notes)
 
 

@@ -23,6 +23,8 @@ from daa import table as tb
 from daa.sweep import RunsFile, SweepError, load_done, repair_tail, run_sweep
 from world.provenance import CODE_PACKAGES, code_fingerprint
 
+pytestmark = pytest.mark.slow  # the quick tier (-m "not slow") leaves these out: docs/contributing.md
+
 REPO = Path(__file__).resolve().parents[1]
 ROW = "stoch-sens-all"
 ENCOUNTERS = "90/120,180/140"

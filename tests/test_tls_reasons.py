@@ -15,6 +15,8 @@ from bus_schemas.security import certificate_problem, make_credentials, secure_c
 from bus_schemas.zenoh_bus import ZenohBus
 from tests.dist_util import free_port
 
+pytestmark = pytest.mark.slow  # the quick tier (-m "not slow") leaves these out: docs/contributing.md
+
 BIN = Path(sys.executable).parent
 
 

@@ -98,7 +98,7 @@ def machine() -> dict:
     """What the same code, libraries and seed can still differ by: the CPU, the SIMD features NumPy
     uses on it and the BLAS kernel chosen for it. The MPC amplifies a last-bit difference of one
     step into another trajectory, so a run is reproducible bit for bit only on a like machine
-    (README, *Conventions* and *Results*)."""
+    (docs/concepts.md, *Conventions*)."""
     import numpy  # noqa: F401  (loads the BLAS that threadpoolctl then reports)
     from threadpoolctl import threadpool_info
 
