@@ -35,6 +35,10 @@ from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, DEFAULT_PORT, ZenohBus
 
 log = logging.getLogger("daa.agent")
 
+# An agent with no world to configure it says so after this long, then at doubling intervals up to a
+# minute apart (ours: long enough for a world started a moment later not to be reported).
+WAITING_NOTICE_S = 5.0
+WAITING_NOTICE_MAX_GAP_S = 60.0
 EXIT_NO_AIRCRAFT = exit_codes.NO_AGENTS  # --id auto: every aircraft of the run already has an agent
 ACK_REPEAT_S = 1.0  # s between acknowledgements of the config until the first percept comes (ours)
 
@@ -201,6 +205,9 @@ def _main(a: argparse.Namespace) -> int:
     except CredentialsError as err:
         print(f"error: --mavlink-key: {err}", file=sys.stderr)
         return exit_codes.BAD_INPUT
+    if connect:
+        print(f"daa-agent[{a.id}]: connecting to {', '.join(connect)} for run {a.run!r}, up to "
+              f"{a.connect_timeout:g} s (--connect-timeout)", file=sys.stderr, flush=True)
     try:
         bus = ZenohBus(mode=a.mode, connect=connect, lease_ms=a.lease_ms, open_timeout_s=a.connect_timeout,
                        extra_config=extra, config_file=a.zenoh_config)
@@ -246,10 +253,17 @@ def _main(a: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: node._finish("SIGTERM"))
     signal.signal(signal.SIGINT, lambda *_: node._finish("SIGINT"))
     token = bus.declare_token(keys.alive(a.run, a.id))
-    t_token = t_ack = time.monotonic()
+    t_token = t_ack = t_start = time.monotonic()
+    notice_after = WAITING_NOTICE_S
     log.info("aircraft %d: connected to %s, token declared", a.id, ", ".join(connect))
     try:
         while not node.stop.wait(0.5):
+            waited = time.monotonic() - t_start
+            if not node.configured.is_set() and waited >= notice_after:  # say what it waits for, and how long
+                print(f"daa-agent[{a.id}]: waiting for the world of run {a.run!r} at {', '.join(connect)}: no config "
+                      f"after {waited:.0f} s; it keeps waiting until the world starts (Ctrl-C stops it)",
+                      file=sys.stderr, flush=True)
+                notice_after = min(2 * notice_after, notice_after + WAITING_NOTICE_MAX_GAP_S)
             if node.world_lost_for() > a.rejoin_timeout > 0:
                 node._finish("world lost")
                 break

@@ -35,12 +35,14 @@ def paper_rows(path: Path, logic: str) -> dict[tuple, dict]:
 
 def compare(table: dict, paper: dict[tuple, dict], logics: list[str]) -> list[dict]:
     ours = {(r["delay"], bool(r["sensor_errors"]), r["equipage"], r["logic"]): r for r in table["rows"]}
+    incomplete = set(table.get("settings", {}).get("incomplete_rows") or {})  # "ROW-ID LOGIC"
     out = []
     for key, p in paper.items():
         row = {"delay": key[0], "sensor_errors": key[1], "equipage": key[2], "paper": p, "logics": {}}
         for lg in logics:
             o = ours.get((*key, lg))
-            if o is None or o.get("runs") != o.get("n_runs"):
+            rid = f"{key[0]}-{'sens' if key[1] else 'nosens'}-{key[2]} {lg}"
+            if o is None or rid in incomplete:
                 row["logics"][lg] = None  # missing or incomplete: no verdict on it
                 continue
             row["logics"][lg] = {"ldwc_pct": o["ldwc_pct"], "nmac_pct": o["nmac_pct"], "afd_mean_m": o["afd_mean"],

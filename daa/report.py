@@ -61,6 +61,7 @@ def logic_summary(table: dict) -> list[dict]:
     AFD / bound, the median of the rows' median decision times, degraded runs."""
     out = []
     logics = list(table.get("settings", {}).get("logics", {})) or sorted({r["logic"] for r in table["rows"]})
+    incomplete = table.get("settings", {}).get("incomplete_rows") or {}  # "ROW-ID LOGIC" -> "k of n runs"
     for lg in logics:
         runs = [r for r in table["runs"] if r["spec"]["logic"] == lg and r.get("status") == "ok"]
         rows = [r for r in table["rows"] if r["logic"] == lg]
@@ -71,8 +72,7 @@ def logic_summary(table: dict) -> list[dict]:
         out.append({
             "logic": lg,
             "runs": len(runs),
-            "rows_complete": sum(1 for r in rows if r.get("runs") == r.get("n_runs")),
-            "rows": len(rows),
+            "incomplete_rows": sorted(k.split(" ")[0] for k in incomplete if k.split(" ", 1)[1] == lg),
             "ldwc_runs": sum(1 for r in runs if r["ldwc"]),
             "nmac_runs": sum(1 for r in runs if r["nmac"]),
             "rows_without_ldwc": sum(1 for r in rows if r["ldwc_pct"] == 0.0),
@@ -100,12 +100,12 @@ def render_baselines(folder: Path) -> str:
         lines.append(f"| `{s['logic']}` | {s['runs']} | {s['ldwc_runs']} ({100 * s['ldwc_runs'] / s['runs']:.1f} %) "
                      f"| {s['nmac_runs']} | {_fmt_m(s['hmd_min_m'])} | {_fmt_m(s['afd_partial_m'])} "
                      f"| {_fmt_m(s['afd_all_m'])} | {_fmt_m(s['afd_max_m'])} | {ratio} | {dec} |")
-    incomplete = [s["logic"] for s in logic_summary(table) if s["rows_complete"] < s["rows"]]
-    wall = table.get("settings", {}).get("wall_s")
     seeds = table.get("settings", {}).get("seeds", "")
-    note = f"From `{rel}/table.json` ({seeds}" + (f"; {wall / 60:.0f} min on its workers" if wall else "") + ")."
-    if incomplete:
-        note += f" Incomplete: {', '.join(incomplete)}."
+    note = f"From `{rel}/table.json` ({seeds})."
+    for s in logic_summary(table):
+        if s["incomplete_rows"]:
+            note += (f" `{s['logic']}`: {len(s['incomplete_rows'])} rows incomplete, aggregated over their runs "
+                     "finished (table.md lists them).")
     return "\n".join(lines) + "\n\n" + note + "\n"
 
 

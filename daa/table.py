@@ -242,7 +242,7 @@ def markdown(rows: list[dict], logics: list[str]) -> str:
 def write_outputs(rows: list[dict], recs: dict[str, dict], logics: list[str], out_dir: Path, settings: dict) -> str:
     md = markdown(rows, logics)
     (out_dir / "table.md").write_text(md + "\n")
-    (out_dir / "table.tex").write_text(latex(rows, logics) + "\n")
+    (out_dir / "table.tex").write_text(latex(rows, logics, settings.get("incomplete_rows")) + "\n")
     with (out_dir / "table.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
         w.writeheader()
@@ -310,10 +310,13 @@ def _tex_cell(lines: list[tuple[str, str | None]]) -> str:
     return parts[0] if len(parts) == 1 else "\\makecell{" + " \\\\ ".join(parts) + "}"
 
 
-def latex(rows: list[dict], logics: list[str]) -> str:
+def latex(rows: list[dict], logics: list[str], incomplete: dict[str, str] | None = None) -> str:
     """Table 1 as LaTeX (booktabs, makecell, xcolor): one line per scenario as in the paper, each
     figure stacked per logic (ACAS Xu black, MPC blue, as the paper colours them), ours beside the
-    paper's. The paper reports the MPC of its eq. (2) and ACAS Xu as evaluated in CAVEAT."""
+    paper's. The paper reports the MPC of its eq. (2) and ACAS Xu as evaluated in CAVEAT.
+    ``incomplete`` ("ROW-ID LOGIC" -> "k of n runs", as ``daa table --only-done`` finds them): those
+    rows are marked with a dagger and listed under the table, as table.md lists them."""
+    incomplete = incomplete or {}
     order_lg = sorted(logics, key=lambda lg: 0 if lg == "acasxu" else 1)  # the paper: ACAS Xu above MPC
     keyed = {(r["delay"], r["sensor_errors"], r["equipage"], r["logic"]): r for r in rows}
     order = [k for k in ROWS_ALL if any((k[0], k[1], k[2], lg) in keyed for lg in logics)]
@@ -342,7 +345,9 @@ def latex(rows: list[dict], logics: list[str]) -> str:
         "\\midrule",
     ]
     for n, (d, s, e) in enumerate(order):
-        cells = [d, "yes" if s else "no", e, "stoch." if (d == "stoch" or s) else "det."]
+        short = any(k.split(" ")[0] == row_id((d, s, e)) for k in incomplete)
+        cells = [d + ("$^\\dagger$" if short else ""), "yes" if s else "no", e,
+                 "stoch." if (d == "stoch" or s) else "det."]
         for f, fmt in fields:
             ours, paper = [], []
             for lg in order_lg:
@@ -352,5 +357,10 @@ def latex(rows: list[dict], logics: list[str]) -> str:
                 paper.append((fmt.format(PAPER[(d, s, e)][_PAPER_REF.get(lg, "mpc_paper")][f]), color[lg]))
             cells += [_tex_cell(ours), _tex_cell(paper)]
         out.append(" & ".join(cells) + " \\\\" + ("" if n == len(order) - 1 else " \\addlinespace"))
-    out += ["\\bottomrule", "\\end{tabular}", "\\end{table}"]
+    out += ["\\bottomrule"]
+    if incomplete:
+        listed = "; ".join(f"{k}: {v}" for k, v in incomplete.items()).replace("_", "\\_")
+        out.append(f"\\multicolumn{{{4 + 2 * len(fields)}}}{{l}}{{$^\\dagger$ incomplete, aggregated over the "
+                   f"runs finished: {listed}}} \\\\")
+    out += ["\\end{tabular}", "\\end{table}"]
     return "\n".join(out)

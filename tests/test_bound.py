@@ -133,6 +133,8 @@ def test_table_only_done_aggregates_without_running_and_names_incomplete_rows(tm
     r = runner.invoke(app, ["table", "--rows", "auto-nosens-partial,quick-nosens-partial", "--only-done", *short])
     assert r.exit_code == 0, r.output
     assert "Incomplete rows" in r.output and "quick-nosens-partial acasxu: 0 of 1 runs" in r.output
+    tex = (out / "table.tex").read_text()  # the LaTeX table says so too
+    assert "incomplete, aggregated over the runs finished: quick-nosens-partial acasxu: 0 of 1 runs" in tex
     assert len((out / "runs.jsonl").read_text().splitlines()) == n_runs  # nothing was run
     r = runner.invoke(app, ["table", "--rows", "quick-nosens-partial", "--only-done", *short])
     assert r.exit_code == 2 and "no finished run" in r.output

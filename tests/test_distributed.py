@@ -321,3 +321,19 @@ def test_lockstep_run_completes_through_lost_delayed_and_duplicated_messages(pro
         lost = json.loads(line[-1].split("faults injected:", 1)[1]).get("cmd", {}).get("dropped", 0)
         assert missed.get(i, 0) >= lost, (i, missed, lost)  # each lost command was noticed as a miss
     assert dist["solve_time_s"]["1"]["n"] > 45 and dist["solve_time_s"]["2"]["n"] > 45  # they did decide
+
+
+def test_an_agent_says_what_it_waits_for(procs, tmp_path):
+    """Nothing to connect to: it names the endpoint and how long it tries; connected to a world of
+    another run: it says it has no config and keeps waiting."""
+    port = free_port()
+    lone = procs.agent(1, port, run="nobody", name="lone", extra=["--connect-timeout", "2"])
+    assert lone.wait(30) == 1
+    text = lone.logfile.read_text()
+    assert f"connecting to tcp/127.0.0.1:{port} for run 'nobody', up to 2 s" in text
+    w = procs.world(port, tmp_path / "dist.json", SHORT + ["--equipage", "partial"], run="theirs")
+    a = procs.agent(1, port, run="mine")
+    wait_for_line(a.logfile, "waiting for the world of run 'mine'", 30, a)
+    assert "it keeps waiting until the world starts" in a.logfile.read_text()
+    for p in (a, w):
+        p.send_signal(signal.SIGINT)

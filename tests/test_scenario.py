@@ -243,3 +243,11 @@ def test_run_shows_progress_on_a_terminal_only(tmp_path):
     piped = subprocess.run([sys.executable, "-m", "daa.cli", "run", "--scenario", str(f)], capture_output=True,
                            env=env, timeout=300)
     assert piped.returncode == 0 and b"t = " not in piped.stderr  # no bar into a pipe
+
+
+def test_every_shipped_scenario_loads_and_has_a_name_of_its_own():
+    from world.scenario import load_scenario
+
+    files = sorted((Path(__file__).resolve().parents[1] / "scenarios").glob("*.toml"))
+    names = [load_scenario(f).name for f in files]
+    assert len(files) >= 6 and len(set(names)) == len(names), names
