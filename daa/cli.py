@@ -49,8 +49,10 @@ def _fail(message: str) -> None:
 def _use_acasxu_dir(folder: Optional[Path]) -> None:
     """The network folder setting: every agent (and every sweep worker) reads DAA_ACASXU_DIR."""
     if folder is not None:
-        if not folder.is_dir():
-            _fail(f"--acasxu-dir: no such folder: {folder}")
+        if not folder.is_dir():  # named as the user gave it: the option, or the environment variable
+            given = not any(a == "--acasxu-dir" or a.startswith("--acasxu-dir=") for a in sys.argv[1:]) \
+                and os.environ.get("DAA_ACASXU_DIR") == str(folder)
+            _fail(f"{'DAA_ACASXU_DIR (environment)' if given else '--acasxu-dir'}: no such folder: {folder}")
         os.environ["DAA_ACASXU_DIR"] = str(folder.resolve())
 
 

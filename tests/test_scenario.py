@@ -251,3 +251,18 @@ def test_every_shipped_scenario_loads_and_has_a_name_of_its_own():
     files = sorted((Path(__file__).resolve().parents[1] / "scenarios").glob("*.toml"))
     names = [load_scenario(f).name for f in files]
     assert len(files) >= 6 and len(set(names)) == len(names), names
+
+
+def test_a_missing_network_folder_is_named_as_the_user_gave_it(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "daa.cli", "run", "--logic", "acasxu"]
+    env = {**os.environ, "DAA_ACASXU_DIR": str(tmp_path / "absent")}
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and r.stderr.count("no such folder") == 1, r.stderr
+    assert f"DAA_ACASXU_DIR (environment): no such folder: {tmp_path / 'absent'}" in r.stderr
+    r = subprocess.run([*cmd, "--acasxu-dir", str(tmp_path / "nope")], env=env, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and f"--acasxu-dir: no such folder: {tmp_path / 'nope'}" in r.stderr, r.stderr
