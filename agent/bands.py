@@ -39,6 +39,7 @@ uncertainty mitigation (SUM: ``DO_365B_no_SUM``); detection uses the tracks this
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -160,6 +161,12 @@ class BandsLogic:
         return side
 
     def decide(self, own: OwnState, tracks: list[Track]) -> Decision:
+        t0 = time.perf_counter()
+        d = self._decide(own, tracks)
+        d.info["solve_time_s"] = time.perf_counter() - t0  # the decision's time, recorded with the command
+        return d
+
+    def _decide(self, own: OwnState, tracks: list[Track]) -> Decision:
         s = self.s
         waypoint = self.route.update(own)
         route_p, route_v, u_route = self._route_path(own, waypoint)

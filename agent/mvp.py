@@ -29,6 +29,7 @@ uses the tracks this aircraft is given, with their sensor errors, not the true s
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -85,6 +86,7 @@ class MvpLogic:
         self.resolving: set[int] = set()  # BlueSky's resopairs: intruders in resolution, before their CPA
 
     def decide(self, own: OwnState, tracks: list[Track]) -> Decision:
+        t0 = time.perf_counter()
         s = self.s
         waypoint = self.route.update(own)
         xy = (own.x, own.y)
@@ -120,7 +122,7 @@ class MvpLogic:
         else:
             u, status = 0.0, "mvp:route"
         return Decision(turn_rate=float(min(max(u, -self.umax), self.umax)),
-                        info={"status": status, "threats": conflicts})
+                        info={"status": status, "threats": conflicts, "solve_time_s": time.perf_counter() - t0})
 
 
 def build(setup: LogicSetup, settings: MvpSettings) -> MvpLogic:

@@ -96,12 +96,15 @@ def render_baselines(folder: Path) -> str:
              "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|"]
     for s in logic_summary(table):
         ratio = "-" if s["bound_ratio"] is None else f"{s['bound_ratio'][0]:.2f}-{s['bound_ratio'][1]:.2f}"
-        dec = "-" if s["decision_median_s"] is None else f"{1000 * s['decision_median_s']:.2f}"
+        dec = "not recorded" if not s["decision_median_s"] else f"{1000 * s['decision_median_s']:.2f}"
         lines.append(f"| `{s['logic']}` | {s['runs']} | {s['ldwc_runs']} ({100 * s['ldwc_runs'] / s['runs']:.1f} %) "
                      f"| {s['nmac_runs']} | {_fmt_m(s['hmd_min_m'])} | {_fmt_m(s['afd_partial_m'])} "
                      f"| {_fmt_m(s['afd_all_m'])} | {_fmt_m(s['afd_max_m'])} | {ratio} | {dec} |")
     seeds = table.get("settings", {}).get("seeds", "")
     note = f"From `{rel}/table.json` ({seeds})."
+    if any(not s["decision_median_s"] for s in logic_summary(table)):
+        note += (" A logic whose runs recorded no decision time is timed in `benchmarks/results/decisions.json` "
+                 "(`python benchmarks/bench_decisions.py`).")
     for s in logic_summary(table):
         if s["incomplete_rows"]:
             note += (f" `{s['logic']}`: {len(s['incomplete_rows'])} rows incomplete, aggregated over their runs "
