@@ -6,7 +6,7 @@ hours, and only ratios within one run compare.
 The eight encounters of the paper's grid, deterministic, auto delay, AC2 equipped (the partial
 row), 600 s each; every logic of ``--logics`` flies each encounter in turn (interleaved).
 
-    python benchmarks/bench_decisions.py [--logics mvp,bands,bands-buffered,acasxu,acasxu-uncoordinated,mpc,mpc-paper]
+    python benchmarks/bench_decisions.py [--logics mvp,bands,bands-buffered,acasxu,acasxu-coordinated,mpc,mpc-paper]
                                          [--out benchmarks/results/decisions.json]
 """
 from __future__ import annotations
@@ -26,7 +26,7 @@ from daa.runner import run_inprocess  # noqa: E402
 from world.grid import AC2_SPEEDS_KT, RELATIVE_TRACKS_DEG, paper_encounter  # noqa: E402
 from world.provenance import code_fingerprint, machine  # noqa: E402
 
-DEFAULT_LOGICS = "mvp,bands,bands-buffered,acasxu,acasxu-uncoordinated,mpc,mpc-paper"
+DEFAULT_LOGICS = "mvp,bands,bands-buffered,acasxu,acasxu-coordinated,mpc,mpc-paper"
 
 
 def _pct(xs: list[float], q: float) -> float:

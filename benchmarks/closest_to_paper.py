@@ -6,7 +6,7 @@ a ``daa table`` folder: the difference of LDWC (percentage points), of NMAC (poi
 nearer on more of the three (LDWC first on a tie). Prints Markdown and writes it with the figures
 as JSON beside the table (``closest_to_<paper logic>.md`` / ``.json``).
 
-Usage: python benchmarks/closest_to_paper.py TABLE-DIR --logics acasxu,acasxu-uncoordinated
+Usage: python benchmarks/closest_to_paper.py TABLE-DIR --logics acasxu,acasxu-coordinated
        [--paper-logic acasxu_caveat] [--paper ../shared/docs/paper-table1.csv]
 """
 from __future__ import annotations

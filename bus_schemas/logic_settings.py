@@ -117,10 +117,13 @@ class AcasXuSettings(LogicSettings):
     multi_threat: MultiThreat = "sum"  # several intruders: summed scores, or the worst one alone
     # ACAS X style coordination of equipped pairs: the aircraft that alerted first (at the same tick:
     # the lower id) keeps its sense, the other takes the complementary one (agent/acasxu/logic.py).
-    coordination: bool = True
+    # Off by default: uncoordinated and with the direct return, the logic is closer to the paper's ACAS
+    # Xu row by row (11 of the 16 rows, docs/results/table-baselines/closest_to_acasxu_caveat.md);
+    # the preset acasxu-coordinated turns both on.
+    coordination: bool = False
     # After clear of conflict: "direct" turns back to the route at once (the paper's, and the source of
     # its livelock); "clear" holds the track until the networks, flown along the way back, stay clear.
-    resume: Resume = "clear"
+    resume: Resume = "direct"
 
 
 # -- BlueSky's MVP resolver (agent/mvp.py) --------------------------------------------------------------

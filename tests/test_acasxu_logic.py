@@ -291,18 +291,21 @@ def _head_on_pair():
     return own, lambda sense, since: Track(1, 0.0, 0.0, 5000.0, 0.0, -V, sense=sense, sense_since=since)
 
 
+COORDINATED = AcasXuConfig(coordination=True, resume="clear")  # the preset acasxu-coordinated
+
+
 def test_a_neighbour_that_took_a_sense_first_is_complemented(bank):
     own, peer = _head_on_pair()
-    free = AcasXuLogic(2, V, FAR_ROUTE, AcasXuConfig())
+    free = AcasXuLogic(2, V, FAR_ROUTE, COORDINATED)
     mine = free.decide(own, [peer(0, 0.0)])  # no sense announced: the network's own choice
     assert mine.info["advisory"] != "COC" and "coordinated_with" not in mine.info
     theirs = -int(np.sign(mine.turn_rate))  # the neighbour (lower id) announced the other sense, earlier
-    logic = AcasXuLogic(2, V, FAR_ROUTE, AcasXuConfig())
+    logic = AcasXuLogic(2, V, FAR_ROUTE, COORDINATED)
     d = logic.decide(own, [peer(theirs, 0.0)])
     assert np.sign(d.turn_rate) == theirs and d.info["coordinated_with"] == 1  # head-on: the same sense
     assert logic.sense == theirs and logic.sense_since == own.t
     # a neighbour that took its sense after this aircraft does not move it
-    later = AcasXuLogic(2, V, FAR_ROUTE, AcasXuConfig())
+    later = AcasXuLogic(2, V, FAR_ROUTE, COORDINATED)
     later.decide(own, [peer(0, 0.0)])
     d = later.decide(own_at(t=1.0), [peer(theirs, 1.0)])
     assert np.sign(d.turn_rate) == -theirs and "coordinated_with" not in d.info
@@ -310,8 +313,8 @@ def test_a_neighbour_that_took_a_sense_first_is_complemented(bank):
 
 def test_without_coordination_or_intent_the_choice_is_the_network_s(bank):
     own, peer = _head_on_pair()
-    free = AcasXuLogic(2, V, FAR_ROUTE, AcasXuConfig()).decide(own, [peer(0, 0.0)])
-    off = AcasXuLogic(2, V, FAR_ROUTE, AcasXuConfig(coordination=False))
+    free = AcasXuLogic(2, V, FAR_ROUTE, COORDINATED).decide(own, [peer(0, 0.0)])
+    off = AcasXuLogic(2, V, FAR_ROUTE, AcasXuConfig())  # the default: uncoordinated
     assert off.reads_intents is False
     d = off.decide(own, [peer(-int(np.sign(free.turn_rate)), 0.0)])
     assert d.turn_rate == free.turn_rate
@@ -332,7 +335,7 @@ def test_coordination_ends_the_head_on_turn_into_each_other():
 def test_the_way_back_is_taken_only_when_clear(bank):
     """After clear of conflict with resume = clear the aircraft holds its track while the COC network
     would alert along the way back; with nothing near it turns back at once."""
-    logic = AcasXuLogic(2, V, FAR_ROUTE, AcasXuConfig())
+    logic = AcasXuLogic(2, V, FAR_ROUTE, COORDINATED)
     logic.holding = True  # as after an alert
     # 2 km west of its route, heading north; an intruder set to meet it head-on on its way back, 60 s on
     own = own_at(x=-2000.0)

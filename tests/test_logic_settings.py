@@ -68,7 +68,7 @@ def test_settings_are_held_resolved_and_round_trip(tmp_path):
     data["aircraft"][0] |= {"logic": "acasxu", "logic_settings": {"multi_threat": "worst"}}
     other = scenario_from_dict(data)
     assert other.aircraft_settings(other.aircraft[0]) == {"tau_index": 0, "multi_threat": "worst",
-                                                          "coordination": True, "resume": "clear"}
+                                                          "coordination": False, "resume": "direct"}
     data["aircraft"][0]["logic_settings"] = {"multi_threat": "max"}
     with pytest.raises(ScenarioError, match="aircraft id 1: logic acasxu settings: multi_threat"):
         scenario_from_dict(data)
@@ -125,7 +125,7 @@ def test_a_logic_configuration_file_and_set(tmp_path):
     with pytest.raises(LogicError, match="both name the logic"):
         choose_with("mpc", str(f))
     _, s = choose_with("acasxu", None, ["multi_threat=worst", "tau_index=2"])
-    assert s == {"tau_index": 2, "multi_threat": "worst", "coordination": True, "resume": "clear"}
+    assert s == {"tau_index": 2, "multi_threat": "worst", "coordination": False, "resume": "direct"}
 
 
 def test_the_cli_shares_one_set_of_encounter_options(tmp_path):

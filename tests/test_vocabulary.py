@@ -88,7 +88,7 @@ def test_the_presets_are_data_files_and_name_registered_logics():
     from bus_schemas.logics import PRESETS_DIR, logic_spec, preset, preset_names
 
     files = sorted(p.stem for p in PRESETS_DIR.glob("*.toml"))
-    assert files == ["acasxu", "acasxu-uncoordinated", "bands", "bands-buffered", "mpc", "mpc-paper", "mvp"]
+    assert files == ["acasxu", "acasxu-coordinated", "bands", "bands-buffered", "mpc", "mpc-paper", "mvp"]
     for name in files:
         p = preset(name)
         assert p.resolved_policy() in vocab.POLICIES and logic_spec(p.logic).name == p.logic

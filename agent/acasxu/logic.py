@@ -33,7 +33,7 @@ One decision (one call of :meth:`AcasXuLogic.decide`, 1 Hz):
 4. The advisory is the argmin (lower is better, README "Outputs and advisory choice"). Its turn rate
    (0, +-1.5, +-3 deg/s, positive = left, README) is clipped to ``max_turn_rate``, the cap the paper
    applies to both logics (2 deg/s, paper §IV).
-5. Coordination (``coordination``, on by default): an equipped pair takes complementary senses, as
+5. Coordination (``coordination``; off by default, on in the preset ``acasxu-coordinated``): an equipped pair takes complementary senses, as
    ACAS X coordination does. Each aircraft publishes the sense it flies (``Intent.sense``: +1 left,
    -1 right) and when it took it. An aircraft whose neighbour took a sense first (at the same tick:
    the neighbour with the lower id) keeps to the complementary sense: its advisory is the best-scored
@@ -45,7 +45,7 @@ One decision (one call of :meth:`AcasXuLogic.decide`, 1 Hz):
    Dubins path to its next waypoint (``agent.prediction.intent_path``), within the turn-rate limit.
    Turning back at once (``resume = "direct"``) is where the livelock of the paper's introduction
    comes from (after Stroeve et al.): with the research networks the same-speed 45 and 90 deg
-   crossings flew 16-29 km of extra distance that way. ``resume = "clear"`` (the default) turns back
+   crossings flew 16-29 km of extra distance that way. ``resume = "clear"`` (``acasxu-coordinated``) turns back
    only when the way back is clear: the COC network, evaluated every ``RESUME_STEP_S`` along the
    Dubins path back for ``RESUME_LOOKAHEAD_S`` with the intruders flying straight, advises COC
    throughout; until then the aircraft holds its track. (Holding until the intruders diverge, as
@@ -107,8 +107,8 @@ class AcasXuConfig:
     network_dir: str | None = None
     tau_index: int = 0
     multi_threat: str = "sum"
-    coordination: bool = True
-    resume: str = "clear"
+    coordination: bool = False
+    resume: str = "direct"
 
     def __post_init__(self):
         if not (math.isfinite(self.max_turn_rate) and self.max_turn_rate > 0.0):
