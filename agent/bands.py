@@ -44,7 +44,7 @@ import time
 import numpy as np
 
 from agent.logic import LogicSetup
-from agent.prediction import intent_path
+from agent.prediction import intent_path, intent_turn_rates
 from agent.route import RouteTracker
 from agent.types import Decision, OwnState, Track
 from bus_schemas.logic_settings import BandsSettings
@@ -169,9 +169,9 @@ class BandsLogic:
     def _decide(self, own: OwnState, tracks: list[Track]) -> Decision:
         s = self.s
         waypoint = self.route.update(own)
+        if not tracks:  # nothing to check the route against: only its first turn rate is needed
+            return self._fly_route(float(intent_turn_rates(own.pose, waypoint, self.speed, self.umax, 1)[0]), [])
         route_p, route_v, u_route = self._route_path(own, waypoint)
-        if not tracks:
-            return self._fly_route(own, u_route, [])
         int_p, int_v = intruder_paths(tracks, own.t, self.times)
         k = self.n_alert + 1
         on_route = conflicts(route_p[None, :k], route_v[None, :k], int_p[:, :k], int_v[:, :k], self.volume)[0]
@@ -180,7 +180,7 @@ class BandsLogic:
             if self.route_free_since is None:
                 self.route_free_since = own.t
             if self.side == 0 or own.t - self.route_free_since >= s.hysteresis_time_s:
-                return self._fly_route(own, u_route, threats)
+                return self._fly_route(u_route, threats)
         else:
             self.route_free_since = None
         own_p, own_v = kinematic_paths(own.x, own.y, own.sigma, self.speed, self.offsets, self.turn_rate, self.times)
@@ -207,7 +207,7 @@ class BandsLogic:
         self.side = self._choose_side(own.t, sides)
         return self._turn_to(own, sides[self.side][1], status, threats, free)
 
-    def _fly_route(self, own: OwnState, u_route: float, threats: list[int]) -> Decision:
+    def _fly_route(self, u_route: float, threats: list[int]) -> Decision:
         self.side, self.target, self.side_since = 0, None, -math.inf
         return Decision(turn_rate=float(min(max(u_route, -self.umax), self.umax)),
                         info={"status": "bands:route", "threats": threats})

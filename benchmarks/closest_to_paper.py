@@ -18,6 +18,9 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from daa.table import row_id  # noqa: E402  ("auto-nosens-partial", as the table's incomplete_rows name rows)
 PAPER = ROOT.parent / "shared" / "docs" / "paper-table1.csv"
 
 
@@ -41,7 +44,7 @@ def compare(table: dict, paper: dict[tuple, dict], logics: list[str]) -> list[di
         row = {"delay": key[0], "sensor_errors": key[1], "equipage": key[2], "paper": p, "logics": {}}
         for lg in logics:
             o = ours.get((*key, lg))
-            rid = f"{key[0]}-{'sens' if key[1] else 'nosens'}-{key[2]} {lg}"
+            rid = f"{row_id(key)} {lg}"
             if o is None or rid in incomplete:
                 row["logics"][lg] = None  # missing or incomplete: no verdict on it
                 continue

@@ -76,7 +76,6 @@ def logic_summary(table: dict) -> list[dict]:
             "incomplete_rows": sorted(k.split(" ")[0] for k in incomplete if k.split(" ", 1)[1] == lg),
             "ldwc_runs": sum(1 for r in runs if r["ldwc"]),
             "nmac_runs": sum(1 for r in runs if r["nmac"]),
-            "rows_without_ldwc": sum(1 for r in rows if r["ldwc_pct"] == 0.0),
             "hmd_min_m": min(r["hmd_m"] for r in runs),
             "afd_partial_m": _mean([r["afd_m"] for r in runs if r["spec"]["equipage"] == "partial"]),
             "afd_all_m": _mean([r["afd_m"] for r in runs if r["spec"]["equipage"] == "all"]),
@@ -114,7 +113,8 @@ def render_baselines(folder: Path) -> str:
         decisions = json.loads(DECISIONS.read_text())["logics"]
     except (OSError, ValueError, KeyError):
         decisions = {}
-    for s in logic_summary(table):
+    summary = logic_summary(table)
+    for s in summary:
         now = current_preset(recorded.get(s["logic"], {}))
         label = f"`{s['logic']}`" if now == s["logic"] else \
             (f"`{now}` (column `{s['logic']}`)" if now else f"`{s['logic']}` (no preset of today's code)")
@@ -128,11 +128,11 @@ def render_baselines(folder: Path) -> str:
                      f"| {_fmt_m(s['afd_all_m'])} | {_fmt_m(s['afd_max_m'])} | {ratio} | {dec} |")
     seeds = table.get("settings", {}).get("seeds", "")
     note = f"From `{rel}/table.json` ({seeds})."
-    if any(not s["decision_median_s"] for s in logic_summary(table)):
+    if any(not s["decision_median_s"] for s in summary):
         note += (" Decision times marked (bench): runs of that code recorded none; from "
                  "`benchmarks/results/decisions.json` (`python benchmarks/bench_decisions.py`, one process).")
     note += " A column is named by today's preset with the logic, policy and settings it flew."
-    for s in logic_summary(table):
+    for s in summary:
         if s["incomplete_rows"]:
             note += (f" `{s['logic']}`: {len(s['incomplete_rows'])} rows incomplete, aggregated over their runs "
                      "finished (table.md lists them).")
