@@ -16,8 +16,15 @@ address; tested here against ``daa-sitl`` (``world.sitl``), which speaks the sam
   course turned by u x ``LOOKAHEAD_S`` in u's direction, with a = V |u|. The target stays
   ``LOOKAHEAD_S`` x |u| ahead, so the autopilot turns at its limit, |u|. Below the smallest rate
   ArduPlane's acceleration floor allows (0.05 m/s^2, about 0.05 deg/s at 120 kt), and for u = 0,
-  the present course is held with a = V ``HOLD_RATE``. Lag: the roll-in, about 2.5 s to the 12 deg bank of 2 deg/s at 120 kt on
-  ``daa-sitl`` (bank slewed at 5 deg/s), plus the link's latency.
+  the present course is held with a = V ``HOLD_RATE``.
+* Closed loop on the course rate (``turn_loop="adaptive"``, the default). A real ArduPlane flies
+  72-77 % of the rate that heading target and limit ask for (``../shared/docs/arduplane-guided.md``:
+  its airframe turns below the coordinated rate of its bank); another autopilot's gains do other
+  things. So each command compares the course rate of the last ``RATE_WINDOW_S`` of telemetry with
+  the command, once the command has been steady that long plus ``SETTLE_S``, and an adaptive factor
+  k (``K_LIMITS``) scales both the heading lead and the acceleration limit: k u ``LOOKAHEAD_S`` and
+  k V |u|. k is the autopilot's identified turn-rate gain; it is kept across commands. ``"open"``:
+  k = 1 always (the adapter before issue 29).
 * Link supervision: no heartbeat for ``LINK_TIMEOUT_S`` -> ``link_ok`` is False and guidance is
   withheld (``command_turn_rate`` returns False), until heartbeats come back; the caller records
   ``autopilot_lost`` / ``autopilot_back``.
@@ -27,6 +34,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections import deque
 from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported: MAVLink 2 framing
@@ -44,6 +52,13 @@ HOLD_RATE = MAX_TURN_RATE_RAD  # rad/s: acceleration limit used to hold a course
 MIN_ACCEL_LIMIT = 0.05  # m/s^2: ArduPlane floors the acceleration limit at this (GCS_Mavlink.cpp)
 GUIDED = 15  # ArduPlane custom mode number (ArduPlane/mode.h)
 ACK_TIMEOUT_S = 3.0
+TURN_LOOPS = ("adaptive", "open")
+RATE_WINDOW_S = 2.0  # s of telemetry the course rate is measured over (as on the real ArduPlane, the facts doc)
+SETTLE_S = 5.0  # s a command must have been steady before the window: the roll-in and its overshoot (about 5 s) are not learnt as a gain
+K_LIMITS = (0.5, 3.0)  # the adaptive factor's range (the facts doc; the real ArduPlane settled at 1.36)
+K_GAIN = 0.2  # exponent of the measured ratio applied per update: a fifth of the log-error each second, slow against the 2-3 s the rate takes to show a new k (ours: 0.5 oscillated on daa-sitl)
+MIN_ADAPT_RATE = math.radians(0.25)  # rad/s: below this the measured rate is too noisy to learn from (ours)
+STEADY_SHARE = 0.1  # commands within 10 % of each other count as one steady command (ours)
 
 
 @dataclass(frozen=True)
@@ -71,11 +86,16 @@ class AutopilotLink:
     """One autopilot over MAVLink; single-threaded: call ``poll()`` regularly."""
 
     def __init__(self, url: str, origin: Origin, *, source_system: int = 255, clock=time.monotonic,
-                 signing_key: bytes | None = None):
+                 signing_key: bytes | None = None, turn_loop: str = "adaptive"):
         """``signing_key``: MAVLink 2 signing (32 bytes, shared with the autopilot): everything sent is
         signed, and anything received unsigned or signed with another key is dropped (counted in
         ``rejected``), so a third party on the link can neither steer nor spoof the aircraft."""
-        self.origin, self.clock = origin, clock
+        if turn_loop not in TURN_LOOPS:
+            raise ValueError(f"turn loop must be one of {TURN_LOOPS}, got {turn_loop!r}")
+        self.origin, self.clock, self.turn_loop = origin, clock, turn_loop
+        self.k = 1.0  # the autopilot's identified turn-rate gain (adaptive loop)
+        self._courses: deque = deque()  # (t, course ENU) of recent fixes
+        self._commands: deque = deque()  # (t, u) of recent commands
         self.link = mavutil.mavlink_connection(url, source_system=source_system, source_component=190,
                                                dialect="ardupilotmega")
         if signing_key is not None:
@@ -85,6 +105,7 @@ class AutopilotLink:
         self.last_heartbeat: float | None = None
         self.fix: OwnFix | None = None
         self.acks: dict[int, int] = {}  # last result per command
+        self.mission_ack: int | None = None  # the last MISSION_ACK's result
         self.sent = 0
         self._next_hb = 0.0
 
@@ -117,8 +138,13 @@ class AutopilotLink:
             ve, vn, _ = pymap3d.uvw2enu(*pymap3d.enu2uvw(m.vy * 0.01, m.vx * 0.01, 0.0, lat, lon),
                                         o.lat_deg, o.lon_deg)
             self.fix = OwnFix(self.clock(), float(e), float(n), float(u), math.atan2(vn, ve), math.hypot(vn, ve))
+            self._courses.append((self.fix.t, self.fix.sigma))
+            while self._courses and self._courses[0][0] < self.fix.t - 2.0 * RATE_WINDOW_S:
+                self._courses.popleft()
         elif kind == "COMMAND_ACK":
             self.acks[int(m.command)] = int(m.result)
+        elif kind == "MISSION_ACK":
+            self.mission_ack = int(m.type)
 
     @property
     def rejected(self) -> int:
@@ -147,8 +173,14 @@ class AutopilotLink:
         """Wait for the autopilot's heartbeat (``step``: called while waiting, e.g. a simulator)."""
         return self._wait(lambda: self.target is not None, timeout_s, step)
 
-    def set_guided(self, timeout_s: float = ACK_TIMEOUT_S, step=None) -> bool:
-        """Switch to GUIDED; True once the ACK said ACCEPTED and a heartbeat shows GUIDED."""
+    def wait_fix(self, timeout_s: float = 30.0, step=None) -> bool:
+        """Wait for the first GLOBAL_POSITION_INT (so that GUIDED can hold the course at once)."""
+        return self._wait(lambda: self.fix is not None, timeout_s, step)
+
+    def set_guided(self, timeout_s: float = ACK_TIMEOUT_S, step=None, hold: bool = False) -> bool:
+        """Switch to GUIDED; True once the ACK said ACCEPTED and a heartbeat shows GUIDED. ``hold``:
+        hold the present course as soon as the switch is accepted (entering GUIDED starts a loiter;
+        an in-process run's clock runs through the handshake, a lock-step world's does not)."""
         if self.target is None:
             raise RuntimeError("no autopilot yet: connect() first")
         self.acks.pop(mav.MAV_CMD_DO_SET_MODE, None)
@@ -157,6 +189,8 @@ class AutopilotLink:
         ok = self._wait(lambda: mav.MAV_CMD_DO_SET_MODE in self.acks, timeout_s, step)
         if not ok or self.acks[mav.MAV_CMD_DO_SET_MODE] != mav.MAV_RESULT_ACCEPTED:
             return False
+        if hold and self.fix is not None:
+            self._send_heading(self.fix.sigma, max(self.fix.speed, 1.0) * HOLD_RATE)
         return self._wait(lambda: self.mode == GUIDED, timeout_s, step)
 
     # -- guidance ------------------------------------------------------------------------------
@@ -167,18 +201,52 @@ class AutopilotLink:
             raise ValueError(f"turn rate must be finite, got {u!r}")
         if self.fix is None or self.target is None or not self.link_ok() or self.mode != GUIDED:
             return False
+        now = self.clock()
+        self._commands.append((now, u))
+        while self._commands and self._commands[0][0] < now - RATE_WINDOW_S - SETTLE_S - 1.0:
+            self._commands.popleft()
+        if self.turn_loop == "adaptive":
+            self._adapt(u, now)
         speed = max(self.fix.speed, 1.0)
         if speed * abs(u) >= MIN_ACCEL_LIMIT:
-            course_enu, accel = self.fix.sigma + u * LOOKAHEAD_S, speed * abs(u)
+            course_enu, accel = self.fix.sigma + self.k * u * LOOKAHEAD_S, self.k * speed * abs(u)
         else:
             course_enu, accel = self.fix.sigma, speed * HOLD_RATE
+        self._send_heading(course_enu, accel)
+        return True
+
+    def measured_turn_rate(self) -> float | None:
+        """Course rate (rad/s, positive left) over the last ``RATE_WINDOW_S`` of telemetry."""
+        if len(self._courses) < 2:
+            return None
+        t1, c1 = self._courses[-1]
+        old = [(t, c) for t, c in self._courses if t <= t1 - RATE_WINDOW_S + 1e-6]
+        if not old:
+            return None
+        t0, c0 = old[-1]
+        return math.remainder(c1 - c0, 2.0 * math.pi) / (t1 - t0) if t1 > t0 else None
+
+    def _adapt(self, u: float, now: float) -> None:
+        """One update of k from the last window, if the command was steady over it and before it."""
+        if abs(u) < MIN_ADAPT_RATE:
+            return
+        since = now - RATE_WINDOW_S - SETTLE_S
+        window = [c for t, c in self._commands if t >= since - 1e-6]
+        if self._commands[0][0] > since + 1e-6 or any(abs(c - u) > STEADY_SHARE * abs(u) for c in window):
+            return
+        r = self.measured_turn_rate()
+        if r is None or r * u <= 0.0:
+            return  # turning the other way (a reversal still rolling through): nothing to learn
+        ratio = abs(u) / abs(r)
+        self.k = min(K_LIMITS[1], max(K_LIMITS[0], self.k * ratio ** K_GAIN))
+
+    def _send_heading(self, course_enu: float, accel: float) -> None:
         heading_deg = (90.0 - math.degrees(course_enu)) % 360.0
         if heading_deg >= 360.0:  # -1e-17 % 360 is 360.0; ArduPlane refuses 360
             heading_deg = 0.0
         self.link.mav.command_int_send(*self.target, mav.MAV_FRAME_GLOBAL, mav.MAV_CMD_GUIDED_CHANGE_HEADING,
                                        0, 0, 0, heading_deg, accel, 0, 0, 0, 0.0)
         self.sent += 1
-        return True
 
     def close(self) -> None:
         self.link.close()

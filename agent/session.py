@@ -468,10 +468,12 @@ class DistributedAgentNode(AgentNode):
         if not link.connect(AUTOPILOT_CONNECT_S):
             link.close()
             return f"no heartbeat from the autopilot at {self.autopilot_url} within {AUTOPILOT_CONNECT_S:g} s"
+        if not link.wait_fix(AUTOPILOT_CONNECT_S):
+            link.close()
+            return f"the autopilot at {self.autopilot_url} sent no position within {AUTOPILOT_CONNECT_S:g} s"
         if not link.set_guided():
             link.close()
             return f"the autopilot at {self.autopilot_url} refused GUIDED (acks {link.acks})"
-        link._wait(lambda: link.fix is not None, AUTOPILOT_CONNECT_S)
         self.autopilot = link
         log.info("aircraft %d: autopilot at %s in GUIDED", self.ac_id, self.autopilot_url)
         return None

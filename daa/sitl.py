@@ -44,9 +44,10 @@ class SitlAircraft:
         try:
             if not self.link.connect(HANDSHAKE_S, self._service):
                 raise SitlFailed(f"aircraft {spec.id}: no heartbeat from its SITL autopilot")
-            if not self.link.set_guided(HANDSHAKE_S, self._service):
+            if not self.link.wait_fix(HANDSHAKE_S, self._service):
+                raise SitlFailed(f"aircraft {spec.id}: no position from its SITL autopilot")
+            if not self.link.set_guided(HANDSHAKE_S, self._service, hold=True):
                 raise SitlFailed(f"aircraft {spec.id}: the autopilot refused GUIDED (acks {self.link.acks})")
-            self.link._wait(lambda: self.link.fix is not None, HANDSHAKE_S, self._service)
         except Exception:
             self.close()
             raise

@@ -22,10 +22,11 @@ STEP_S = 0.05
 
 
 class Rig:
-    def __init__(self, heading_deg=0.0, speed_kt=120.0):
+    def __init__(self, heading_deg=0.0, speed_kt=120.0, turn_loop="adaptive", **vehicle):
         port = free_port(udp=True)
-        self.v = FixedWingSim(ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m, math.radians(heading_deg), speed_kt * KT)
-        self.ap = AutopilotLink(f"udpin:127.0.0.1:{port}", ORIGIN, clock=lambda: self.v.t)
+        self.v = FixedWingSim(ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m, math.radians(heading_deg), speed_kt * KT,
+                              **vehicle)
+        self.ap = AutopilotLink(f"udpin:127.0.0.1:{port}", ORIGIN, clock=lambda: self.v.t, turn_loop=turn_loop)
         self.ep = GuidedEndpoint(f"udpout:127.0.0.1:{port}", self.v, system_id=2)
 
     def step(self):
@@ -50,8 +51,14 @@ def rig():
     r.close()
 
 
-def test_vehicle_turns_no_faster_than_its_acceleration_limit_and_holds_altitude_and_speed():
-    v = FixedWingSim(47.0, 8.0, 8000 * FT, 0.0, 130 * KT)
+# roll-in overshoot of the turn rate over a / V: the earlier loop slews its bank (5 % measured); ArduPlane's
+# ramps in at RLL2SRV_TCONST and overshoots (8 % measured here; the real one's roll passed its limit by 4-5 deg)
+OVERSHOOT = {"rate": 1.05, "arduplane": 1.12}
+
+
+@pytest.mark.parametrize("loop", OVERSHOOT)
+def test_vehicle_turns_no_faster_than_its_acceleration_limit_and_holds_altitude_and_speed(loop):
+    v = FixedWingSim(47.0, 8.0, 8000 * FT, 0.0, 130 * KT, loop=loop)
     v.step(5.0)
     for rate_deg in (2.0, 1.0, 0.5):
         target = v.course + math.radians(60.0)
@@ -61,7 +68,7 @@ def test_vehicle_turns_no_faster_than_its_acceleration_limit_and_holds_altitude_
             v.step(1.0)
             rates.append(math.degrees(math.remainder(v.course - prev, 2 * math.pi)))
             prev = v.course
-        assert max(rates) <= 1.05 * rate_deg  # the turn rate stays within 5 % of a / V (roll-in transient)
+        assert max(rates) <= OVERSHOOT[loop] * rate_deg  # the turn rate stays near a / V (roll-in transient)
         assert max(rates) >= 0.97 * rate_deg  # and reaches it
         assert abs(math.degrees(math.remainder(v.course - target, 2 * math.pi))) < 0.5
         assert abs(v.alt_m - 8000 * FT) < 5.0
@@ -111,8 +118,23 @@ def test_adapter_position_agrees_with_the_vehicle_within_a_metre(rig):
     assert rig.ap.fix.y > 20 * 60.0  # it flew north: the frame is ENU, not NED
 
 
-def test_turn_rate_commands_are_flown_at_the_commanded_rate(rig):
-    assert rig.ap.connect(10, rig.step) and rig.ap.set_guided(3, rig.step)
+# through the adapter, re-commanded every second: 10 % on the earlier loop; on ArduPlane's 18 % (DHC6,
+# 120 kt, 0 -> 2 deg/s) and 27 % (+2 -> -1), as the real one's 9 % (0 -> 2) and 23 % (+2 -> -2), facts doc
+ADAPTER_OVERSHOOT = {"rate": 1.12, "arduplane": 1.30}
+
+
+@pytest.mark.parametrize("loop", ADAPTER_OVERSHOOT)
+def test_turn_rate_commands_are_flown_at_the_commanded_rate(loop):
+    rig = Rig(loop=loop)
+    try:
+        _flies_the_commanded_rate(rig, ADAPTER_OVERSHOOT[loop])
+    finally:
+        rig.close()
+
+
+def _flies_the_commanded_rate(rig, overshoot):
+    # hold=True: straight on until the first command (entering GUIDED would start a loiter)
+    assert rig.ap.connect(10, rig.step) and rig.ap.wait_fix(5, rig.step) and rig.ap.set_guided(3, rig.step, hold=True)
     for u_deg in (2.0, -1.0):  # left, then right (ENU: positive = counter-clockwise)
         rates, prev = [], rig.ap.fix
         for _ in range(40):
@@ -126,8 +148,7 @@ def test_turn_rate_commands_are_flown_at_the_commanded_rate(rig):
         steady = rates[12:]
         assert all(abs(r - u_deg) < 0.05 * abs(u_deg) for r in steady), steady
         same_way = [r for r in rates if r * u_deg > 0]
-        # roll-in overshoot of the turn rate: up to 10 % measured (2 deg/s left, DHC6, 120 kt)
-        assert max(abs(r) for r in same_way) <= 1.12 * abs(u_deg), rates
+        assert max(abs(r) for r in same_way) <= overshoot * abs(u_deg), rates
 
 
 def test_link_loss_is_detected_and_recovery_resumes_guidance(rig):

@@ -5,24 +5,28 @@ Flight dynamics: JSBSim (the ``jsbsim`` package, with its bundled aircraft). The
 (throttle 0.75 at 120 kt, 0.86 at 140 kt); JSBSim's Cessna 310 and PC-7 do not trim there, and
 its C182 not above 120 kt (measured with ``FGFDMExec.do_trim(1)``).
 
-The autopilot does what ArduPlane's GUIDED mode does with ``MAV_CMD_GUIDED_CHANGE_HEADING`` and
-``MAV_CMD_GUIDED_CHANGE_SPEED`` / ``_ALTITUDE`` (ArduPlane ``mode_guided.cpp``): it turns toward
-the target course with a bank limited to atan(a / g), a being the command's centripetal
-acceleration limit, so the turn rate never exceeds a / V; it holds the altitude and the airspeed.
-Loops (ours, tuned on the DHC6 at 8000 ft, 120-140 kt):
+Two lateral loops fly a heading target and its centripetal acceleration limit a
+(``MAV_CMD_GUIDED_CHANGE_HEADING``):
 
-* course -> turn rate: proportional, clipped to a / V;  turn rate -> bank: phi = atan(V w / g)
-  plus a PI correction on the turn-rate error, never beyond the bank of a / V,
-  within ``roll_limit_deg``, slewed at ``roll_slew_deg_s``;  bank -> aileron: PID on the roll angle
-  and rate;  rudder centred (the DHC6 turns with under 0.1 deg of side slip; a yaw damper we tried
-  excited its Dutch roll);
-* altitude -> pitch: PD on the altitude error and climb rate, within ``pitch_limit_deg``;
-  pitch -> elevator: PID on the pitch angle and rate (positive elevator is nose down in JSBSim);
-* airspeed -> throttle: PI about the trim throttle.
+* ``loop="arduplane"`` (the default): ArduPlane's GUIDED loop (``world.sitl.arduplane``: the
+  ``guidedHeading`` PID on the heading error, a bank demand within atan(a / g) and
+  ``ROLL_LIMIT_DEG``, the roll controller's ``RLL2SRV_TCONST``), with its latching: the override is
+  flown until cleared, then the guided waypoint is circled. Below the roll-rate demand: a rate loop on
+  the aileron (ours, per airframe, ``ROLL_RATE_GAINS``), as ArduPlane's tuned ``RLL_RATE_*`` would be.
+* ``loop="rate"``: the project's earlier loop, kinder than ArduPlane: course -> turn rate
+  (proportional, clipped to a / V); turn rate -> bank: phi = atan(V w / g) plus a PI correction on
+  the turn-rate error, never beyond the bank of a / V, within ``roll_limit_deg``, slewed at
+  ``roll_slew_deg_s``; bank -> aileron: PID on the roll angle and rate. It flies a commanded turn
+  rate within 2-6 % in a steady turn (tests/test_sitl.py). Kept because it is what an autopilot
+  tuned to hold a turn rate does: the adapter must track on both (issue 29).
 
-Measured (tests/test_sitl.py): a commanded 2, 1 or 0.5 deg/s is flown within 2-6 % in steady turn;
-on roll-in the turn rate overshoots by up to 5 % (own loop) and 10 % (driven through the MAVLink
-adapter, re-commanded every second); altitude within 5 m and airspeed within 0.5 kt.
+Both: rudder centred (the DHC6 turns with under 0.1 deg of side slip; a yaw damper we tried excited
+its Dutch roll); altitude -> pitch: PD on the altitude error and climb rate, within
+``pitch_limit_deg``; pitch -> elevator: PID on the pitch angle and rate (positive elevator is nose
+down in JSBSim); airspeed -> throttle: PI about the trim throttle (ours; ArduPlane's TECS does both).
+
+Airframes: ``DHC6`` at 120-150 kt, and ``J3Cub`` (Piper J-3 Cub), which trims at 22-28 m/s, for
+the about 25 m/s of ArduPilot's own SITL ``plane`` model (``../shared/docs/arduplane-guided.md``).
 
 Units: SI at the interface (m, m/s, rad, s); JSBSim's feet and knots are converted here only.
 """
@@ -32,8 +36,10 @@ import math
 from dataclasses import dataclass
 
 import jsbsim
+import pymap3d
 
 from bus_schemas.units import FT, KT
+from world.sitl.arduplane import GuidedHeading, GuidedParams, loiter_bank, roll_rate_demand
 
 G = 9.80665  # m/s^2
 DEFAULT_MODEL = "DHC6"
@@ -42,6 +48,22 @@ INTEGRATE_BELOW_RATE = math.radians(0.2)  # rad/s of turn-rate error
 INTEGRATE_BELOW_ROLL = math.radians(3.0)  # rad of roll error
 RESET_CHANGE = 0.1  # share of the acceleration limit: a larger change is a new turn rate (integrators reset)
 FDM_RATE_HZ = 100.0  # JSBSim steps per second (ours: the roll loop needs well above its 2 Hz bandwidth)
+LOOPS = ("arduplane", "rate")
+
+
+@dataclass(frozen=True)
+class RollRateGains:
+    """Roll-rate demand -> aileron (normalised), per airframe: ours, tuned on each JSBSim model as
+    ArduPlane's AUTOTUNE tunes ``RLL_RATE_FF/P/I`` on a real airframe."""
+
+    ff: float  # aileron per rad/s of demanded roll rate
+    kp: float  # aileron per rad/s of roll-rate error
+    ki: float  # aileron per rad of roll-rate error (integral): holds the bank against the airframe
+
+
+ROLL_RATE_GAINS = {"DHC6": RollRateGains(ff=0.5, kp=0.8, ki=1.0),
+                   "J3Cub": RollRateGains(ff=0.5, kp=0.8, ki=1.0)}
+DEFAULT_ROLL_RATE_GAINS = RollRateGains(ff=0.5, kp=0.8, ki=1.0)
 
 
 @dataclass(frozen=True)
@@ -75,7 +97,13 @@ class FixedWingSim:
 
     def __init__(self, lat_deg: float, lon_deg: float, alt_m: float, course_rad: float, airspeed_mps: float,
                  *, model: str = DEFAULT_MODEL, gains: AutopilotGains = AutopilotGains(),
+                 loop: str = "arduplane", guided: GuidedParams = GuidedParams(),
+                 roll_rate_gains: RollRateGains | None = None, airspeed_range: tuple[float, float] | None = None,
                  fdm_rate_hz: float = FDM_RATE_HZ):
+        """``airspeed_range``: what CHANGE_SPEED may ask (ArduPlane's ARSPD_FBW_MIN/MAX belong to the
+        airframe); by default 0.8-1.25 x the initial airspeed (ours)."""
+        if loop not in LOOPS:
+            raise ValueError(f"loop must be one of {LOOPS}, got {loop!r}")
         for name, v in (("lat", lat_deg), ("lon", lon_deg), ("alt", alt_m), ("course", course_rad),
                         ("airspeed", airspeed_mps)):
             if not math.isfinite(v):
@@ -83,6 +111,10 @@ class FixedWingSim:
         if airspeed_mps <= 0:
             raise ValueError(f"airspeed must be > 0, got {airspeed_mps!r}")
         self.g, self.dt = gains, 1.0 / fdm_rate_hz
+        self.loop, self.guided = loop, guided
+        self.model = model
+        self.rr = roll_rate_gains or ROLL_RATE_GAINS.get(model, DEFAULT_ROLL_RATE_GAINS)
+        self.airspeed_range = airspeed_range or (0.8 * airspeed_mps, 1.25 * airspeed_mps)
         jsbsim.FGJSBBase().debug_lvl = 0  # no start-up banner on stdout
         fdm = jsbsim.FGFDMExec(None)
         fdm.set_debug_level(0)
@@ -110,9 +142,14 @@ class FixedWingSim:
         self.trim_throttle = float(fdm["fcs/throttle-cmd-norm[0]"])
         self.trim_pitch = math.radians(float(fdm["attitude/theta-deg"]))
         self.t = 0.0
-        # autopilot targets (GUIDED): hold what the aircraft does at the start
+        # autopilot targets: hold what the aircraft does at the start (an override on its course)
         self.target_course = course_rad
-        self.accel_limit = G * math.tan(math.radians(gains.roll_limit_deg))
+        self.heading_type = "cog"  # "cog" (course over ground) or "heading" (yaw)
+        self.overriding = True  # a heading target is flown; False: the guided waypoint is circled
+        self.guided_wp: tuple[float, float] = (lat_deg, lon_deg)
+        self.accel_limit = G * math.tan(math.radians(self.roll_limit_deg))
+        self._heading = GuidedHeading(guided)
+        self._rate_cmd_i = 0.0
         self.target_airspeed = airspeed_mps
         self.target_alt = alt_m
         self._roll_i = 0.0
@@ -120,6 +157,7 @@ class FixedWingSim:
         self._rate_i = 0.0
         self._pitch_i = 0.0
         self._speed_i = 0.0
+        self.bank_cmd = 0.0  # the bank the lateral loop asks for (rad), for logs and tests
 
     # -- truth ---------------------------------------------------------------------------------
     @property
@@ -167,12 +205,36 @@ class FixedWingSim:
         return float(f["velocities/p-rad_sec"]), float(f["velocities/q-rad_sec"]), float(f["velocities/r-rad_sec"])
 
     # -- autopilot targets ------------------------------------------------------------------------
-    def set_course(self, course_rad: float, accel_limit: float) -> None:
+    @property
+    def roll_limit_deg(self) -> float:
+        return self.guided.ROLL_LIMIT_DEG if self.loop == "arduplane" else self.g.roll_limit_deg
+
+    def set_course(self, course_rad: float, accel_limit: float, heading_type: str = "cog") -> None:
+        """A heading override (CHANGE_HEADING): latched until ``clear_heading`` or ``enter_guided``."""
         if not (math.isfinite(course_rad) and math.isfinite(accel_limit) and accel_limit > 0):
             raise ValueError("course and acceleration limit must be finite, the limit > 0")
+        if heading_type not in ("cog", "heading"):
+            raise ValueError(f"heading type must be 'cog' or 'heading', got {heading_type!r}")
         if abs(accel_limit - self.accel_limit) > RESET_CHANGE * self.accel_limit:
             self._rate_i = self._roll_i = 0.0  # a new turn rate: what was learnt for the old one does not apply
-        self.target_course, self.accel_limit = course_rad, accel_limit
+        self.target_course, self.accel_limit, self.heading_type = course_rad, accel_limit, heading_type
+        self.overriding = True
+        self._heading.new_target()
+
+    def clear_heading(self) -> None:
+        """HEADING_TYPE_DEFAULT or DO_REPOSITION: the override ends; the guided waypoint is flown."""
+        self.overriding = False
+
+    def set_guided_wp(self, lat_deg: float, lon_deg: float) -> None:
+        """A guided waypoint (circled once no heading override is active)."""
+        if not (math.isfinite(lat_deg) and math.isfinite(lon_deg) and abs(lat_deg) <= 90.0):
+            raise ValueError(f"waypoint must be a finite latitude/longitude, got {lat_deg!r}, {lon_deg!r}")
+        self.guided_wp = (lat_deg, lon_deg)
+
+    def enter_guided(self) -> None:
+        """ModeGuided::_enter: the guided waypoint is where the aircraft is; no override."""
+        self.guided_wp = (self.lat_deg, self.lon_deg)
+        self.overriding = False
 
     def set_airspeed(self, airspeed_mps: float) -> None:
         if not (math.isfinite(airspeed_mps) and airspeed_mps > 0):
@@ -196,16 +258,48 @@ class FixedWingSim:
 
     def max_turn_rate(self) -> float:
         """The turn rate (rad/s) the current acceleration limit allows at the current speed."""
-        return min(self.accel_limit, G * math.tan(math.radians(self.g.roll_limit_deg))) / max(self.groundspeed, 1.0)
+        return min(self.accel_limit, G * math.tan(math.radians(self.roll_limit_deg))) / max(self.groundspeed, 1.0)
+
+    def _loiter(self) -> float:
+        """Bank (rad) that circles the guided waypoint."""
+        az, _, dist = pymap3d.geodetic2aer(self.lat_deg, self.lon_deg, self.alt_m, *self.guided_wp, self.alt_m)
+        return loiter_bank(float(dist), math.radians(float(az)), self.course, self.groundspeed, self.guided)
 
     def _control(self) -> None:
-        g, f, dt = self.g, self.fdm, self.dt
-        phi, theta, _ = self.attitude
-        p, q, _ = self.rates
+        f = self.fdm
+        phi, _, _ = self.attitude
+        p, _, _ = self.rates
         v = max(self.airspeed, 1.0)
-        # lateral: course -> turn rate (<= a / V) -> bank (<= roll limit) -> aileron
+        if self.loop == "arduplane":
+            self._lateral_arduplane(phi, p, v)
+        else:
+            w = None if self.overriding else G * math.tan(self._loiter()) / v
+            self._lateral_rate(phi, p, v, w)
+        f["fcs/rudder-cmd-norm"] = 0.0
+        self._longitudinal()
+
+    def _lateral_arduplane(self, phi: float, p: float, v: float) -> None:
+        """ModeGuided::update's roll branch, then the roll controller, then the airframe's rate loop."""
+        if self.overriding:
+            now = self.course if self.heading_type == "cog" else self.attitude[2]
+            bank_cmd = self._heading.bank(wrap_pi(self.target_course - now), self.accel_limit, self.dt)
+        else:
+            bank_cmd = self._loiter()
+        rate_cmd = roll_rate_demand(bank_cmd, phi, self.guided)
+        e = rate_cmd - p
+        self._rate_cmd_i = max(-0.3, min(0.3, self._rate_cmd_i + e * self.dt))
+        self.bank_cmd = bank_cmd
+        self.fdm["fcs/aileron-cmd-norm"] = _clip(self.rr.ff * rate_cmd + self.rr.kp * e + self.rr.ki * self._rate_cmd_i)
+
+    def _lateral_rate(self, phi: float, p: float, v: float, w_loiter: float | None) -> None:
+        """The earlier loop: course -> turn rate (<= a / V) -> bank (<= roll limit) -> aileron."""
+        g, f, dt = self.g, self.fdm, self.dt
         w_max = self.max_turn_rate()
-        w = max(-w_max, min(w_max, g.course_gain * wrap_pi(self.target_course - self.course)))
+        if w_loiter is None:
+            w = max(-w_max, min(w_max, g.course_gain * wrap_pi(self.target_course - self.course)))
+        else:
+            w_max = G * math.tan(math.radians(g.roll_limit_deg)) / v
+            w = max(-w_max, min(w_max, w_loiter))
         # feed-forward bank of a coordinated turn, corrected by the integral of the turn-rate error
         psidot = float(f["velocities/psidot-rad_sec"])
         if abs(w - psidot) < INTEGRATE_BELOW_RATE and abs(self._phi_cmd - phi) < INTEGRATE_BELOW_ROLL:
@@ -220,9 +314,15 @@ class FixedWingSim:
         e_phi = phi_cmd - phi
         if abs(e_phi) < INTEGRATE_BELOW_ROLL:
             self._roll_i = max(-0.5, min(0.5, self._roll_i + e_phi * dt))
+        self.bank_cmd = phi_cmd
         f["fcs/aileron-cmd-norm"] = _clip(g.roll_kp * e_phi + g.roll_ki * self._roll_i - g.roll_kd * p)
-        f["fcs/rudder-cmd-norm"] = 0.0
-        # longitudinal: altitude -> pitch -> elevator (positive = nose down)
+
+    def _longitudinal(self) -> None:
+        g, f, dt = self.g, self.fdm, self.dt
+        _, theta, _ = self.attitude
+        _, q, _ = self.rates
+        v = max(self.airspeed, 1.0)
+        # altitude -> pitch -> elevator (positive = nose down)
         _, _, vd = self.v_ned
         plim = math.radians(g.pitch_limit_deg)
         theta_cmd = self.trim_pitch + g.alt_kp * (self.target_alt - self.alt_m) + g.alt_kd * vd
