@@ -106,6 +106,12 @@ class AutopilotLink:
         self.fix: OwnFix | None = None
         self.acks: dict[int, int] = {}  # last result per command
         self.mission_ack: int | None = None  # the last MISSION_ACK's result
+        self.armed = False  # the heartbeat's MAV_MODE_FLAG_SAFETY_ARMED
+        self.gps_fix_type = 0  # GPS_RAW_INT.fix_type
+        self.ekf_flags = 0  # EKF_STATUS_REPORT.flags
+        self.relative_alt_m: float | None = None  # GLOBAL_POSITION_INT.relative_alt: above home
+        self.boot_s: float | None = None  # the autopilot's own clock (GLOBAL_POSITION_INT.time_boot_ms)
+        self.last_text = ""  # the last STATUSTEXT (why an arm was refused)
         self.sent = 0
         self._next_hb = 0.0
 
@@ -128,8 +134,12 @@ class AutopilotLink:
                 return
             self.target = (m.get_srcSystem(), m.get_srcComponent())
             self.mode = int(m.custom_mode)
+            self.armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
             self.last_heartbeat = self.clock()
         elif kind == "GLOBAL_POSITION_INT":
+            self.boot_s, self.relative_alt_m = m.time_boot_ms * 1e-3, m.relative_alt * 1e-3
+            if self.gps_fix_type < 3 and m.lat == 0 and m.lon == 0:
+                return  # no position estimate yet (before the first fix)
             lat, lon = m.lat * 1e-7, m.lon * 1e-7
             o = self.origin
             e, n, u = pymap3d.geodetic2enu(lat, lon, m.alt * 1e-3, o.lat_deg, o.lon_deg, o.alt_m)
@@ -145,6 +155,12 @@ class AutopilotLink:
             self.acks[int(m.command)] = int(m.result)
         elif kind == "MISSION_ACK":
             self.mission_ack = int(m.type)
+        elif kind == "GPS_RAW_INT":
+            self.gps_fix_type = int(m.fix_type)
+        elif kind == "EKF_STATUS_REPORT":
+            self.ekf_flags = int(m.flags)
+        elif kind == "STATUSTEXT":
+            self.last_text = str(m.text)
 
     @property
     def rejected(self) -> int:

@@ -63,12 +63,13 @@ class LogicSetup:
     max_turn_rate: float  # rad/s, the aircraft's limit
     policy: str  # the delay policy it is to follow (bus_schemas.vocabulary.POLICIES)
     nominal_delay_s: float  # the response delay it may assume (s)
+    on_autopilot: bool = False  # flown by an autopilot (the world sent a frame origin), not the unicycle
 
     @classmethod
     def of(cls, cfg: msg.AgentConfig) -> "LogicSetup":
         return cls(cfg.ac_id, float(cfg.speed), Pose(cfg.initial.x, cfg.initial.y, cfg.initial.sigma),
                    tuple(Pose(w.x, w.y, w.sigma) for w in cfg.route), float(cfg.max_turn_rate), cfg.policy,
-                   float(cfg.nominal_delay_s))
+                   float(cfg.nominal_delay_s), cfg.origin is not None)
 
 
 def _factory(name: str, path: str):

@@ -27,7 +27,7 @@ from agent.prediction import intent_path, predict_track
 from agent.sqp import SqpSettings, SqpSolver
 from agent.route import RouteTracker
 from agent.types import Decision, OwnState, Pose, Track
-from bus_schemas.logic_settings import MpcSettings
+from bus_schemas.logic_settings import AUTOPILOT_RESPONSE_LAG_S, UNICYCLE_RESPONSE_LAG_S, MpcSettings
 from bus_schemas.vocabulary import MAX_HORIZON, MIN_HORIZON, PAPER_HORIZON, POLICIES, SOLVERS, VARIANTS
 NEIGHBOUR_RANGE = 40_000.0  # m: neighbours beyond this cannot matter within N=120 s (2*72 m/s*120 s < 20 km, doubled)
 ON_REFERENCE_M = 1.0  # m: closer than this to the reference, with no threat, the reference is the plan
@@ -42,6 +42,9 @@ class MpcLogicConfig:
     policy: str = "predict"
     reference: str = "route"  # "route": the flight plan in time (ours); "intent": Dubins from now (paper)
     nominal_delay_s: float = 1.0
+    # s of the autopilot's turn-rate lag, modelled by its equivalent dead time: added, in whole steps,
+    # to the commands on their way (bus_schemas.logic_settings.AUTOPILOT_RESPONSE_LAG_S)
+    response_lag_s: float = 0.0
     mpc: MpcParams = field(default_factory=MpcParams)
     solver: str = "sqp"
     sqp: SqpSettings = field(default_factory=SqpSettings)
@@ -72,10 +75,12 @@ class MpcLogicConfig:
             raise ValueError(f"policy must be one of {POLICIES}, got {self.policy!r}")
         if not (self.nominal_delay_s >= 0.0 and math.isfinite(self.nominal_delay_s)):
             raise ValueError(f"nominal_delay_s must be finite and >= 0, got {self.nominal_delay_s}")
+        if not (self.response_lag_s >= 0.0 and math.isfinite(self.response_lag_s)):
+            raise ValueError(f"response_lag_s must be finite and >= 0, got {self.response_lag_s}")
 
 
-def logic_config(settings: MpcSettings, max_turn_rate: float, policy: str, nominal_delay_s: float
-                 ) -> MpcLogicConfig:
+def logic_config(settings: MpcSettings, max_turn_rate: float, policy: str, nominal_delay_s: float,
+                 on_autopilot: bool = False) -> MpcLogicConfig:
     """The MPC's configuration from its validated settings (every variant default resolved there)."""
     d = SqpSettings()
     pick = lambda v, default: default if v is None else v  # noqa: E731  (None: the fast path's default)
@@ -88,8 +93,11 @@ def logic_config(settings: MpcSettings, max_turn_rate: float, policy: str, nomin
     mpc = replace(MpcParams(), max_turn_rate=max_turn_rate, horizon=settings.horizon, r=float(settings.r),
                   disk_constraints=bool(settings.disk), cross_ratio=float(settings.cross_ratio),
                   max_turn_accel=math.radians(accel) if accel > 0.0 else None)
+    lag = settings.response_lag_s
+    if lag is None:
+        lag = AUTOPILOT_RESPONSE_LAG_S if on_autopilot else UNICYCLE_RESPONSE_LAG_S
     return MpcLogicConfig(variant=settings.variant, policy=policy, nominal_delay_s=nominal_delay_s,
-                          reference=settings.reference, mpc=mpc, solver=settings.solver,
+                          response_lag_s=float(lag), reference=settings.reference, mpc=mpc, solver=settings.solver,
                           funnel_rho=float(settings.funnel_rho), funnel_rho_equipped=float(settings.funnel_rho_equipped),
                           sqp=sqp)
 
@@ -97,7 +105,8 @@ def logic_config(settings: MpcSettings, max_turn_rate: float, policy: str, nomin
 def build(setup, settings: MpcSettings) -> "MpcLogic":
     """The factory of the logic ``mpc`` (bus_schemas.logics): ``setup`` is an agent.logic.LogicSetup."""
     return MpcLogic(setup.ac_id, setup.speed, list(setup.route),
-                    logic_config(settings, setup.max_turn_rate, setup.policy, setup.nominal_delay_s), setup.initial)
+                    logic_config(settings, setup.max_turn_rate, setup.policy, setup.nominal_delay_s,
+                                 setup.on_autopilot), setup.initial)
 
 
 def flight_plan(initial: Pose, route: list[Pose], speed: float, max_turn_rate: float, dt: float = 1.0
@@ -148,8 +157,9 @@ class MpcLogic:
         self.publishes_plan = config.variant == "sided"  # plan exchange is the sided variant's
         self.p = config.mpc
         self.route = RouteTracker(route)
-        self.delay_steps = int(round(config.nominal_delay_s / self.p.dt))
-        # Commands issued but not yet acting; the world's delay line starts wings-level (0).
+        # The response delay and the autopilot's lag (its equivalent dead time), in whole steps
+        self.delay_steps = int(round(config.nominal_delay_s / self.p.dt)) + int(round(config.response_lag_s / self.p.dt))
+        # Commands issued but not yet acting (or not yet flown); the world's delay line starts wings-level (0).
         self.queue: deque[float] = deque([0.0] * self.delay_steps)
         self.sides = ps.PassingSideMemory(self.p.rho)
         self._solvers: dict = {}

@@ -63,6 +63,15 @@ PAPER_R = 1000.0  # R on successive control differences (paper §IV)
 # (docs/results/funnel_partial_band). 1 against an equipped one, as before.
 FUNNEL_RHO = 3.0
 FUNNEL_RHO_EQUIPPED = 1.0  # the same against an intruder that publishes its plan (ours)
+# The autopilot's turn-rate response, as the MPC models it: a lag whose equivalent dead time (the
+# heading it loses against an instant response, per unit of rate change) is added to the commands on
+# their way, in whole steps (issue 29). On daa-sitl's ArduPlane GUIDED loop behind the MAVLink adapter
+# it measured 0.4-0.5 s (DHC-6, 120 kt) and 0.6-0.8 s (J3Cub, 25 m/s) for 0 -> 1, 0 -> 2 and
+# +2 -> -2 deg/s; the real ArduPlane's step reached 63 % 1.6 s after the segment began, of which up
+# to 1 s is the wait for the next command and about 1 s the 2 s window's lag
+# (../shared/docs/arduplane-guided.md): one step. The unicycle responds at once: none.
+AUTOPILOT_RESPONSE_LAG_S = 1.0
+UNICYCLE_RESPONSE_LAG_S = 0.0
 
 _VARIANT_DEFAULTS: dict[str, dict[str, Any]] = {
     "sided": {"solver": "sqp", "r": SIDED_R, "cross_ratio": SIDED_CROSS_RATIO, "disk": False,
@@ -86,6 +95,9 @@ class MpcSettings(LogicSettings):
     reference: Optional[Reference] = None  # route: the flight plan in time; intent: Dubins from now
     funnel_rho: float = Field(FUNNEL_RHO, gt=0.0)
     funnel_rho_equipped: float = Field(FUNNEL_RHO_EQUIPPED, gt=0.0)
+    # s: the autopilot's response lag the plan allows for (in whole steps); None: the aircraft's
+    # dynamics' (AUTOPILOT_RESPONSE_LAG_S on an autopilot, UNICYCLE_RESPONSE_LAG_S on the unicycle)
+    response_lag_s: Optional[float] = Field(None, ge=0.0, le=10.0)
     # The fast path's iteration and blocking (agent/sqp.py SqpSettings); None: its own defaults there.
     sqp_max_iter: Optional[int] = Field(None, ge=1)
     sqp_step_tol_deg: Optional[float] = Field(None, gt=0.0)

@@ -15,7 +15,7 @@ from typing import Protocol
 import numpy as np
 
 from bus_schemas import messages as msg
-from bus_schemas.vocabulary import MAX_TURN_RATE_RAD, NO_LOGIC
+from bus_schemas.vocabulary import MAX_TURN_RATE_RAD, NO_LOGIC, SITL
 from world import metrics, streams
 from world.delays import DELAY_PRESETS, LOGNORMAL_MEAN, draw_delay, quantize_delay
 from world.scenario import Scenario, to_toml_dict
@@ -229,7 +229,13 @@ class World:
             initial=msg.Waypoint(spec.x_m, spec.y_m, spec.sigma), route=route, equipped=spec.equipped,
             logic=s.aircraft_logic(spec), policy=s.policy, nominal_delay_s=nominal_delay(s.aircraft_delay(spec)),
             max_turn_rate=self.ac[ac_id].max_turn_rate, settings=s.aircraft_settings(spec), epoch=self.epoch,
+            origin=self._origin(spec),
         )
+
+    def _origin(self, spec) -> msg.GeoOrigin | None:
+        """The frame's origin, for an aircraft flown by an autopilot (its logic may model it)."""
+        o = self.scenario.origin
+        return msg.GeoOrigin(o.lat_deg, o.lon_deg, o.alt_m) if spec.dynamics == SITL else None
 
     def has_daa(self, ac_id: int) -> bool:
         """Whether the aircraft has a DAA logic (not "none"): it is told observations, and it may

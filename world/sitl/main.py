@@ -3,6 +3,13 @@
     daa-sitl --id 2 --mavlink udpout:127.0.0.1:14550 --lat 47.0 --lon 8.0 --alt-ft 8000 \\
              --heading-deg 90 --speed-kt 120 [--model DHC6] [--speed-factor 1] [--duration 600]
 
+    daa-sitl --id 2 --on-ground --lat 47.0 --lon 8.0 --alt-ft 1500 --speed-kt 48.6 --model J3Cub \\
+             --mavlink udpout:127.0.0.1:14550 [--gps-fix-s 20] [--arm-refusals 1]
+
+With ``--on-ground`` it starts disarmed on the field (``--alt-ft`` its elevation): no GPS fix for
+``--gps-fix-s``, arming refused ``--arm-refusals`` times after it, launched by TAKEOFF mode and
+climbing to TKOFF_ALT (world/sitl/launch.py), as a real ArduPlane is got airborne.
+
 It flies in real time (times ``--speed-factor``), starts in AUTO holding its initial course, sends
 heartbeats and telemetry to the MAVLink address, and obeys the GUIDED commands of
 ``world.sitl.mavlink_server``. The agent's side is ``daa-agent --autopilot URL`` (``agent.autopilot``).
@@ -73,6 +80,14 @@ def _command(
     model: str = typer.Option("DHC6", help="JSBSim aircraft model (bundled with the jsbsim package)"),
     speed_factor: float = typer.Option(1.0, "--speed-factor", help="simulated seconds per wall second"),
     duration: float = typer.Option(math.inf, help="simulated seconds to fly"),
+    on_ground: bool = typer.Option(False, "--on-ground",
+                                   help="start disarmed on the field (--alt-ft: its elevation), to be armed and "
+                                        "launched in TAKEOFF mode, as a real autopilot"),
+    gps_fix_s: float = typer.Option(20.0, "--gps-fix-s", help="with --on-ground: simulated seconds to a GPS fix "
+                                                                "(inf: never; a real ArduPlane SITL took about 20)"),
+    arm_refusals: int = typer.Option(0, "--arm-refusals", min=0,
+                                     help="with --on-ground: arm requests refused after the fix (the real one "
+                                          "refused the first, 'Gyros inconsistent')"),
     mavlink_key: Optional[Path] = typer.Option(None, "--mavlink-key", metavar="FILE",
                                                help="MAVLink 2 signing: the aircraft's mavlink-N.key from `daa keys` "
                                                     "(its agent uses the same); unsigned commands are dropped"),
@@ -88,7 +103,8 @@ def _command(
     raise typer.Exit(_main(argparse.Namespace(**options)))
 
 
-STANDALONE_OPTIONS = ("lat", "lon", "alt_ft", "heading_deg", "speed_kt", "model", "speed_factor", "duration")
+STANDALONE_OPTIONS = ("lat", "lon", "alt_ft", "heading_deg", "speed_kt", "model", "speed_factor", "duration",
+                      "on_ground", "gps_fix_s", "arm_refusals")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -135,17 +151,26 @@ def _main(a: argparse.Namespace) -> int:
         print("error: --lat and --lon are required (or --world: the world says where the aircraft starts)",
               file=sys.stderr)
         return exit_codes.BAD_INPUT
+    from world.sitl.launch import GroundStart
     from world.sitl.vehicle import FixedWingSim
 
     try:
-        vehicle = FixedWingSim(a.lat, a.lon, a.alt_ft * FT, math.radians(a.heading_deg), a.speed_kt * KT, model=a.model)
+        if a.on_ground:
+            vehicle = GroundStart(a.lat, a.lon, a.alt_ft * FT, math.radians(a.heading_deg), a.speed_kt * KT,
+                                  gps_fix_s=a.gps_fix_s, arm_refusals=a.arm_refusals, model=a.model)
+            # the airframe must trim at that speed and height: say so now, not at the launch
+            FixedWingSim(a.lat, a.lon, a.alt_ft * FT + 100.0, 0.0, a.speed_kt * KT, model=a.model)
+        else:
+            vehicle = FixedWingSim(a.lat, a.lon, a.alt_ft * FT, math.radians(a.heading_deg), a.speed_kt * KT,
+                                   model=a.model)
     except (ValueError, RuntimeError) as err:
         print(f"error: {err}", file=sys.stderr)
         return exit_codes.BAD_INPUT
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    ep = GuidedEndpoint(a.mavlink, vehicle, system_id=a.id, signing_key=key)
+    ep = GuidedEndpoint(a.mavlink, vehicle, system_id=a.id, signing_key=key,
+                        home_alt_m=a.alt_ft * FT if a.on_ground else 0.0)
     dt = 1.0 / SERVICE_HZ
     t_wall0 = time.monotonic()
     try:

@@ -45,8 +45,10 @@ mav = mavutil.mavlink
 TELEMETRY_HZ = 10.0  # ours; the issue asks for >= 4 Hz
 HEARTBEAT_HZ = 1.0  # MAVLink convention
 # ArduPlane flight mode numbers (ArduPlane/mode.h, enum Mode::Number)
-MODE_AUTO, MODE_GUIDED = 10, 15
-MODES = {MODE_AUTO: "AUTO", MODE_GUIDED: "GUIDED"}
+MODE_AUTO, MODE_TAKEOFF, MODE_GUIDED = 10, 13, 15
+MODES = {MODE_AUTO: "AUTO", MODE_TAKEOFF: "TAKEOFF", MODE_GUIDED: "GUIDED"}
+GPS_FIX_3D = 3  # GPS_FIX_TYPE_3D_FIX
+PARAMS = {"TKOFF_ALT": "tkoff_alt_m", "AIRSPEED_CRUISE": "cruise_mps"}  # settable on a ground start (launch.GroundStart)
 MIN_ACCEL_LIMIT = 0.05  # m/s^2: ArduPlane floors param3 at this (MAX(packet.param3, 0.05f))
 HEADING_TYPE_COG, HEADING_TYPE_HEADING, HEADING_TYPE_DEFAULT = 0, 1, 2  # MAVLink HEADING_TYPE
 REPOSITION_CHANGE_MODE = 1  # MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
@@ -97,11 +99,12 @@ class GuidedEndpoint:
         hb_now = now if wall is None else wall
         if hb_now >= self._next_hb:
             self._next_hb = hb_now + 1.0 / HEARTBEAT_HZ
-            base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_SAFETY_ARMED
+            armed = getattr(self.v, "armed", True)  # an aircraft placed in the air is armed
+            base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mav.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
             if self.mode == MODE_GUIDED:
                 base |= mav.MAV_MODE_FLAG_GUIDED_ENABLED
             self.link.mav.heartbeat_send(mav.MAV_TYPE_FIXED_WING, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
-                                         self.mode, mav.MAV_STATE_ACTIVE)
+                                         self.mode, mav.MAV_STATE_ACTIVE if armed else mav.MAV_STATE_STANDBY)
         if now >= self._next_tel:
             self._next_tel = now + 1.0 / TELEMETRY_HZ
             self._telemetry()
@@ -118,11 +121,17 @@ class GuidedEndpoint:
         roll, pitch, yaw = v.attitude
         p, q, r = v.rates
         hdg_deg = math.degrees(yaw) % 360.0
+        fix = getattr(v, "has_fix", True)
+        lat, lon = (int(round(v.lat_deg * 1e7)), int(round(v.lon_deg * 1e7))) if fix else (0, 0)  # no estimate yet
         self.link.mav.global_position_int_send(
-            ms, int(round(v.lat_deg * 1e7)), int(round(v.lon_deg * 1e7)), int(round(v.alt_m * 1000)),
+            ms, lat, lon, int(round(v.alt_m * 1000)),
             int(round((v.alt_m - self.home_alt_m) * 1000)), _cm(vn), _cm(ve), _cm(vd), int(round(hdg_deg * 100)) % 36000)
         self.link.mav.attitude_send(ms, roll, pitch, yaw, p, q, r)
-        thr = int(round(100 * float(v.fdm["fcs/throttle-cmd-norm[0]"])))
+        self.link.mav.gps_raw_int_send(int(v.t * 1e6), GPS_FIX_3D if fix else 0, lat, lon, int(round(v.alt_m * 1000)),
+                                       80, 120, int(round(100 * v.groundspeed)), int(round(hdg_deg * 100)) % 36000,
+                                       12 if fix else 0)
+        self.link.mav.ekf_status_report_send(0x1F if fix else 0, 0.1, 0.1, 0.1, 0.1, 0.0)
+        thr = int(round(100 * v.throttle))
         self.link.mav.vfr_hud_send(v.airspeed, v.groundspeed, int(round(hdg_deg)) % 360, thr, v.alt_m, -vd)
 
     # -- receiving -----------------------------------------------------------------------------
@@ -138,6 +147,8 @@ class GuidedEndpoint:
                 self._ack(m.command, self._command(m, kind))
             elif kind == "SET_MODE":
                 self._ack(mav.MAV_CMD_DO_SET_MODE, self._set_mode(m.custom_mode))
+            elif kind == "PARAM_SET":
+                self._param_set(m)
             elif kind == "MISSION_ITEM_INT":
                 self._mission_item(m)
             elif kind == "SET_POSITION_TARGET_GLOBAL_INT":
@@ -154,8 +165,13 @@ class GuidedEndpoint:
             return mav.MAV_RESULT_DENIED
         if mode != self.mode:  # a change (ArduPlane keeps a mode asked for again); GUIDED circles where it is
             self.pending.clear()  # guidance for the old mode does not carry over
+            if self.mode == MODE_TAKEOFF and hasattr(self.v, "end_takeoff"):
+                self.v.end_takeoff()
             if mode == MODE_GUIDED:
                 self.v.enter_guided()
+            elif mode == MODE_TAKEOFF:
+                if hasattr(self.v, "takeoff"):
+                    self.v.takeoff()
             else:
                 self.v.set_course(self.v.course, self.v.accel_limit)  # AUTO: our stand-in mission holds the course
         self.mode = mode
@@ -173,6 +189,10 @@ class GuidedEndpoint:
         c = m.command
         if c == mav.MAV_CMD_DO_SET_MODE:
             return self._set_mode(m.param2)
+        if c == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            return self._arm(float(m.param1))
+        if c == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return mav.MAV_RESULT_ACCEPTED  # telemetry goes at TELEMETRY_HZ whatever is asked (at least the 10 Hz asked for)
         if c == mav.MAV_CMD_DO_REPOSITION:
             return self._reposition(m) if kind == "COMMAND_INT" else mav.MAV_RESULT_UNSUPPORTED
         if c not in (mav.MAV_CMD_GUIDED_CHANGE_HEADING, mav.MAV_CMD_GUIDED_CHANGE_SPEED,
@@ -209,6 +229,29 @@ class GuidedEndpoint:
             return mav.MAV_RESULT_DENIED
         self._later(self.v.set_altitude, alt)
         return mav.MAV_RESULT_ACCEPTED
+
+    def _arm(self, p1: float) -> int:
+        if p1 == 1.0:
+            if getattr(self.v, "armed", True):
+                return mav.MAV_RESULT_ACCEPTED
+            why = self.v.arm()
+            if why is None:
+                return mav.MAV_RESULT_ACCEPTED
+            if not self.silenced:
+                self.link.mav.statustext_send(mav.MAV_SEVERITY_CRITICAL, why.encode()[:50])
+            return mav.MAV_RESULT_FAILED
+        if p1 == 0.0:
+            return mav.MAV_RESULT_FAILED  # no disarming in flight (and nothing to disarm for on the ground here)
+        return mav.MAV_RESULT_DENIED
+
+    def _param_set(self, m) -> None:
+        name = m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id.decode().rstrip("\x00")
+        attr = PARAMS.get(name)
+        if attr is None or not hasattr(self.v, "tkoff_alt_m") or not (math.isfinite(m.param_value) and m.param_value > 0):
+            return  # as ArduPilot: an unknown parameter gets no PARAM_VALUE
+        setattr(self.v, attr, float(m.param_value))
+        if not self.silenced:
+            self.link.mav.param_value_send(name.encode(), float(m.param_value), mav.MAV_PARAM_TYPE_REAL32, len(PARAMS), 0)
 
     def _reposition(self, m) -> int:
         if self.mode != MODE_GUIDED and not int(m.param2) & REPOSITION_CHANGE_MODE:

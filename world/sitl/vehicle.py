@@ -194,6 +194,10 @@ class FixedWingSim:
         return float(self.fdm["velocities/vt-fps"]) * FT
 
     @property
+    def throttle(self) -> float:
+        return float(self.fdm["fcs/throttle-cmd-norm[0]"])
+
+    @property
     def attitude(self) -> tuple[float, float, float]:
         """Roll, pitch, yaw (rad; yaw clockwise from true north)."""
         f = self.fdm
