@@ -80,7 +80,7 @@ def _command(
     model: str = typer.Option("DHC6", help="JSBSim aircraft model (bundled with the jsbsim package)"),
     speed_factor: float = typer.Option(1.0, "--speed-factor", help="simulated seconds per wall second"),
     duration: float = typer.Option(math.inf, help="simulated seconds to fly"),
-    on_ground: bool = typer.Option(False, "--on-ground",
+    on_ground: bool = typer.Option(False, "--on-ground", metavar="",
                                    help="start disarmed on the field (--alt-ft: its elevation), to be armed and "
                                         "launched in TAKEOFF mode, as a real autopilot"),
     gps_fix_s: float = typer.Option(20.0, "--gps-fix-s", help="with --on-ground: simulated seconds to a GPS fix "
