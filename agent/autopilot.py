@@ -112,6 +112,7 @@ class AutopilotLink:
         self.relative_alt_m: float | None = None  # GLOBAL_POSITION_INT.relative_alt: above home
         self.boot_s: float | None = None  # the autopilot's own clock (GLOBAL_POSITION_INT.time_boot_ms)
         self.last_text = ""  # the last STATUSTEXT (why an arm was refused)
+        self.geo: tuple[float, float, float] | None = None  # the last position: lat, lon (deg), alt (m, MSL)
         self.sent = 0
         self._next_hb = 0.0
 
@@ -141,6 +142,7 @@ class AutopilotLink:
             if self.gps_fix_type < 3 and m.lat == 0 and m.lon == 0:
                 return  # no position estimate yet (before the first fix)
             lat, lon = m.lat * 1e-7, m.lon * 1e-7
+            self.geo = (lat, lon, m.alt * 1e-3)
             o = self.origin
             e, n, u = pymap3d.geodetic2enu(lat, lon, m.alt * 1e-3, o.lat_deg, o.lon_deg, o.alt_m)
             # the velocity is north/east at the aircraft; the run's frame is north/east at the origin

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import sys
 import time
@@ -138,6 +139,107 @@ def run(
     if res.degraded:
         typer.echo(f"warning: degraded run ({', '.join(res.degraded)}): clipped {summary['commands_clipped']}, "
                    f"refused {summary['commands_refused']}, solver fallbacks {summary['solver_fallbacks']}", err=True)
+        raise typer.Exit(EXIT_DEGRADED)
+
+
+@app.command()
+def fly(
+    autopilot: str = typer.Option(..., metavar="URL", help="the autopilot's MAVLink address (pymavlink URL), e.g. "
+                                  "udpin:0.0.0.0:14550 or tcp:127.0.0.1:5760 (ArduPlane SITL's SERIAL0)"),
+    track: float = typer.Option(90.0, help="AC2's (the autopilot's) track relative to the intruder's, deg clockwise"),
+    equipage: str = typer.Option("partial", help="partial: the intruder has no DAA | all: it flies the logic too"),
+    intruder_speed_kt: Optional[float] = typer.Option(None, "--intruder-speed-kt",
+                                                      help="the intruder's speed, kt (default: the autopilot's)"),
+    t_cpa: float = typer.Option(300.0, "--t-cpa", help="planned closest approach, s after the autopilot is ready"),
+    duration: float = typer.Option(600.0, help="seconds of the autopilot's clock to fly"),
+    logic: str = typer.Option("mpc", help="the logic AC2 (and an equipped intruder) flies: a preset, a logic, or a "
+                              "logic configuration file"),
+    cruise_mps: float = typer.Option(25.0, "--cruise-mps", help="AIRSPEED_CRUISE set before the take-off, m/s"),
+    takeoff_alt_m: float = typer.Option(100.0, "--takeoff-alt-m", help="TKOFF_ALT: the climb before GUIDED, m above home"),
+    fix_timeout_s: float = typer.Option(60.0, "--fix-timeout-s", help="autopilot seconds to wait for a GPS fix"),
+    mavlink_key: Optional[Path] = typer.Option(None, "--mavlink-key", metavar="FILE",
+                                               help="MAVLink 2 signing secret shared with the autopilot (`daa keys`)"),
+    out: Optional[Path] = typer.Option(None, help="write the run's results (JSON) to this file, also when it fails"),
+) -> None:
+    """Fly a paper encounter around a real MAVLink autopilot (AC2), from the ground: take-off, GUIDED,
+    the encounter built where it is, the world on its clock (daa/fly.py)."""
+    from agent.takeoff import TakeoffFailed, TakeoffPlan
+    from bus_schemas.logics import LogicError, choose
+    from bus_schemas.units import KT
+    from daa.fly import ExternalAutopilot, connect_and_get_airborne, encounter_around, ready_here, warm_up
+    from daa.runner import RunFailed, run_inprocess
+    from world.provenance import provenance
+
+    if equipage not in ("partial", "all"):
+        _fail(f"--equipage must be partial or all, got {equipage!r}")
+    for name, v in (("--track", track), ("--t-cpa", t_cpa), ("--duration", duration), ("--cruise-mps", cruise_mps),
+                    ("--takeoff-alt-m", takeoff_alt_m), ("--fix-timeout-s", fix_timeout_s)):
+        if not math.isfinite(v) or (name != "--track" and v <= 0):
+            _fail(f"{name} must be a finite number{'' if name == '--track' else ' > 0'}, got {v}")
+    if intruder_speed_kt is not None and not (math.isfinite(intruder_speed_kt) and intruder_speed_kt > 0):
+        _fail(f"--intruder-speed-kt must be a positive number, got {intruder_speed_kt}")
+    try:
+        preset = choose(logic)
+        settings = preset.resolved_settings().as_wire()
+    except LogicError as err:
+        _fail(str(err))
+    key = None
+    if mavlink_key is not None:
+        from bus_schemas.security import CredentialsError, read_mavlink_key
+
+        try:
+            key = read_mavlink_key(mavlink_key)
+        except CredentialsError as err:
+            _fail(f"--mavlink-key: {err}")
+
+    def failed(reason: str, steps: int = 0, extra: dict | None = None) -> None:
+        typer.echo(f"error: the run failed: {reason}", err=True)
+        if out is not None:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(json.dumps({"status": "failed", "reason": reason, "steps_flown": steps, **(extra or {}),
+                                       "provenance": provenance()}, indent=1))
+            typer.echo(f"results: {out}")
+        raise typer.Exit(exit_codes.FAILED)
+
+    plan = TakeoffPlan(cruise_mps=cruise_mps, takeoff_alt_m=takeoff_alt_m, fix_timeout_s=fix_timeout_s)
+    typer.echo(f"connecting to the autopilot at {autopilot}; getting it airborne (fix, TAKEOFF, arm, climb, GUIDED)")
+    try:
+        link, ready = connect_and_get_airborne(autopilot, plan, key)
+    except (TakeoffFailed, OSError) as err:
+        failed(str(err))
+    typer.echo(f"ready at {ready.lat_deg:.6f}, {ready.lon_deg:.6f}, {ready.alt_m:.0f} m, "
+               f"track {(90 - math.degrees(ready.sigma)) % 360:.0f} deg, {ready.speed:.1f} m/s")
+    def encounter(r):
+        return encounter_around(r, track, equipage=equipage, t_cpa=t_cpa, duration=duration,
+                                intruder_speed=None if intruder_speed_kt is None else intruder_speed_kt * KT,
+                                logic=preset.logic, policy=preset.policy, logic_settings=settings)
+    try:
+        encounter(ready)
+        warm_up(preset.logic)  # the slow first builds, before the start is taken: it flies on meanwhile
+        ready = ready_here(link)
+        sc = encounter(ready)
+    except (ValueError, TakeoffFailed) as err:
+        link.close()
+        failed(str(err))
+    ext = ExternalAutopilot(link, ready.alt_m)
+    try:
+        res = run_inprocess(sc, "fly", external={2: ext})
+    except RunFailed as err:
+        failed(str(err), ext.steps, {"autopilot": ext.report(), "settings": sc.name})
+    finally:
+        ext.close()
+    summary = res.summary()
+    summary["autopilot"] = ext.report()
+    summary["settings"] = res.scenario
+    summary["provenance"] = provenance()
+    typer.echo(f"{sc.name}  {describe_logic(sc)}  on the autopilot's clock (speed-up {summary['autopilot']['speed_up']})")
+    typer.echo(_metrics_line(res.metrics))
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(summary, indent=1))
+        typer.echo(f"results: {out}")
+    if res.degraded:
+        typer.echo(f"warning: degraded run ({', '.join(res.degraded)})", err=True)
         raise typer.Exit(EXIT_DEGRADED)
 
 

@@ -24,14 +24,18 @@ BLAS_THREADS = 1
 
 
 def run_inprocess(scenario: Scenario, run_id: str = "local",
-                  on_step: Callable[[World, dict], None] | None = None) -> RunResult:
+                  on_step: Callable[[World, dict], None] | None = None, external: dict | None = None) -> RunResult:
     """Run one scenario to its end in this process (lock-step, deterministic). Raises RunFailed if
-    an aircraft's logic cannot be built (never flies it on as unequipped)."""
+    an aircraft's logic cannot be built (never flies it on as unequipped). ``external``: the
+    simulators of its ``sitl`` aircraft, given by the caller (``daa.fly``: a real autopilot);
+    None: daa-sitl ones, built here."""
     with threadpool_limits(limits=BLAS_THREADS, user_api="blas"):
-        return _run(scenario, run_id, on_step)
+        return _run(scenario, run_id, on_step, external)
 
 
-def _run(scenario: Scenario, run_id: str, on_step) -> RunResult:
+def _run(scenario: Scenario, run_id: str, on_step, given=None) -> RunResult:
+    if given is not None:
+        return _run_world(scenario, run_id, on_step, given)
     external = {}
     if any(a.dynamics == "sitl" for a in scenario.aircraft):
         from daa.sitl import external_dynamics  # JSBSim and MAVLink only when a scenario asks for them
