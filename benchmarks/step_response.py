@@ -89,6 +89,43 @@ def _measure(u: float, seg, k: float) -> dict:
             "overshoot": round(peak / abs(steady) - 1.0, 4) if steady else None, "k_at_end": round(k, 3)}
 
 
+# The facts doc's heading turns at 25 m/s: (param3 a, turn), and what the real ArduPlane SITL flew
+FACT_TURNS = [(5.0, 120.0, {"largest_roll_deg": 31.4, "peak_rate_deg_s": 8.4, "coordinated_deg_s": 11.5, "t5_s": 18.0}),
+              (10.0, 120.0, {"largest_roll_deg": 50.4, "peak_rate_deg_s": 15.75, "coordinated_deg_s": 22.9, "t5_s": 12.0}),
+              (20.0, 150.0, {"largest_roll_deg": 68.4, "peak_rate_deg_s": 33.8, "coordinated_deg_s": 45.8, "t5_s": 11.3})]
+FACT_ROLL_LIMIT_DEG = 65.0  # the measured SITL rolled to 68.4 deg at a = 20: its limit was not the default 45
+
+
+def heading_turns() -> list[dict]:
+    """One CHANGE_HEADING far from the present course, flown by the ArduPlane loop on the J3Cub at
+    25 m/s, measured as the facts doc measured the real one (ATTITUDE.yaw at 5 Hz, 2 s means)."""
+    from world.sitl.arduplane import G
+    from world.sitl.vehicle import FixedWingSim
+
+    out = []
+    for a, turn, real in FACT_TURNS:
+        v = FixedWingSim(47.0, 8.0, 300.0, 0.0, 25.0, model="J3Cub", guided=GuidedParams(ROLL_LIMIT_DEG=FACT_ROLL_LIMIT_DEG))
+        v.step(3.0)
+        target = v.course + math.radians(turn)
+        v.set_course(target, a)
+        yaws, rolls, t5 = [], [], None
+        for i in range(1, 301):
+            v.step(0.2)
+            yaws.append(v.attitude[2])
+            rolls.append(abs(math.degrees(v.attitude[0])))
+            if t5 is None and abs(math.remainder(target - v.attitude[2], 2 * math.pi)) < math.radians(5.0):
+                t5 = 0.2 * i
+        rates = [math.degrees(math.remainder(b - a_, 2 * math.pi)) / 0.2 for a_, b in zip(yaws, yaws[1:])]
+        peak = max(sum(rates[i:i + 10]) / 10 for i in range(len(rates) - 10))
+        bank = min(math.atan(a / G), math.radians(FACT_ROLL_LIMIT_DEG))
+        coord = math.degrees(G * math.tan(bank) / 25.0)
+        out.append({"accel_limit_mps2": a, "turn_deg": turn, "bank_limit_deg": round(math.degrees(bank), 1),
+                    "largest_roll_deg": round(max(rolls), 1), "peak_rate_deg_s": round(peak, 2),
+                    "coordinated_deg_s": round(coord, 2), "peak_ratio": round(peak / coord, 3),
+                    "t5_s": t5, "real": real, "real_peak_ratio": round(real["peak_rate_deg_s"] / real["coordinated_deg_s"], 3)})
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("docs/results/autopilot-tracking"))
@@ -111,6 +148,16 @@ def main() -> int:
         s1, s2 = rows[0], rows[1]
         fmt = lambda r: f"{r['t63_s']:.1f}, {r['t90_s']:.1f}, {100 * r['overshoot']:.0f} %"  # noqa: E731
         lines.append(f"| {name} | {loop} | {ratios} | {fmt(s1)} | {fmt(s2)} | {rows[-1]['k_at_end']:.2f} |")
+    results["heading_turns"] = turns = heading_turns()
+    (a.out / "step_response.json").write_text(json.dumps(results, indent=1) + "\n")
+    lines += ["", "| param3 a (m/s²), turn | bank limit | largest roll (real) | peak yaw rate, 2 s mean (real) | "
+              "coordinated at the limit | peak / coordinated (real) | time to within 5° (real) |", "|---|---|---|---|---|---|---|"]
+    for r in turns:
+        re_ = r["real"]
+        lines.append(f"| {r['accel_limit_mps2']:g}, {r['turn_deg']:g}° | {r['bank_limit_deg']}° | {r['largest_roll_deg']}° "
+                     f"({re_['largest_roll_deg']}°) | {r['peak_rate_deg_s']} °/s ({re_['peak_rate_deg_s']}) | "
+                     f"{r['coordinated_deg_s']} °/s | {r['peak_ratio']:.2f} ({r['real_peak_ratio']:.2f}) | "
+                     f"{r['t5_s']:.1f} s ({re_['t5_s']} s) |")
     table = "\n".join(lines)
     (a.out / "table.md").write_text(table + "\n")
     print(table)

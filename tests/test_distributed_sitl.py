@@ -29,7 +29,7 @@ def test_agent_flies_a_hosted_sitl_autopilot_over_mavlink_and_keeps_well_clear(p
     assert procs.wait(w, 900) == 0, procs.logs()
     res = json.loads(out.read_text())
     assert res["status"] == "ok" and res["distributed"]["steps"] == 600
-    assert not res["ldwc"] and not res["nmac"] and res["hmd_m"] > 0.9 * RHO_M  # measured 3341 m
+    assert not res["ldwc"] and not res["nmac"] and res["hmd_m"] > 0.9 * RHO_M  # measured 3364 m
     s = res["sitl"]["2"]
     assert s["guidance_received"] == 600 and s["guidance_missed"] == 0  # every tick's guidance, in time
     assert res["turn_rate_tracking"]["2"]["rms_deg_s"] < 1.0
