@@ -64,7 +64,8 @@ def ab_parser(doc: str, default_out: str, reps: int) -> argparse.ArgumentParser:
 
 
 def write_json(path: str | Path, doc: dict) -> None:
-    """Write a benchmark's result file (folders made as needed) and say where."""
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(json.dumps(doc, indent=1))
+    """Append this measurement to the benchmark's result file (``results_store``) and say where."""
+    from results_store import record
+
+    record(Path(path), doc, doc.get("what", "an interleaved A/B of two code versions"))
     print(f"written: {path}")

@@ -247,8 +247,9 @@ def main() -> int:
               f"msgspec {'accepts' if r['msgspec_accepts'] else 'rejects'}")
     doc = {"date": time.strftime("%Y-%m-%d"), "msgspec": msgspec.__version__, "reps": a.reps, "n": a.n,
            "results": res, "rejections": rejections, "verdicts_differ": len(bad)}
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(doc, indent=1) + "\n")
+    from results_store import record
+
+    record(a.out, doc, "the project's codec against msgspec: encode/decode times and what each rejects")
     print(f"-> {a.out}")
     return 0
 

@@ -70,8 +70,9 @@ def main() -> int:
             print(f"{lg:22s} {v['median_ms']:10.3f} {v['p95_ms']:8.3f} {v['max_ms']:8.2f} {v['median_over_fastest']:9.1f}")
         else:
             print(f"{lg:22s} {v['error']}")
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(result, indent=1))
+    from results_store import record
+
+    record(a.out, result, "every logic's decision time on the same encounters, in one process")
     print(f"written: {a.out}")
     return 0
 

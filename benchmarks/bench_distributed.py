@@ -279,8 +279,10 @@ def main() -> None:
             best = n
         out["realtime"]["largest_n_keeping_1hz"] = best
         print(f"largest number of aircraft keeping real time at 1 Hz: {best}")
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps(out, indent=1))
+    from results_store import record
+
+    record(Path(a.out), out, "distributed runs over Zenoh: lock-step overhead per tick against the transport "
+                             "floor, and the largest number of MPC aircraft keeping real time at 1 Hz")
     print(f"written: {a.out}")
 
 

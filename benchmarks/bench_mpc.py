@@ -83,8 +83,13 @@ def main() -> None:
             out["ratios"].append(r)
             print(f"{case:22s} ipopt / {fast}: median x{r['median_ratio']:.1f}, p99 x{r['p99_ratio']:.1f}, "
                   f"wall x{r['wall_ratio']:.1f}; AFD {100 * r['afd_change']:+.1f} %", flush=True)
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(out, indent=1))  # after each encounter: partial results kept
+        partial = Path(args.out).with_suffix(".partial.json")
+        partial.parent.mkdir(parents=True, exist_ok=True)
+        partial.write_text(json.dumps(out, indent=1))  # after each encounter: partial results kept
+    from results_store import record
+
+    record(Path(args.out), out, "the MPC's solvers side by side on the same encounters: solve times and their ratios")
+    partial.unlink(missing_ok=True)
     print(f"written: {args.out}")
 
 

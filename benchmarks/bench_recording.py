@@ -100,8 +100,9 @@ def main() -> None:
           f" wall -> overhead {100 * out['overhead_wall']:+.1f} % wall, {100 * out['overhead_cpu']:+.1f} % CPU,"
           f" {100 * out['overhead_in_recorder']:.1f} % inside the recorder calls; .rrd {r['rrd_bytes'] / 1e6:.1f} MB"
           f"  (target < {100 * TARGET:.0f} %: {'ok' if out['within_target'] else 'EXCEEDED'})")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=1))
+    from results_store import record
+
+    record(Path(args.out), out, "the Rerun recorder's overhead on an in-process run (wall and CPU)")
     print(f"written: {args.out}")
     tmpdir.cleanup()
 

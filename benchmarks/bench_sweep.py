@@ -111,8 +111,10 @@ def main() -> None:
         print(f"  {lg:9s} {p['runs']:4d} runs, mean run {p['run_wall_s_mean']:.1f} s, solve share {p['solve_share_of_run']:.0%}")
     print(f"projected full 16-row sweep ({len(full)} runs, {', '.join(logics)}): "
           f"{out['projected_full_sweep']['wall_h_on_these_workers']:.1f} h on {n_workers} workers")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=1))
+    from results_store import record
+
+    record(Path(args.out), out, "a table sweep's wall time on the embedded Dask cluster, split into cluster "
+                                "start, runs and solving")
     print(f"written: {args.out}")
 
 

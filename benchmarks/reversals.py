@@ -66,10 +66,11 @@ def main() -> None:
         "max_change_deg_s": max(max(r["max_change_deg_s"].values()) for r in rows),
     }
     print(json.dumps(summary))
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps({"equipage": "all", "params": params, "full_reversal": ">= 1.9 x 2 deg/s",
-                                 "direction_change": "du reverses, both |du| >= 0.5 deg/s",
-                                 "summary": summary, "runs": rows}, indent=1) + "\n")
+    from results_store import record
+
+    record(a.out, {"equipage": "all", "params": params, "full_reversal": ">= 1.9 x 2 deg/s",
+                   "direction_change": "du reverses, both |du| >= 0.5 deg/s", "summary": summary, "runs": rows},
+           "chatter of the issued turn rate in the all-equipped deterministic runs (full reversals, direction changes)")
 
 
 if __name__ == "__main__":

@@ -45,8 +45,9 @@ def main() -> int:
                "mean_afd_m": round(sum(r["afd_m"] for r in runs) / len(runs), 1)}
     doc = {"code": code, "date": time.strftime("%Y-%m-%d"), "wall_s": round(time.time() - t0, 1),
            "summary": summary, "runs": runs}
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(doc, indent=1) + "\n")
+    from results_store import record
+
+    record(a.out, doc, "the all-equipped encounters in conflict from the first tick (CPA 150 s and 200 s after the start)")
     print(json.dumps(summary), f"-> {a.out}")
     return 0
 

@@ -352,7 +352,7 @@ def _alert(err) -> str:
 # Puts a second an agent's link may make on each of its keys (intent, cmd, events), at the world's
 # router: Zenoh's downsampling, kept per link and key, drops the excess, so a flood from one client
 # costs the others nothing. Twice the fastest lock-step tick measured (0.9 ms with 2 route followers,
-# benchmarks/results/distributed_s13.json): a real agent puts one of each a tick, never faster (ours).
+# benchmarks/results/distributed.json (the measurement formerly distributed_s13.json)): a real agent puts one of each a tick, never faster (ours).
 AGENT_MAX_PUT_HZ = 2000.0
 
 

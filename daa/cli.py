@@ -170,8 +170,10 @@ def fly(
     from daa.runner import RunFailed, run_inprocess
     from world.provenance import provenance
 
-    if equipage not in ("partial", "all"):
-        _fail(f"--equipage must be partial or all, got {equipage!r}")
+    from bus_schemas.vocabulary import EQUIPAGES
+
+    if equipage not in EQUIPAGES:
+        _fail(f"--equipage must be one of {', '.join(EQUIPAGES)}, got {equipage!r}")
     for name, v in (("--track", track), ("--t-cpa", t_cpa), ("--duration", duration), ("--cruise-mps", cruise_mps),
                     ("--takeoff-alt-m", takeoff_alt_m), ("--fix-timeout-s", fix_timeout_s)):
         if not math.isfinite(v) or (name != "--track" and v <= 0):

@@ -110,7 +110,9 @@ def render_baselines(folder: Path) -> str:
              "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|"]
     recorded = table.get("settings", {}).get("logics", {})
     try:  # decision times of logics whose runs did not record them (benchmarks/bench_decisions.py)
-        decisions = json.loads(DECISIONS.read_text())["logics"]
+        doc = json.loads(DECISIONS.read_text())
+        # benchmarks/results_store.py: the newest of the measurements, each with its code version
+        decisions = (doc["measurements"][-1] if "measurements" in doc else doc)["logics"]
     except (OSError, ValueError, KeyError):
         decisions = {}
     summary = logic_summary(table)

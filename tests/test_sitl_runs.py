@@ -52,7 +52,10 @@ def test_external_dynamics_plumbing_reproduces_the_unicycle():
     from world.node import WorldNode
 
     ref = run_inprocess(paper_encounter(90, 120, "partial", duration=200.0, t_cpa=150.0)).summary()
-    sc = paper_encounter(90, 120, "partial", duration=200.0, t_cpa=150.0, dynamics="sitl")
+    # the MPC models an autopilot's lag on external dynamics (response_lag_s); a unicycle behind the
+    # plumbing has none, so the same logic as the reference is told so
+    sc = paper_encounter(90, 120, "partial", duration=200.0, t_cpa=150.0, dynamics="sitl",
+                         logic_settings={"response_lag_s": 0.0})
     world = World(sc, "x", {2: Unicycle(sc.aircraft[1])})
     bus = InMemoryBus()
     wn = WorldNode(bus, world)
