@@ -29,7 +29,9 @@ x-image: &image
 services:
   world:
     <<: *image
-    command: [daa-world, --listen, "tcp/0.0.0.0:7447", --run, compose, --join-timeout, "300", --progress, "10",
+    # --trusted-network: the sim network is internal (no route out, no published port), so only this
+    # run's containers reach the world's port; a run across hosts uses --secure instead (docs/security.md)
+    command: [daa-world, --listen, "tcp/0.0.0.0:7447", --trusted-network, --run, compose, --join-timeout, "300", --progress, "10",
               --sitl, process, --scenario, "/scenarios/${DAA_SCENARIO:-paper_90deg_120kt_partial.toml}",
               --out, /out/result.json]
     volumes:

@@ -123,6 +123,10 @@ RC="$("${COMPOSE[@]}" ps -a world --format '{{.ExitCode}}')"
 "${COMPOSE[@]}" logs >"$WORK/run1.log" 2>&1
 "${COMPOSE[@]}" ps -a --format '{{.Service}} {{.ExitCode}}' >"$WORK/exits1.txt"
 grep '^world' "$WORK/run1.log" | tail -n 6
+# the default run listens on compose's internal network only: it must not warn about an open port
+if grep '^world' "$WORK/run1.log" | grep -q "warning: listening"; then
+  echo "compose_test: the default compose run warned about its internal network's port"; exit 1
+fi
 [ "$RC" = 3 ] || { tail -n 60 "$WORK/run1.log"; echo "compose_test: world exited with '$RC', expected 3 (degraded)"; exit 1; }
 "$PY" - "$VICTIM_AC" "$WORK/exits1.txt" <<'PYEOF'
 import json, sys

@@ -15,7 +15,6 @@ Interleaved repetitions, medians, ratios; written to ``benchmarks/results/codec_
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import statistics
 import sys

@@ -22,7 +22,6 @@ Usage: python benchmarks/bench_distributed.py [--out FILE] [--lockstep-s 60] [--
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import subprocess

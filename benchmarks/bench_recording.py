@@ -10,7 +10,6 @@ Usage: python benchmarks/bench_recording.py [--reps 3] [--case 90/120] [--durati
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import tempfile
 import time

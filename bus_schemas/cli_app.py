@@ -6,6 +6,8 @@ because agent and world both build command lines and may import nothing from eac
 """
 from __future__ import annotations
 
+import inspect
+
 import typer
 import typer.core
 
@@ -18,12 +20,36 @@ def _plain(opt):
     return opt
 
 
+def reflow(text: str | None) -> str | None:
+    """A docstring as help: each paragraph's lines joined into one, so the terminal wraps it at its
+    own width (typer keeps single line breaks after the first paragraph). Indented lines (command
+    examples) and lists are kept as written."""
+    if not text:
+        return text
+    out = []
+    for para in inspect.cleandoc(text).split("\n\n"):
+        lines = para.split("\n")
+        if para.startswith("\b") or any(ln.startswith((" ", "\t", "- ", "* ", "|")) for ln in lines):
+            out.append(para)
+        else:
+            out.append(" ".join(ln.strip() for ln in lines))
+    return "\n\n".join(out)
+
+
 class PlainHelpCommand(typer.core.TyperCommand):
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)
+        self.help = reflow(self.help)
+
     def get_help_option(self, ctx):
         return _plain(super().get_help_option(ctx))
 
 
 class PlainHelpGroup(typer.core.TyperGroup):
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)
+        self.help = reflow(self.help)
+
     def get_help_option(self, ctx):
         return _plain(super().get_help_option(ctx))
 

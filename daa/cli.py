@@ -659,7 +659,7 @@ EXIT_SIGINT, EXIT_SIGTERM = exit_codes.INTERRUPTED, exit_codes.TERMINATED
 def main() -> None:
     import signal
 
-    from daa.sweep import TERMINATED, raise_terminated
+    from daa.interrupt import TERMINATED, raise_terminated
 
     # SIGTERM stops a sweep as Ctrl-C does (cancel, close the cluster, keep every finished run):
     # a sweep started in the background has SIGINT ignored, so kill is how it is stopped

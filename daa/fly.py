@@ -166,7 +166,9 @@ def ready_here(link: AutopilotLink, timeout_s: float = 5.0) -> Ready:
 def warm_up(logic: str) -> None:
     """Import and compile what the first step would (the MPC's kernels), so that the run starts
     where the autopilot was found ready, not seconds of flight later."""
-    import daa.runner  # noqa: F401  (agents, world, codec)
+    import importlib
+
+    importlib.import_module("daa.runner")  # agents, world, codec
 
     if logic == "mpc":
         from agent.sqp import warm_up_kernels

@@ -83,41 +83,67 @@ def separation_plot(results: list, labels: list[str], path: Path, title: str = "
     return Path(path)
 
 
-def run_figure(res, path: Path, title: str = "") -> Path:
-    """One run on one page: map, a zoom on the closest approach, commands, separation."""
+def aircraft_label(res, ac_id: int) -> str:
+    """``AC2 (mpc)`` or ``AC1 (unequipped)``, from the run's recorded scenario."""
+    sc = res.scenario if isinstance(res.scenario, dict) else {}
+    spec = next((a for a in sc.get("aircraft", []) if a.get("id") == ac_id), {})
+    if not spec:
+        return f"AC{ac_id}"
+    if not spec.get("equipped", False):
+        return f"AC{ac_id} (unequipped)"
+    return f"AC{ac_id} ({spec.get('logic') or sc.get('logic', 'equipped')})"
+
+
+def run_figure_axes(res, title: str = ""):
+    """The figure of ``run_figure``, not saved: map, a zoom on the closest approach, the turn rates
+    issued and in effect (after each aircraft's delay), separation. Distances in km throughout."""
     fig, axes = plt.subplots(2, 2, figsize=(11, 8.5))
     _traj_axes(axes[0, 0], res, "trajectories (dotted: planned)")
     ids = sorted(res.states)
     a, b = res.states[ids[0]], res.states[ids[-1]]
     sep = np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])
     k = int(np.argmin(sep))
-    _traj_axes(axes[0, 1], res, f"closest approach {sep[k]:.0f} m at t = {res.times[k]:.0f} s")
+    _traj_axes(axes[0, 1], res, f"closest approach {sep[k] / KM:.2f} km at t = {res.times[k]:.0f} s")
+    for ax in axes[0]:  # every aircraft named on both maps
+        handles = [h for h in ax.get_lines() if h.get_label().startswith("AC")]
+        for h in handles:
+            h.set_label(aircraft_label(res, int(h.get_label()[2:].split()[0])))
+        ax.legend(handles=handles, fontsize=7, loc="best")
     cx, cy = (a[k, 0] + b[k, 0]) / 2 / KM, (a[k, 1] + b[k, 1]) / 2 / KM
     axes[0, 1].set_aspect("equal", adjustable="box")
     axes[0, 1].set_xlim(cx - 8, cx + 8)
     axes[0, 1].set_ylim(cy - 8, cy + 8)
     ax = axes[1, 0]
+    delays = getattr(res, "delays_s", {}) or {}
     for i in ids:
         line, = ax.step(res.times[:-1], np.degrees(res.issued[i]), where="post", lw=0.8, alpha=0.6,
                         label=f"AC{i} issued")
+        d = delays.get(i)
         ax.step(res.times[:-1], np.degrees(res.applied[i]), where="post", lw=1.4, color=line.get_color(),
-                label=f"AC{i} in effect")
+                label=f"AC{i} in effect" + ("" if d is None else f" (delay {d:g} s)"))
+    ax.set_title("turn rate: issued, and in effect after the response delay", fontsize=9)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("turn rate (deg/s, + = left)")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     ax = axes[1, 1]
-    ax.plot(res.times, sep / 1852.0, "k-", lw=1.2)
-    ax.axhline(RHO_M / 1852.0, color="b", ls="--", lw=1, label="rho = 1.8 NM (MPC)")
-    ax.axhline(1219.2 / 1852.0, color="r", ls=":", lw=1, label="DMOD 4000 ft (DO-365)")
-    ax.set_ylim(0, max(8.0, float(sep.max() / 1852.0) * 0.3))
+    ax.plot(res.times, sep / KM, "k-", lw=1.2)
+    ax.axhline(RHO_M / KM, color="b", ls="--", lw=1, label=f"rho = 1.8 NM = {RHO_M / KM:.2f} km (MPC)")
+    ax.axhline(1219.2 / KM, color="r", ls=":", lw=1, label="DMOD 4000 ft = 1.22 km (DO-365)")
+    ax.set_ylim(0, max(15.0, float(sep.max() / KM) * 0.3))
     ax.set_xlabel("time (s)")
-    ax.set_ylabel("horizontal separation (NM)")
+    ax.set_ylabel("horizontal separation (km)")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
+    return fig
+
+
+def run_figure(res, path: Path, title: str = "") -> Path:
+    """One run on one page (``run_figure_axes``), written to ``path``."""
+    fig = run_figure_axes(res, title)
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return Path(path)

@@ -87,14 +87,6 @@ def repair_tail(path: Path) -> int:
     return dropped
 
 
-TERMINATED = threading.Event()  # set by raise_terminated: the exit code says SIGTERM, not SIGINT
-
-
-def raise_terminated(signum, frame) -> None:
-    """A SIGTERM handler (``daa.cli.main`` installs it): stop as on Ctrl-C, by the same
-    KeyboardInterrupt, and note it was SIGTERM."""
-    TERMINATED.set()
-    raise KeyboardInterrupt()
 
 
 @contextlib.contextmanager

@@ -159,7 +159,7 @@ def _steady_ratios(rig, rates_deg, seconds=40, last=15):
             assert rig.ap.command_turn_rate(math.radians(u))
             rig.fly(1.0)
             courses.append((rig.ap.fix.t, rig.ap.fix.sigma))
-        (t0, c0), (t1, c1) = courses[-last - 1], courses[-1]
+        t0, t1 = courses[-last - 1][0], courses[-1][0]
         turned = sum(math.remainder(b[1] - a[1], 2 * math.pi) for a, b in zip(courses[-last - 1:], courses[-last:]))
         out[u] = math.degrees(turned) / (t1 - t0) / u
     return out

@@ -138,6 +138,10 @@ def test_world_warns_when_it_listens_openly_without_credentials(tmp_path):
     p = subprocess.run([PY, "-m", "world.main", "--listen", f"tcp/0.0.0.0:{port}", "--join-timeout", "1", *SHORT],
                        capture_output=True, text=True, timeout=120)
     assert "without --secure" in p.stderr
+    # on a network the user says only the run reaches (compose's internal one): no warning
+    p = subprocess.run([PY, "-m", "world.main", "--listen", f"tcp/0.0.0.0:{free_port()}", "--trusted-network",
+                        "--join-timeout", "1", *SHORT], capture_output=True, text=True, timeout=120)
+    assert "without --secure" not in p.stderr and "warning: listening" not in p.stderr
     p = subprocess.run([PY, "-m", "world.main", "--secure", str(tmp_path / "none"), "--join-timeout", "1", *SHORT],
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and "missing credential file" in p.stderr

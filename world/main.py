@@ -83,6 +83,10 @@ def _command(
                                                help=f"zenoh endpoint to listen on, repeatable (default "
                                                     f"tcp/127.0.0.1:{DEFAULT_PORT}, or tls/0.0.0.0:{DEFAULT_PORT} "
                                                     "with --secure)"),
+    trusted_network: bool = typer.Option(False, "--trusted-network", metavar="", rich_help_panel=NETWORK_PANEL,
+                                         help="the --listen endpoints are on a network only this run's processes "
+                                              "reach (compose's internal network): no warning about listening "
+                                              "beyond loopback without --secure"),
     zenoh_config: Optional[Path] = typer.Option(None, "--zenoh-config", metavar="FILE", rich_help_panel=NETWORK_PANEL,
                                                 help="a Zenoh JSON5 configuration of your own as the base: the options "
                                                      "here (mode, endpoints, lease, no scouting, --secure) are written "
@@ -145,7 +149,7 @@ def _network(a: argparse.Namespace, sc: Scenario) -> tuple[list[str], dict | Non
     if a.secure is None:
         listen = a.listen if a.listen is not None else [f"tcp/127.0.0.1:{DEFAULT_PORT}"]
         exposed = [ep for ep in listen if not is_loopback(ep)]
-        if exposed:
+        if exposed and not getattr(a, "trusted_network", False):
             print(f"warning: listening on {', '.join(exposed)} without --secure: any process that reaches it "
                   "can read the run and steer any aircraft (see `daa keys`)", file=sys.stderr, flush=True)
         return listen, None
