@@ -27,6 +27,9 @@ from daa.runner import run_inprocess
 from world.grid import paper_encounter
 
 COC, WL, WR, SL, SR = (ADVISORIES.index(n) for n in ("COC", "WL", "WR", "SL", "SR"))
+
+pytestmark = pytest.mark.needs_acasxu  # every test here reads the networks
+
 V = 120 * 1852.0 / 3600.0  # 120 kt in m/s
 NORTH = math.pi / 2
 FAR_ROUTE = [Pose(0.0, 40_000.0, NORTH)]  # a waypoint straight ahead of an aircraft at the origin

@@ -32,6 +32,9 @@ from agent.acasxu import (
 )
 from agent.acasxu import nnet as nnet_mod
 
+
+pytestmark = pytest.mark.needs_acasxu  # every test here reads the networks
+
 TOL = 1e-6
 REPO_ROOT = Path(__file__).resolve().parents[1]
 NET_1_1 = "ACASXU_run2a_1_1_batch_2000.nnet"

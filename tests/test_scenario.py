@@ -129,6 +129,7 @@ def test_scenario_file_with_grid_options_is_refused_naming_them(tmp_path):
     assert "--logic" in res.output and "--delay" in res.output and "ignored" in res.output
 
 
+@pytest.mark.needs_acasxu
 def test_run_results_say_what_made_them(tmp_path):
     import json
 
@@ -146,6 +147,7 @@ def test_run_results_say_what_made_them(tmp_path):
     assert m["blas"] and all(b["internal_api"] and b["architecture"] for b in m["blas"]), m
 
 
+@pytest.mark.needs_acasxu
 def test_run_out_with_trajectories_recomputes_the_metrics(tmp_path):
     import json
 

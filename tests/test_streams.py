@@ -125,6 +125,7 @@ def test_plan_based_prediction_carries_the_sensor_error(monkeypatch, sensor_erro
         assert off_now.max() < 1e-6  # perfect surveillance: the plan holds to the metre
 
 
+@pytest.mark.needs_acasxu
 def test_cli_run_that_needed_clipping_exits_degraded(monkeypatch, tmp_path):
     """A logic that commands beyond the limit: the run finishes, its results say so, exit code 3."""
     from typer.testing import CliRunner
@@ -166,6 +167,7 @@ def _damaged_networks(tmp_path, monkeypatch):
     return dst
 
 
+@pytest.mark.needs_acasxu
 def test_a_damaged_network_fails_the_run_loudly(tmp_path, monkeypatch):
     from typer.testing import CliRunner
 
@@ -179,6 +181,7 @@ def test_a_damaged_network_fails_the_run_loudly(tmp_path, monkeypatch):
     assert not out.exists()  # nothing that looks like a result
 
 
+@pytest.mark.needs_acasxu
 def test_a_damaged_network_fails_the_sweep_and_records_no_run(tmp_path, monkeypatch):
     from typer.testing import CliRunner
 
