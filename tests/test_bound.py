@@ -123,6 +123,7 @@ def test_cli_bound_writes_and_reuses_its_results(tmp_path):
     assert r.exit_code == 2 and "has no bound for" in r.output and "paper-90deg-120kt-partial" in r.output
 
 
+@pytest.mark.needs_acasxu
 def test_table_only_done_aggregates_without_running_and_names_incomplete_rows(tmp_path):
     runner = CliRunner()
     out = tmp_path / "t"

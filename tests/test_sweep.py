@@ -163,6 +163,7 @@ def _group_gone(proc: subprocess.Popen, what: str, timeout_s: float = 10.0) -> N
     pytest.fail(f"processes of the {what} sweep are still running")
 
 
+@pytest.mark.needs_acasxu
 def test_interrupted_sweep_resumes_without_loss_or_duplicates(tmp_path):
     specs = tb.specs_for(tb.rows_named(ROW), ["acasxu"], SEEDS, encounters=tb.encounters_named(ENCOUNTERS),
                          t_cpa=T_CPA, duration=DURATION)
@@ -235,6 +236,7 @@ def test_full_table_specs_and_latex(tmp_path):
     assert "\\textcolor{blue}{3339}" in first  # the paper's MPC HMD mean of that row
 
 
+@pytest.mark.needs_acasxu
 def test_a_different_network_folder_gives_other_acasxu_keys(tmp_path, monkeypatch):
     """A table resumed with another network set computes its ACAS Xu runs again (issue 12)."""
     good = Path(os.environ.get("DAA_ACASXU_DIR") or Path(__file__).resolve().parents[2] / "shared" / "acasxu")
@@ -300,6 +302,7 @@ def test_ctrl_c_while_the_cluster_starts_stops_the_sweep_and_says_so(tmp_path):
     _group_gone(proc, "interrupted")
 
 
+@pytest.mark.needs_acasxu
 def test_sigterm_stops_a_sweep_like_ctrl_c(tmp_path):
     """`kill PID` (SIGTERM; a sweep started in the background has SIGINT ignored, and docker stop or
     a batch scheduler sends SIGTERM): the sweep cancels, closes its cluster, keeps every finished
