@@ -43,7 +43,7 @@ SIDED_R = 1e9  # weight on successive control differences
 SIDED_CROSS_RATIO = 0.01  # cross-track share of Q on position
 # Turn-rate change per second (deg/s per s): a full reversal from +2 to -2 deg/s takes 2 s. At
 # 120 kt, 2 deg/s is a 12.4 deg bank, so this asks a roll rate of about 12 deg/s. 1 deg/s per s
-# (JSBSim's DHC-6 behind world/sitl slews its bank at 5 deg/s, about 0.8) cost 4 % of HMD in an
+# (daa-sitl's earlier rate loop slewed the DHC-6's bank at 5 deg/s, about 0.8) cost 4 % of HMD in an
 # encounter detected late (CPA 150 s after the start, 3186 m against 3311 m: tests/test_encounters.py);
 # 2 cost 1 %. Without a limit, two equipped aircraft answering each other's last plan fell into a
 # period-2 cycle of full reversals (benchmarks/reversals.py).
