@@ -163,10 +163,10 @@ def fly(
 ) -> None:
     """Fly a paper encounter around a real MAVLink autopilot (AC2), from the ground: take-off, GUIDED,
     the encounter built where it is, the world on its clock (daa/fly.py)."""
-    from agent.takeoff import TakeoffFailed, TakeoffPlan
     from bus_schemas.logics import LogicError, choose
     from bus_schemas.units import KT
-    from daa.fly import ExternalAutopilot, connect_and_get_airborne, encounter_around, ready_here, warm_up
+    from daa.fly import (ExternalAutopilot, TakeoffFailed, TakeoffPlan, connect_and_get_airborne, encounter_around,
+                         ready_here, warm_up)
     from daa.runner import RunFailed, run_inprocess
     from world.provenance import provenance
 

@@ -26,7 +26,7 @@ import time
 from dataclasses import dataclass
 
 from agent.autopilot import AutopilotLink, Origin
-from agent.takeoff import TakeoffFailed, TakeoffPlan, get_airborne
+from agent.takeoff import TakeoffFailed, TakeoffPlan, get_airborne  # TakeoffFailed, TakeoffPlan: daa.cli's too
 from bus_schemas.units import FT, KT
 from bus_schemas.vocabulary import SITL
 from daa.errors import RunFailed
@@ -34,6 +34,10 @@ from world.scenario import Scenario, scenario_from_dict
 
 SILENCE_S = 3.0  # wall s without the autopilot's clock advancing: it is gone (agent.autopilot.LINK_TIMEOUT_S)
 CONNECT_S = 30.0  # wall s to the first heartbeat
+
+
+__all__ = ["AutopilotGone", "ExternalAutopilot", "Ready", "TakeoffFailed", "TakeoffPlan", "connect_and_get_airborne",
+           "encounter_around", "ready_here", "warm_up"]
 
 
 class AutopilotGone(RunFailed):
