@@ -166,7 +166,7 @@ class DistributedAgentNode(AgentNode):
         self._autopilot_up = True
         self._own_intent_key = keys.intent(run, ac_id)
         self._cv = threading.Condition()
-        self._handling = threading.Lock()  # held while a message is handled (worker, or inline: _decide_inline)
+        self._handling = threading.Lock()  # held while the worker handles a message
         self._queue: deque = deque()
         self._state_seq = 0
         self._pending: list[msg.Intent] = []
@@ -230,27 +230,13 @@ class DistributedAgentNode(AgentNode):
                       file=sys.stderr)
                 self._finish("refused")
             return
-        if self._decide_inline(p):
-            return
+        # decided on the worker, never here: a decision publishes (intent, command), and a publication
+        # with CongestionControl.BLOCK from Zenoh's own thread can stall the link until Zenoh closes
+        # it (wait_before_close, 5 s) and drops what was in flight (eclipse-zenoh/zenoh#1876; its
+        # maintainers advise against any blocking call in a callback). Seen as a route follower's
+        # intent and command of one tick lost in lock-step runs (1 in 4 CI runs of
+        # test_a_second_agent_for_an_aircraft_is_refused_and_the_first_keeps_it).
         self._enqueue(self._decide_queued, "", p, True)
-
-    def _decide_inline(self, p: msg.Percept) -> bool:
-        """A logic that reads nothing of the neighbours (a route follower: a few microseconds, no
-        waiting) decides here, on Zenoh's thread, with no hand-off to the worker; only while the
-        worker is idle with nothing queued, so the order of configs and percepts is kept, and never
-        with an autopilot (its link may block). True if it decided."""
-        core = self.core
-        if core is None or core.reads_tracks or self.autopilot is not None or self._queue:
-            return False
-        if not self._handling.acquire(blocking=False):  # the worker is handling a message
-            return False
-        try:
-            if self._queue or self.core is not core:
-                return False
-            self.decide(p)
-            return True
-        finally:
-            self._handling.release()
 
     def duplicate_suspected(self) -> bool:
         """Percepts for this aircraft for DUPLICATE_AFTER_S and still no config: the world configured
