@@ -39,6 +39,12 @@ class MpcParams:
     q: float = 500.0  # Q = 500 I on (x, y, sigma) (paper §IV)
     q_f: float = 500.0  # Q_f = 500 I (paper §IV)
     cross_ratio: float = 1.0  # cross-track share of Q on position; 1 = eq. (2)'s isotropic Q (ours)
+    # What the plan minimises (ours): "track", eq. (2)'s position error against the reference at every
+    # step (q, q_f, cross_ratio); "afd", the additional flight distance itself (agent.sqp.afd_weights):
+    # the lag each step's heading error adds, v dt (1 - cos e) ~ v dt e^2 / 2, plus the lag of rejoining
+    # the route from the plan's end, a cross-track offset d rejoined over a distance L costing d^2 / (2 L)
+    cost: str = "track"
+    afd_scale: float = 1.0  # "afd": units of the scaled objective per metre of additional flight distance
     r: float = 1000.0  # R on successive control differences (paper §IV)
     max_turn_rate: float = MAX_TURN_RATE_RAD  # |u| <= 2 deg/s (paper §IV)
     # |u_k - u_{k-1}| <= max_turn_accel * dt for the first turn_accel_steps free controls, the first
@@ -79,6 +85,9 @@ class MpcSolver:
         self.speed = float(speed)
         self._build()
         self._warm: dict | None = None
+        from agent.sqp import default_weights  # (agent.sqp imports this module)
+
+        self._weights = default_weights(params, self.speed)
 
     # -- construction -------------------------------------------------------------------------
     def _build(self) -> None:
@@ -96,31 +105,30 @@ class MpcSolver:
         h = ca.SX.sym("h", M, N + 1)  # side offsets (km); SIDE_OFF_KM = inactive
         u_prev = ca.SX.sym("u_prev")  # command before u_0 (deg/s), for the smoothness term at k=0
 
-        s_pos = KM * KM / OBJ_SCALE  # km^2 -> m^2, then / OBJ_SCALE
-        s_ang = 1.0 / OBJ_SCALE
         s_u = (DEG * DEG) / OBJ_SCALE  # (deg/s)^2 -> (rad/s)^2
         s_eps = (p.rho ** 4) / OBJ_SCALE  # eps in rho^2 units -> m^2, squared
 
-        def pos_err(k):
+        # The weights of the along-track, cross-track and heading residuals per step, already
+        # divided by OBJ_SCALE (agent.sqp.default_weights: eq. (2)'s Q, Q_f, or the cost "afd")
+        Wt = ca.SX.sym("W", 3, N + 1)
+
+        def residual_cost(k):
             # Position error split along and across the reference track: along-track error (lag)
             # cannot be recovered at constant speed, so it is what additional flight distance costs.
             dx = X[0, k] - ref[0, k]
             dy = X[1, k] - ref[1, k]
-            if p.cross_ratio == 1.0:
-                return dx ** 2 + dy ** 2
             c, s = ca.cos(ref[2, k]), ca.sin(ref[2, k])
-            return (c * dx + s * dy) ** 2 + p.cross_ratio * (c * dy - s * dx) ** 2
+            return (KM * KM * (Wt[0, k] * (c * dx + s * dy) ** 2 + Wt[1, k] * (c * dy - s * dx) ** 2)
+                    + Wt[2, k] * (X[2, k] - ref[2, k]) ** 2)
 
         J = 0
         for k in range(N):
-            dx = X[:, k] - ref[:, k]
-            J += p.q * (s_pos * pos_err(k) + s_ang * dx[2] ** 2)
+            J += residual_cost(k)
             if k >= 1:
                 J += p.r * s_u * (U[k] - U[k - 1]) ** 2
             J += p.slack_weight * s_eps * E[k] ** 2
             J += p.side_slack_weight * S[k] ** 2 + p.side_slack_l1 * S[k]
-        dN = X[:, N] - ref[:, N]
-        J += p.q_f * (s_pos * pos_err(N) + s_ang * dN[2] ** 2)
+        J += residual_cost(N)
 
         g, lbg, ubg = [], [], []
         g.append(X[:, 0] - x0)
@@ -153,7 +161,8 @@ class MpcSolver:
                 lbg.append(-ca.inf)
                 ubg.append(ca.inf)
         w = ca.vertcat(ca.reshape(X, -1, 1), U, E, S)
-        par = ca.vertcat(x0, ca.reshape(ref, -1, 1), ca.reshape(q, -1, 1), nrm, ca.reshape(h, -1, 1), u_prev)
+        par = ca.vertcat(x0, ca.reshape(ref, -1, 1), ca.reshape(q, -1, 1), nrm, ca.reshape(h, -1, 1), u_prev,
+                         ca.reshape(Wt, -1, 1))
         # J does not use u_prev directly in eq. (2) (sum starts at k=1); kept as a parameter so
         # the layout can carry it without a rebuild.
         J += 0 * u_prev
@@ -200,6 +209,7 @@ class MpcSolver:
         offsets: np.ndarray | None = None,
         fixed_u: np.ndarray | None = None,
         init_u: np.ndarray | None = None,
+        weights=None,
     ) -> MpcSolution:
         """Solve eq. (2) from state ``x0`` (m, m, rad).
 
@@ -229,8 +239,13 @@ class MpcSolver:
         refk = np.array(ref, dtype=float).copy()
         refk[:, :2] /= KM
         x0k = np.array([x0[0] / KM, x0[1] / KM, x0[2]])
+        if weights is None:
+            weights = self._weights
+        W = np.stack([np.asarray(w, dtype=float) for w in weights])
+        if W.shape != (3, N + 1):
+            raise ValueError(f"weights need 3 x {N + 1} values, got {W.shape}")
         par = np.concatenate([x0k, refk.T.reshape(-1, order="F"), q.reshape(-1, order="F"), nrm,
-                              h.reshape(-1, order="F"), [0.0]])
+                              h.reshape(-1, order="F"), [0.0], W.reshape(-1, order="F")])
 
         lbw, ubw = self._lbw.copy(), self._ubw.copy()
         nfix = 0

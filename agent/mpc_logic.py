@@ -24,7 +24,7 @@ import numpy as np
 from agent import passing_side as ps
 from agent.mpc import MpcParams, MpcSolver, rollout
 from agent.prediction import intent_path, predict_track
-from agent.sqp import SqpSettings, SqpSolver
+from agent.sqp import REJOIN_MIN_M, SqpSettings, SqpSolver, afd_weights
 from agent.route import RouteTracker
 from agent.types import Decision, OwnState, Pose, Track
 from bus_schemas.logic_settings import AUTOPILOT_RESPONSE_LAG_S, UNICYCLE_RESPONSE_LAG_S, MpcSettings
@@ -53,6 +53,8 @@ class MpcLogicConfig:
     # funnel_rho, funnel_rho_equipped): longer starts the avoidance earlier and more gently
     funnel_rho: float = ps.FUNNEL
     funnel_rho_equipped: float = ps.FUNNEL_EQUIPPED
+    # the side rows' shape along the relative track (agent.passing_side.side_rows): "band" or "disk"
+    side_shape: str = "band"
 
     def __post_init__(self):
         for name in ("funnel_rho", "funnel_rho_equipped"):
@@ -88,9 +90,12 @@ def logic_config(settings: MpcSettings, max_turn_rate: float, policy: str, nomin
                   step_tol_deg=float(pick(settings.sqp_step_tol_deg, d.step_tol_deg)),
                   block_fine=pick(settings.sqp_block_fine, d.block_fine),
                   block_len=pick(settings.sqp_block_len, d.block_len),
+                  block_far=pick(settings.sqp_block_far, d.block_far),
+                  block_far_len=pick(settings.sqp_block_far_len, d.block_far_len),
                   compiled=pick(settings.sqp_compiled, d.compiled))
     accel = float(settings.turn_accel_deg)
     mpc = replace(MpcParams(), max_turn_rate=max_turn_rate, horizon=settings.horizon, r=float(settings.r),
+                  q=float(settings.q), q_f=float(settings.q_f), cost=settings.cost,
                   disk_constraints=bool(settings.disk), cross_ratio=float(settings.cross_ratio),
                   max_turn_accel=math.radians(accel) if accel > 0.0 else None)
     lag = settings.response_lag_s
@@ -99,6 +104,7 @@ def logic_config(settings: MpcSettings, max_turn_rate: float, policy: str, nomin
     return MpcLogicConfig(variant=settings.variant, policy=policy, nominal_delay_s=nominal_delay_s,
                           response_lag_s=float(lag), reference=settings.reference, mpc=mpc, solver=settings.solver,
                           funnel_rho=float(settings.funnel_rho), funnel_rho_equipped=float(settings.funnel_rho_equipped),
+                          side_shape=settings.side_shape,
                           sqp=sqp)
 
 
@@ -172,6 +178,9 @@ class MpcLogic:
         self.plan_t0 = 0.0
         self._route_index = 0
         self.plan4d = flight_plan(initial, route, speed, self.p.max_turn_rate, self.p.dt) if initial else None
+        # the flight plan's step at which the route ends (its last waypoint), for the cost "afd"
+        self._route_end_k = None if self.plan4d is None else len(self.plan4d) - 1
+        self._route_s = 0.0  # the aircraft's fractional step along the flight plan, at the last decision
         if config.solver == "sqp":
             self._solver(0)  # now, not at the first conflict: it compiles (or loads) the fast path's loops
 
@@ -213,6 +222,7 @@ class MpcLogic:
         f = float(min(max(np.dot([pose.x - a[0], pose.y - a[1]], b - a) / max(np.dot(b - a, b - a), 1e-9), 0.0), 1.0))
         s0 = i + f
         self._route_index = i
+        self._route_s = s0
         ref = _interp_rows(self.plan4d, s0 + np.arange(N + 1))
         # headings next to the own (unwrapped) heading, so the cost never sees a 2 pi jump
         ref[:, 2] += pose.sigma - ref[0, 2] + math.remainder(ref[0, 2] - pose.sigma, 2 * math.pi)
@@ -351,13 +361,15 @@ class MpcLogic:
                     ns.append(np.zeros(2))
                     hs.append(np.full(p.horizon + 1, np.nan))
                 else:
-                    n, h = ps.side_rows(window, q_j, choice, p.rho, funnel=funnel, required=required)
+                    n, h = ps.side_rows(window, q_j, choice, p.rho, funnel=funnel, required=required,
+                                        shape=self.cfg.side_shape)
                     ns.append(n)
                     hs.append(h)
         q = np.stack(qs) if qs else np.zeros((0, p.horizon + 1, 2))
         normals, offsets = (np.stack(ns), np.stack(hs)) if qs else (None, None)
         solver = self._solver(len(qs))
-        sol = solver.solve(pose.as_array(), ref, q, normals, offsets, fixed_u=fixed, init_u=ref_u)
+        weights = self._weights()
+        sol = solver.solve(pose.as_array(), ref, q, normals, offsets, fixed_u=fixed, init_u=ref_u, weights=weights)
         # Switch sides only against an intruder that does not publish a plan: an equipped pair
         # agrees on its sides by the shared rule, and a one-sided switch would break the agreement.
         # The kept side counts as infeasible by its band alone: a longer funnel often cannot be met
@@ -367,10 +379,11 @@ class MpcLogic:
             # The kept side is infeasible: switch only if the other side is feasible (all its rows).
             kept = self.sides.choices[threats[0].ac_id]
             flipped_n, flipped_h = ps.side_rows(ref, q[0], ps.SideChoice(-kept.orientation, own.t, kept.t_hat), p.rho,
-                                                funnel=self.cfg.funnel_rho)  # only without a plan (above)
+                                                funnel=self.cfg.funnel_rho, shape=self.cfg.side_shape)  # only without a plan (above)
             saved = solver.save_warm()
             solver.reset()
-            alt = solver.solve(pose.as_array(), ref, q, flipped_n[None], flipped_h[None], fixed_u=fixed, init_u=ref_u)
+            alt = solver.solve(pose.as_array(), ref, q, flipped_n[None], flipped_h[None], fixed_u=fixed, init_u=ref_u,
+                               weights=weights)
             if alt.side_slack_m.max() <= ps.INFEASIBLE_SLACK and alt.slack_m2.max() <= sol.slack_m2.max() + 1.0:
                 self.sides.flip(threats[0].ac_id, own.t)
                 info["side_switch"] = True
@@ -378,6 +391,18 @@ class MpcLogic:
             else:
                 solver.restore_warm(saved)
         return self._finish(sol, pose, info)
+
+    def _weights(self):
+        """This step's residual weights for the cost "afd": the plan ends where the route does, if
+        that is within the horizon, and an offset left there is rejoined over the rest of the route
+        (agent.sqp.afd_weights). None: the solver's own (the cost "track", or no flight plan)."""
+        if self.p.cost != "afd" or self._route_end_k is None:
+            return None
+        N, dt = self.p.horizon, self.p.dt
+        to_end = self._route_end_k - self._route_s  # steps until the reference reaches the route's end
+        if to_end >= N:
+            return afd_weights(self.p, self.speed, N, (to_end - N) * self.speed * dt)
+        return afd_weights(self.p, self.speed, int(math.floor(to_end)), REJOIN_MIN_M)
 
     def _finish(self, sol, pose, info):
         p = self.p

@@ -40,6 +40,7 @@ HEAD_ON_DEG = 160.0  # track difference above which a conflict is treated as hea
 FUNNEL = FUNNEL_RHO
 FUNNEL_EQUIPPED = FUNNEL_RHO_EQUIPPED
 DETECT_HORIZON_FACTOR = 2.0  # conflicts are detected on predictions extended straight to this x N (ours)
+DISK_ALONG_MARGIN = 0.1  # of rho: the "disk" rows' allowance for the along-track coordinate's change (ours)
 INFEASIBLE_SLACK = 50.0  # m of side slack in the band above which the kept side counts as infeasible (ours)
 
 
@@ -120,11 +121,13 @@ def choose_orientation(own_ref: np.ndarray, other: np.ndarray, k: int, give_way:
 
 def side_rows(plan: np.ndarray, other: np.ndarray, choice: SideChoice, rho: float,
               window_margin: float = WINDOW_MARGIN, buffer: float = SIDE_BUFFER, funnel: float = None,
-              required: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+              required: float | None = None, shape: str = "band") -> tuple[np.ndarray, np.ndarray]:
     """Normal (2,) and per-step offsets (K,) (NaN = inactive) for the chosen side.
 
     ``plan`` is the own trajectory the window is measured on (the previous plan, shifted, or the
-    reference); ``other`` the intruder prediction, both (K, 2+).
+    reference); ``other`` the intruder prediction, both (K, 2+). ``shape``: "band", the full offset
+    wherever the along-track coordinate is within the band, with the entry funnel before it;
+    "disk", the offset the disk itself asks at that along-track coordinate (``disk_offsets``).
     """
     funnel = FUNNEL if funnel is None else funnel
     t_hat = choice.t_hat
@@ -135,6 +138,9 @@ def side_rows(plan: np.ndarray, other: np.ndarray, choice: SideChoice, rho: floa
     offsets = np.full(len(plan), np.nan)
     active = np.abs(along) <= band
     need = (rho if required is None else required) + buffer
+    if shape == "disk":
+        offsets[active] = disk_offsets(along[active], rho, need - buffer) + buffer
+        return n, offsets
     offsets[active] = need
     # The funnel before the band: the required offset grows linearly from 0 to rho over
     # FUNNEL_LENGTH of relative approach, so a slow encounter starts turning early and gently
@@ -143,6 +149,16 @@ def side_rows(plan: np.ndarray, other: np.ndarray, choice: SideChoice, rho: floa
     ramp = (along >= -band - funnel_len) & (along < -band)
     offsets[ramp] = need * (along[ramp] + band + funnel_len) / funnel_len
     return n, offsets
+
+
+def disk_offsets(along: np.ndarray, rho: float, required: float) -> np.ndarray:
+    """The offset along the side's normal that keeps |r| >= rho where the along-track coordinate of
+    r is ``along``: |r|^2 = (n.r)^2 + (t.r)^2, so n.r >= sqrt(rho^2 - (t.r)^2), scaled to the share
+    ``required`` / rho of it. ``along`` is measured on the previous plan, so it is taken
+    DISK_ALONG_MARGIN x rho closer to the closest approach than measured: the next plan's along-track
+    coordinate differs from the previous one's by the lag it adds or removes, a few metres a step."""
+    x = np.maximum(np.abs(along) - DISK_ALONG_MARGIN * rho, 0.0)
+    return required * np.sqrt(np.maximum(1.0 - (x / rho) ** 2, 0.0))
 
 
 def band_slack(side_slack_m: np.ndarray, offsets: np.ndarray, rho: float, buffer: float = SIDE_BUFFER) -> float:

@@ -45,6 +45,10 @@ QP_INF = 1e30  # DAQP's infinity for an absent bound
 DAQP_OK = (1, 2)
 DAQP_INFEASIBLE = -1
 EXPLICIT_ROUNDS = 20  # QP solves of the explicit-slack form while rows or slacks join
+STRUCTURE_CACHE = 64  # QP structures kept (by fixed controls, blocking and heading weights)
+# The cost "afd" (afd_weights): the distance over which an offset left at the plan's end is rejoined
+REJOIN_MIN_M = 1000.0  # m: the least (ours: about 15 s of flight at 120 kt; a route's end is near)
+REJOIN_DEFAULT_M = 20_000.0  # m: when the caller gives none (ours: the paper encounters' 10 NM beyond the CPA)
 
 
 @dataclass(frozen=True)
@@ -83,6 +87,11 @@ class SqpSettings:
     # sqp_block_len.
     block_fine: int = 20
     block_len: int = 4
+    # Coarser blocks far out (ours): from the free control block_far on, blocks of block_far_len, so
+    # a long horizon (the cost "afd" looks to the end of the conflict and the way back) costs the QP
+    # few more unknowns than the paper's 2 minutes. 0: no far blocks.
+    block_far: int = 0
+    block_far_len: int = 10
     # The rollout, the objective and the QP's derivatives by the compiled loops of
     # agent/sqp_kernels.py (the same formulas; tests/test_sqp.py checks them against the NumPy
     # expressions below, which False selects). Measured: benchmarks/bench_mpc.py.
@@ -103,9 +112,10 @@ class SqpSolver:
         l_ = np.arange(N)[None, :]
         # d sigma_k / d u_l = dt for l < k; positions at k depend on the headings sigma_{l+1..k-1}
         self._T = dt * (k > l_).astype(float)  # (N+1, N)
-        w = np.full(N + 1, params.q)
-        w[N] = params.q_f  # (k = 0 is the measured state: a constant, kept so costs equal IPOPT's)
-        self._w = w / OBJ_SCALE  # per m^2 and rad^2, scaled as in agent.mpc
+        # Weights per step of the along-track, cross-track and heading residuals (per m^2, m^2,
+        # rad^2; scaled as in agent.mpc), default_weights(): eq. (2)'s tracking cost, or the AFD cost
+        self._defaults = default_weights(params, self.speed)
+        self._wa, self._wb, self._wh = self._defaults
         self._r = params.r / OBJ_SCALE  # per (rad/s)^2
         D = np.diff(np.eye(N), axis=0)  # (N-1, N): u_k - u_{k-1}, k = 1..N-1
         self._DtD = D.T @ D
@@ -147,14 +157,14 @@ class SqpSolver:
             kk, nx, ny, qx, qy, h = _NO_ROWS if rows is None else rows[:6]
             f, slack, sig, x, y, a, b, es = sqp_kernels.merit(
                 x0[0], x0[1], x0[2], u, p.dt, self.speed, ref[:, 0], ref[:, 1], ref[:, 2], c_ref, s_ref,
-                self._w, self._r, p.cross_ratio, kk, nx, ny, qx, qy, h, p.side_slack_weight, p.side_slack_l1)
+                self._wa, self._wb, self._wh, self._r, kk, nx, ny, qx, qy, h, p.side_slack_weight, p.side_slack_l1)
             return f, slack, (sig, x, y, a, b, es)
         sig, _, _, x, y = self._rollout(x0, u)
         ex, ey = x - ref[:, 0], y - ref[:, 1]
         a = c_ref * ex + s_ref * ey
         b = c_ref * ey - s_ref * ex
         es = sig - ref[:, 2]
-        f = float(self._w @ (a * a + p.cross_ratio * b * b + es * es) + self._r * np.sum(np.diff(u) ** 2))
+        f = float(self._wa @ (a * a) + self._wb @ (b * b) + self._wh @ (es * es) + self._r * np.sum(np.diff(u) ** 2))
         slack = self._slacks(x, y, rows)
         f += float(p.side_slack_weight * slack @ slack + p.side_slack_l1 * slack.sum())
         return f, slack, (sig, x, y, a, b, es)
@@ -170,12 +180,15 @@ class SqpSolver:
         return slack
 
     # -- solving -------------------------------------------------------------------------------
-    def solve(self, x0, ref, intruders, normals=None, offsets=None, fixed_u=None, init_u=None) -> MpcSolution:
+    def solve(self, x0, ref, intruders, normals=None, offsets=None, fixed_u=None, init_u=None,
+              weights=None) -> MpcSolution:
         """As ``MpcSolver.solve``: state ``x0`` (m, m, rad), reference (N+1, 3), intruder
         predictions (m, N+1, 2), side normals (m, 2) and offsets (m, N+1) in m (NaN = no row),
-        leading controls held fixed and an initial guess (rad/s)."""
+        leading controls held fixed and an initial guess (rad/s). ``weights``: this step's along-,
+        cross-track and heading weights (``afd_weights``); None: ``default_weights``."""
         t_start = time.perf_counter()
         s, N = self.s, self.N
+        self._set_weights(weights)
         x0 = np.asarray(x0, dtype=float)
         ref = np.asarray(ref, dtype=float)
         umax = self._umax
@@ -249,8 +262,16 @@ class SqpSolver:
             cost=f * OBJ_SCALE, success=ok, status=status, iterations=it,
             solve_time_s=time.perf_counter() - t_start)
 
-    def objective(self, x0, u, ref, intruders, normals=None, offsets=None) -> float:
+    def _set_weights(self, weights) -> None:
+        wa, wb, wh = self._defaults if weights is None else weights
+        if not (len(wa) == len(wb) == len(wh) == self.N + 1):
+            raise ValueError(f"weights need {self.N + 1} values per residual, got {len(wa)}, {len(wb)}, {len(wh)}")
+        self._wa, self._wb = np.ascontiguousarray(wa, dtype=float), np.ascontiguousarray(wb, dtype=float)
+        self._wh = np.ascontiguousarray(wh, dtype=float)
+
+    def objective(self, x0, u, ref, intruders, normals=None, offsets=None, weights=None) -> float:
         """The exact objective (as ``MpcSolution.cost``) of controls ``u`` (rad/s) on a problem."""
+        self._set_weights(weights)
         ref = np.asarray(ref, dtype=float)
         rows = self._rows(intruders, normals, offsets)
         f, _, _ = self._merit(np.asarray(x0, float), np.asarray(u, float), ref, np.cos(ref[:, 2]),
@@ -279,7 +300,10 @@ class SqpSolver:
         one control a block."""
         s = self.s
         fine = nf if s.block_len <= 1 or full else min(s.block_fine, nf)
-        starts = np.concatenate([np.arange(fine), np.arange(fine, nf, max(s.block_len, 1))]).astype(np.intp)
+        far = nf if full or s.block_far <= fine else min(s.block_far, nf)
+        far = fine + (far - fine) // max(s.block_len, 1) * max(s.block_len, 1)  # where a whole mid block ends
+        starts = np.concatenate([np.arange(fine), np.arange(fine, far, max(s.block_len, 1)),
+                                 np.arange(far, nf, max(s.block_far_len, 1))]).astype(np.intp)
         return starts, np.diff(np.append(starts, nf))
 
     def _working_set(self, nfix, rows, blocks):
@@ -624,8 +648,12 @@ class SqpSolver:
     def _structure(self, nfix: int, full: bool = False):
         """What the QP's derivatives share for a given number of fixed controls (cached): the move
         blocks and, per block b and step k, how many of its controls act on the position at k."""
-        st = self._structures.get((nfix, full))
+        # keyed by the heading weights too: they make the constant part of the Hessian
+        key = (nfix, full, self._wh.tobytes())
+        st = self._structures.get(key)
         if st is None:
+            if len(self._structures) >= STRUCTURE_CACHE:
+                self._structures.clear()
             N, sl = self.N, slice(nfix, self.N)
             starts, lens = self._blocks(N - nfix, full)
             ends = starts + lens
@@ -637,18 +665,18 @@ class SqpSolver:
             Ez = (np.clip(M - nfix + 1, starts[None, :], ends[None, :]) - starts[None, :]).astype(float)
             T = self._T[:, sl] * DEG
             # heading residuals and the control-difference term: quadratic in u, a constant Hessian
-            Hc = 2.0 * (T.T @ (self._w[:, None] * T)) + (2.0 * self._r * DEG * DEG) * self._DtD[sl, sl]
+            Hc = 2.0 * (T.T @ (self._wh[:, None] * T)) + (2.0 * self._r * DEG * DEG) * self._DtD[sl, sl]
             D = np.diff(np.eye(N - nfix), axis=0)[:self._n_rate_rows(nfix)]  # rate rows: du_i - du_{i-1}
             st = {"starts": starts, "lens": lens, "J": J, "cnt": (J - starts[None, :]).astype(float),
                   "Ez": Ez, "Hc": _block_sum(Hc, starts), "DtD": np.ascontiguousarray(self._DtD[sl]),
                   "D": np.add.reduceat(D, starts, axis=1) if D.size else D[:, :starts.size]}
-            self._structures[(nfix, full)] = st
+            self._structures[key] = st
         return st
 
     def _qp(self, u, nfix, model, c_ref, s_ref, rows, lam_rows, full: bool = False):
         """One SQP iteration's QP in the blocked step dz (deg/s; du = E dz over the free controls):
         Hessian, gradient, bounds, and every side row linearised, in km: ``Ar dz + S_step >= rhs``."""
-        p, N, dt, v = self.p, self.N, self.p.dt, self.speed
+        N, dt, v = self.N, self.p.dt, self.speed
         st = self._structure(nfix, full)
         if self.s.compiled:
             return self._qp_compiled(u, nfix, model, c_ref, s_ref, rows, lam_rows, st)
@@ -669,9 +697,9 @@ class SqpSolver:
         C1 = np.concatenate(([0.0], np.cumsum(CS[nfix:N])))
         SP0 = C0[J] - C0[starts]
         SP1 = C1[J] - C1[starts]
-        sw = np.sqrt(self._w)
+        sw, swb = np.sqrt(self._wa), np.sqrt(self._wb)
         ca = al * sw
-        cb = math.sqrt(p.cross_ratio) * ca
+        cb = al * swb
         Ra = (ca * (s_ref * CCk - c_ref * CSk))[:, None] * cnt - (ca * s_ref)[:, None] * SP0 + (ca * c_ref)[:, None] * SP1
         Rb = (cb * (c_ref * CCk + s_ref * CSk))[:, None] * cnt - (cb * c_ref)[:, None] * SP0 - (cb * s_ref)[:, None] * SP1
         Hd = Ra.T @ Ra
@@ -680,15 +708,15 @@ class SqpSolver:
         Hd += st["Hc"]
         # gradient: position residuals through R; heading residuals through T (suffix sums); the
         # control differences through DtD
-        wes = _suffix(self._w * es)  # sum_{k >= m} w_k es_k
+        wes = _suffix(self._wh * es)  # sum_{k >= m} wh_k es_k
         g_free = (2.0 * dt * DEG) * wes[nfix + 1:N + 1] + (2.0 * self._r * DEG) * (st["DtD"] @ u)
-        gd = 2.0 * (Ra.T @ (sw * a) + Rb.T @ ((math.sqrt(p.cross_ratio) * sw) * b)) + np.add.reduceat(g_free, starts)
+        gd = 2.0 * (Ra.T @ (sw * a) + Rb.T @ (swb * b)) + np.add.reduceat(g_free, starts)
         if self.s.exact_hessian:
             # second-order term of the positions: sum_k dL/dx_k d2x_k/du_l du_m (+ y), with
             # d2x_k/du_l du_m = -v dt^3 sum_{i=max(l,m)+1}^{k-1} cos(sigma_i) (sin for y);
             # dL/dp_k holds the objective's gradient and the side rows' multipliers
-            gx = 2.0 * self._w * (a * c_ref - p.cross_ratio * b * s_ref)
-            gy = 2.0 * self._w * (a * s_ref + p.cross_ratio * b * c_ref)
+            gx = 2.0 * (self._wa * a * c_ref - self._wb * b * s_ref)
+            gy = 2.0 * (self._wa * a * s_ref + self._wb * b * c_ref)
             if self.s.multiplier_curvature and lam_rows is not None and rows is not None \
                     and lam_rows.size == rows[0].size:
                 np.add.at(gx, rows[0], lam_rows * rows[1] / KM)
@@ -719,7 +747,7 @@ class SqpSolver:
 
     def _qp_compiled(self, u, nfix, model, c_ref, s_ref, rows, lam_rows, st):
         """``_qp`` by the compiled loops: the same QP (tests/test_sqp.py)."""
-        p, N = self.p, self.N
+        p = self.p
         sig, x, y, a, b, es = model
         kk, nx, ny, qx, qy, h = _NO_ROWS if rows is None else rows[:6]
         if self.s.exact_hessian and self.s.multiplier_curvature and lam_rows is not None \
@@ -728,7 +756,7 @@ class SqpSolver:
         else:
             lam_k, lam_x, lam_y, lam = _NO_ROWS[0], _NO_ROWS[1], _NO_ROWS[2], _NO_ROWS[1]
         Hd, gd, lo, hi, Ar, rhs = sqp_kernels.qp_terms(
-            sig, a, b, es, u, nfix, c_ref, s_ref, self._w, self._r, p.cross_ratio, self.speed, p.dt, DEG,
+            sig, a, b, es, u, nfix, c_ref, s_ref, self._wa, self._wb, self._wh, self._r, self.speed, p.dt, DEG,
             st["starts"], st["lens"], self.s.exact_hessian, lam_k, lam_x, lam_y, lam,
             kk, nx, ny, qx, qy, h, x, y, self._umax)
         Hd += st["Hc"]
@@ -751,6 +779,40 @@ class SqpSolver:
 
 
 _kernels_ready = False
+
+
+def default_weights(p: MpcParams, speed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The along-track, cross-track and heading weights per step (N+1, scaled as in agent.mpc) of
+    the cost ``p.cost``: "track", eq. (2)'s Q on every step and Q_f on the last, the cross-track
+    share ``cross_ratio``; "afd", ``afd_weights`` with the rejoin over ``REJOIN_DEFAULT_M``."""
+    N = p.horizon
+    if p.cost == "afd":
+        return afd_weights(p, speed, N, REJOIN_DEFAULT_M)
+    w = np.full(N + 1, p.q)
+    w[N] = p.q_f  # (k = 0 is the measured state: a constant, kept so costs equal IPOPT's)
+    w = w / OBJ_SCALE
+    return w, p.cross_ratio * w, w
+
+
+def afd_weights(p: MpcParams, speed: float, k_end: int, rejoin_m: float):
+    """The cost "afd": the plan's additional flight distance, in ``p.afd_scale`` per metre.
+
+    At constant speed a step flown at heading error e from the route's track gains v dt cos(e) along
+    it instead of v dt: it adds v dt (1 - cos e) ~ v dt e^2 / 2 of lag, which is additional flight
+    distance once the aircraft is back on its route (domain-notes, AFD). What is left at the plan's
+    end step ``k_end`` (its last step, or the step at which the route ends) is a cross-track offset d;
+    rejoining over a distance L at the constant angle d / L costs L (d / L)^2 / 2 = d^2 / (2 L) more.
+    So the heading residuals of steps 1..k_end weigh v dt / 2 per rad^2 and the cross-track residual
+    at k_end 1 / (2 L) per m^2; no along-track weight (the headings already count the lag) and
+    nothing after k_end (past the route's end nothing is scored)."""
+    N = p.horizon
+    k_end = int(min(max(k_end, 1), N))
+    wa = np.zeros(N + 1)
+    wb = np.zeros(N + 1)
+    wh = np.zeros(N + 1)
+    wh[1:k_end + 1] = p.afd_scale * speed * p.dt / 2.0
+    wb[k_end] = p.afd_scale / (2.0 * max(rejoin_m, REJOIN_MIN_M))
+    return wa, wb, wh
 
 
 def warm_up_kernels() -> float:

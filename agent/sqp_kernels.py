@@ -41,10 +41,10 @@ def rollout(x0x, x0y, x0s, u, dt, v):
 
 
 @njit(cache=True)
-def merit(x0x, x0y, x0s, u, dt, v, refx, refy, refs, c_ref, s_ref, w, r, cross_ratio,
+def merit(x0x, x0y, x0s, u, dt, v, refx, refy, refs, c_ref, s_ref, wa, wb, wh, r,
           kk, nx, ny, qx, qy, h, slack_w2, slack_w1):
     """Exact scaled objective of controls ``u``, the per-step side slacks (km), and the rollout
-    with its along/cross/heading residuals. ``kk`` empty: no side rows."""
+    with its along/cross/heading residuals (weights wa, wb, wh per step). ``kk`` empty: no side rows."""
     n = u.size
     sig, x, y = rollout(x0x, x0y, x0s, u, dt, v)
     a = np.empty(n + 1)
@@ -57,7 +57,7 @@ def merit(x0x, x0y, x0s, u, dt, v, refx, refy, refs, c_ref, s_ref, w, r, cross_r
         a[k] = c_ref[k] * ex + s_ref[k] * ey
         b[k] = c_ref[k] * ey - s_ref[k] * ex
         es[k] = sig[k] - refs[k]
-        f += w[k] * (a[k] * a[k] + cross_ratio * b[k] * b[k] + es[k] * es[k])
+        f += wa[k] * a[k] * a[k] + wb[k] * b[k] * b[k] + wh[k] * es[k] * es[k]
     du = 0.0
     for k in range(1, n):
         d = u[k] - u[k - 1]
@@ -76,7 +76,7 @@ def merit(x0x, x0y, x0s, u, dt, v, refx, refy, refs, c_ref, s_ref, w, r, cross_r
 
 
 @njit(cache=True)
-def qp_terms(sig, a, b, es, u, nfix, c_ref, s_ref, w, r, cross_ratio, v, dt, deg,
+def qp_terms(sig, a, b, es, u, nfix, c_ref, s_ref, wa, wb, wh, r, v, dt, deg,
              starts, lens, exact_hessian, lam_kk, lam_nx, lam_ny, lam,
              kk, nx, ny, qx, qy, h, x, y, umax):
     """The blocked QP's pieces at the current plan (see ``SqpSolver._qp``): the Hessian less its
@@ -108,7 +108,6 @@ def qp_terms(sig, a, b, es, u, nfix, c_ref, s_ref, w, r, cross_ratio, v, dt, deg
         C0[m + 1] = C0[m] + CC[nfix + m]
         C1[m + 1] = C1[m] + CS[nfix + m]
     al = v * dt * dt * deg
-    scr = math.sqrt(cross_ratio)
     # per step: W_k (3 x 3, symmetric) and the gradient weights g_k, with their suffix sums
     W = np.zeros((n + 2, 3, 3))
     gw = np.zeros((n + 2, 3))
@@ -119,9 +118,10 @@ def qp_terms(sig, a, b, es, u, nfix, c_ref, s_ref, w, r, cross_ratio, v, dt, deg
     for k in range(n + 1):
         CSk = CS[k - 1] if k > 0 else 0.0
         CCk = CC[k - 1] if k > 0 else 0.0
-        sw = math.sqrt(w[k])
+        sw = math.sqrt(wa[k])
+        swb = math.sqrt(wb[k])
         ca = al * sw
-        cb = scr * ca
+        cb = al * swb
         al_[0] = ca * (s_ref[k] * CCk - c_ref[k] * CSk)
         al_[1] = -ca * s_ref[k]
         al_[2] = ca * c_ref[k]
@@ -129,7 +129,7 @@ def qp_terms(sig, a, b, es, u, nfix, c_ref, s_ref, w, r, cross_ratio, v, dt, deg
         be_[1] = -cb * c_ref[k]
         be_[2] = -cb * s_ref[k]
         ra_w = sw * a[k]
-        rb_w = scr * sw * b[k]
+        rb_w = swb * b[k]
         for i in range(3):
             gw[k, i] = 2.0 * (al_[i] * ra_w + be_[i] * rb_w)
             for j in range(3):
@@ -180,7 +180,7 @@ def qp_terms(sig, a, b, es, u, nfix, c_ref, s_ref, w, r, cross_ratio, v, dt, deg
     # gradient of the heading residuals (suffix sums) and of the control differences
     wes = np.zeros(n + 2)
     for k in range(n, -1, -1):
-        wes[k] = wes[k + 1] + w[k] * es[k]
+        wes[k] = wes[k + 1] + wh[k] * es[k]
     for i in range(nf):
         jj = nfix + i
         if jj == 0:
@@ -194,8 +194,8 @@ def qp_terms(sig, a, b, es, u, nfix, c_ref, s_ref, w, r, cross_ratio, v, dt, deg
         gx = np.empty(n + 1)
         gy = np.empty(n + 1)
         for k in range(n + 1):
-            gx[k] = 2.0 * w[k] * (a[k] * c_ref[k] - cross_ratio * b[k] * s_ref[k])
-            gy[k] = 2.0 * w[k] * (a[k] * s_ref[k] + cross_ratio * b[k] * c_ref[k])
+            gx[k] = 2.0 * (wa[k] * a[k] * c_ref[k] - wb[k] * b[k] * s_ref[k])
+            gy[k] = 2.0 * (wa[k] * a[k] * s_ref[k] + wb[k] * b[k] * c_ref[k])
         for i in range(lam_kk.size):
             gx[lam_kk[i]] += lam[i] * lam_nx[i] / KM
             gy[lam_kk[i]] += lam[i] * lam_ny[i] / KM

@@ -16,7 +16,7 @@ from typing import Annotated, List, Optional
 import typer
 
 from bus_schemas.vocabulary import DELAY_NAMES, DYNAMICS, EQUIPAGES, MAX_HORIZON, MIN_HORIZON, PAPER_HORIZON, \
-    POLICIES, SOLVERS
+    POLICIES, SIDED_HORIZON, SOLVERS
 
 PANEL = "Encounter (a scenario file, or one of the paper's grid)"
 LOGIC_PANEL = "Logic"
@@ -70,7 +70,8 @@ Solver = Annotated[Optional[str], typer.Option(
                                       "ipopt for mpc-paper); the MPC setting solver")]
 Horizon = Annotated[Optional[int], typer.Option(
     rich_help_panel=LOGIC_PANEL, help=f"MPC horizon N, steps of 1 s ({MIN_HORIZON}-{MAX_HORIZON}; default "
-                                      f"{PAPER_HORIZON}, the paper's); the MPC setting horizon")]
+                                      f"{SIDED_HORIZON} for mpc, {PAPER_HORIZON}, the paper's, for mpc-paper); "
+                                      "the MPC setting horizon")]
 
 
 # The encounter options of `daa run` and `daa-world`, in the order their help lists them

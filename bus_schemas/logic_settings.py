@@ -13,13 +13,13 @@ This module must not import from the ``agent`` or ``world`` packages (agent and 
 """
 from __future__ import annotations
 
-from typing import Any, Optional
+from typing import Any, Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from bus_schemas.units import FT, NM
-from bus_schemas.vocabulary import (MAX_HORIZON, MIN_HORIZON, PAPER_HORIZON, MultiThreat, Reference, Resume,
-                                    Solver, Variant)
+from bus_schemas.vocabulary import (MAX_HORIZON, MIN_HORIZON, PAPER_HORIZON, SIDED_HORIZON, Cost, MultiThreat,
+                                    Reference, Resume, Solver, Variant)
 
 
 class LogicSettings(BaseModel):
@@ -73,11 +73,24 @@ FUNNEL_RHO_EQUIPPED = 1.0  # the same against an intruder that publishes its pla
 AUTOPILOT_RESPONSE_LAG_S = 1.0
 UNICYCLE_RESPONSE_LAG_S = 0.0
 
+# The sided variant's planner (issue 31, docs/mpc.md "Near-optimal avoidance"): it minimises the
+# additional flight distance itself (cost "afd"), over a horizon that holds the whole conflict and the
+# way back from the first tick of a paper encounter (closest approach 300 s ahead), against side rows
+# shaped as the disk they stand for. Measured on the 48 deterministic runs (docs/results/near-optimal/):
+# mean AFD 1.06-1.23x the full-information bound per row, against 1.56-2.10x with eq. (2)'s tracking
+# cost, N = 120 and the band; N = 240 gave 1.20-1.44x (the conflict is seen 60 s later).
+# Move blocking far out (agent/sqp.py SqpSettings.block_far): from the 60th free control on, blocks of
+# 10 s. Measured on the same runs: the same row means within 0.03x of the bound as 4 s blocks
+# throughout, median solve 2.4 against 3.2 ms.
+SIDED_BLOCK_FAR = 60
+SIDED_BLOCK_FAR_LEN = 10
 _VARIANT_DEFAULTS: dict[str, dict[str, Any]] = {
     "sided": {"solver": "sqp", "r": SIDED_R, "cross_ratio": SIDED_CROSS_RATIO, "disk": False,
-              "turn_accel_deg": SIDED_TURN_ACCEL_DEG, "reference": "route"},
+              "turn_accel_deg": SIDED_TURN_ACCEL_DEG, "reference": "route", "horizon": SIDED_HORIZON,
+              "cost": "afd", "side_shape": "disk", "sqp_block_far": SIDED_BLOCK_FAR,
+              "sqp_block_far_len": SIDED_BLOCK_FAR_LEN},
     "paper": {"solver": "ipopt", "r": PAPER_R, "cross_ratio": 1.0, "disk": True, "turn_accel_deg": 0.0,
-              "reference": "intent"},
+              "reference": "intent", "horizon": PAPER_HORIZON, "cost": "track", "side_shape": "band"},
 }
 
 
@@ -87,14 +100,21 @@ class MpcSettings(LogicSettings):
 
     variant: Variant = "sided"
     solver: Optional[Solver] = None  # sqp (the fast path) for sided, ipopt for paper
-    horizon: int = Field(PAPER_HORIZON, ge=MIN_HORIZON, le=MAX_HORIZON)  # N, steps of 1 s (paper §IV: 120)
+    # N, steps of 1 s: the paper's 120 (§IV) for the paper variant, SIDED_HORIZON for the sided one
+    horizon: Optional[int] = Field(None, ge=MIN_HORIZON, le=MAX_HORIZON)
     r: Optional[float] = Field(None, ge=0.0)  # R on successive control differences
+    cost: Optional[Cost] = None  # what the plan minimises (agent/mpc.py MpcParams.cost): afd (sided), track (paper)
+    q: float = Field(500.0, ge=0.0)  # Q on the position error at each step of the horizon (paper §IV: 500)
+    q_f: float = Field(500.0, gt=0.0)  # Q_f on the position error at the horizon's end (paper §IV: 500)
     cross_ratio: Optional[float] = Field(None, gt=0.0, le=1.0)  # cross-track share of Q on position
     disk: Optional[bool] = None  # eq. (2c)'s disk constraint (the sided variant's half-planes replace it)
     turn_accel_deg: Optional[float] = Field(None, ge=0.0)  # deg/s per s; 0: no limit
     reference: Optional[Reference] = None  # route: the flight plan in time; intent: Dubins from now
     funnel_rho: float = Field(FUNNEL_RHO, gt=0.0)
     funnel_rho_equipped: float = Field(FUNNEL_RHO_EQUIPPED, gt=0.0)
+    # The side rows along the relative track (agent/passing_side.py side_rows): "band", the full
+    # offset over the band with the entry funnel before it; "disk", what the disk asks there
+    side_shape: Optional[Literal["band", "disk"]] = None  # disk (sided); the paper variant has no side rows
     # s: the autopilot's response lag the plan allows for (in whole steps); None: the aircraft's
     # dynamics' (AUTOPILOT_RESPONSE_LAG_S on an autopilot, UNICYCLE_RESPONSE_LAG_S on the unicycle)
     response_lag_s: Optional[float] = Field(None, ge=0.0, le=10.0)
@@ -103,6 +123,8 @@ class MpcSettings(LogicSettings):
     sqp_step_tol_deg: Optional[float] = Field(None, gt=0.0)
     sqp_block_fine: Optional[int] = Field(None, ge=1)
     sqp_block_len: Optional[int] = Field(None, ge=1)
+    sqp_block_far: Optional[int] = Field(None, ge=0)
+    sqp_block_far_len: Optional[int] = Field(None, ge=1)
     sqp_compiled: Optional[bool] = None
 
     @model_validator(mode="after")

@@ -44,6 +44,9 @@ Variant = Literal["sided", "paper"]
 VARIANTS: tuple[str, ...] = get_args(Variant)
 
 # The MPC's reference: ``route`` (the flight plan in time; ours) or ``intent`` (Dubins from now; the paper's).
+# What the MPC's plan minimises: eq. (2)'s tracking error, or the additional flight distance (agent.mpc)
+Cost = Literal["track", "afd"]
+COSTS: tuple[str, ...] = get_args(Cost)
 Reference = Literal["route", "intent"]
 REFERENCES: tuple[str, ...] = get_args(Reference)
 
@@ -70,7 +73,10 @@ NO_LOGIC = "none"
 # -- limits -------------------------------------------------------------------------------------
 MAX_TURN_RATE_DEG = 2.0  # deg/s: every aircraft's and both logics' turn-rate limit (paper §IV)
 MAX_TURN_RATE_RAD = math.radians(MAX_TURN_RATE_DEG)
-PAPER_HORIZON = 120  # steps of 1 s: the paper's N (§IV), the MPC's default horizon
+PAPER_HORIZON = 120  # steps of 1 s: the paper's N (§IV), the paper variant's horizon
+# steps of 1 s: the sided variant's (ours): the whole conflict and the way back from the first tick of
+# a paper encounter, its closest approach 300 s ahead (bus_schemas.logic_settings, docs/mpc.md)
+SIDED_HORIZON = 300
 MIN_HORIZON = 10  # steps: shorter cannot see a conflict before it is too late to turn (ours)
 MAX_HORIZON = 600  # steps: 10 min of look-ahead, the whole of a paper encounter (ours)
 

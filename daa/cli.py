@@ -284,7 +284,6 @@ def table(
     interrupted table (Ctrl-C, kill) resumes where it stopped when run again with the same OUT.
     """
     _use_acasxu_dir(acasxu_dir)
-    from bus_schemas.vocabulary import PAPER_HORIZON
     from daa import table as tb
     from daa.sweep import SweepError
     from world.provenance import provenance
@@ -360,7 +359,7 @@ def table(
                                               "settings": first[lg].scenario().logic_settings}
                                          for lg in logics if lg in first}, "workers": workers,
                 "solver": {lg: tb.mpc_solver(lg, solver, configs.get(lg)) for lg in logics},
-                "horizon": horizon or PAPER_HORIZON,
+                "horizon": horizon or "each logic's own",
                 "dynamics": dyn or "unicycle",
                 "scheduler": scheduler or "LocalCluster",
                 "grid": "paper §IV: AC2 relative track 45/90/135/180 deg x 120/140 kt, planned CPA at 300 s",

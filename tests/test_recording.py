@@ -18,6 +18,7 @@ from typer.testing import CliRunner
 
 from agent.recording import AgentRecorder
 from bus_schemas import rerun_layout as L
+from bus_schemas.vocabulary import SIDED_HORIZON
 from daa.cli import app
 from daa.recording import InProcessRecorder
 from daa.runner import run_inprocess
@@ -153,11 +154,11 @@ def test_plan_predictions_and_trail(recorded):
     sc, res, d, store, rec = recorded
     k = 20
     [strip] = latest(rec, L.plan(2), "LineStrips2D:strips", float(k))
-    assert len(strip) == 121  # N + 1 states
+    assert len(strip) == SIDED_HORIZON + 1  # N + 1 states
     np.testing.assert_allclose(strip[0], res.states[2][k, :2], atol=0.05)  # float32 on the map
     preds = latest(rec, L.predictions(2), "LineStrips2D:strips", float(k))
     labels = latest(rec, L.predictions(2), "LineStrips2D:labels", float(k))
-    assert len(preds) == 1 and len(preds[0]) == 121 and "AC1" in labels[0]
+    assert len(preds) == 1 and len(preds[0]) == SIDED_HORIZON + 1 and "AC1" in labels[0]
     T = len(res.times) - 1
     [trail] = latest(rec, L.trail(1), "LineStrips2D:strips", float(T))
     np.testing.assert_allclose(np.array(trail), res.states[1][:, :2], atol=0.05)
