@@ -7,10 +7,11 @@ IPOPT as ratios of medians and of wall times measured in this same run (the mach
 noisy: compare ratios, not absolute figures). Configurations: sqp (the default: move blocking,
 real-time iterations, 1 a step in steady flight, up to 3 in transients), sqp-numpy (the same
 without the compiled loops of agent/sqp_kernels.py), sqp unblocked (every free
-turn rate an unknown of the QP), sqp converged (to 0.001 deg/s, up to 40 iterations a step), ipopt;
-and the fast path at N = 240 and 300. Timing only: the tests check behaviour.
+turn rate an unknown of the QP), sqp converged (to 0.001 deg/s, up to 40 iterations a step), ipopt
+(the same planner); the planner before issue 31 (eq. (2)'s tracking cost, N = 120, band rows) on both
+solvers; and the fast path at N = 240. Timing only: the tests check behaviour.
 
-Usage: python benchmarks/bench_mpc.py [--cases 90/120/partial/auto,45/120/all/slow] [--no-horizons]
+Usage: python benchmarks/bench_mpc.py [--cases 90/120/partial/auto,45/120/all/slow] [--no-horizons] [--quick]
        [--out benchmarks/results/mpc.json]
 """
 from __future__ import annotations
@@ -27,14 +28,21 @@ import numpy as np
 from daa.runner import run_inprocess
 from world.grid import paper_encounter
 
+# The planner before issue 31: eq. (2)'s tracking cost over the paper's 120 s, the band-shaped side rows
+TRACK_120 = {"cost": "track", "horizon": 120, "side_shape": "band", "sqp_block_far": 0}
 CONFIGS = {  # label: logic parameters
-    "sqp": {"solver": "sqp"},  # the default: move blocking (20 fine, then blocks of 4), real-time iterations
+    # the default planner (cost afd, N = 300, disk rows): move blocking (20 fine, blocks of 4, from the
+    # 60th of 10), real-time iterations
+    "sqp": {"solver": "sqp"},
     "sqp-numpy": {"solver": "sqp", "sqp_compiled": False},  # the same, without the compiled loops (agent/sqp_kernels.py)
     "sqp-unblocked": {"solver": "sqp", "sqp_block_len": 1},  # every free turn rate an unknown of the QP
     "sqp-converged": {"solver": "sqp", "sqp_max_iter": 40, "sqp_step_tol_deg": 0.001},
     "ipopt": {"solver": "ipopt"},
+    "sqp-track-120": {"solver": "sqp", **TRACK_120},  # the fast path before issue 31
+    "ipopt-track-120": {"solver": "ipopt", **TRACK_120},
 }
-HORIZONS = (240, 300)
+HORIZONS = (240,)
+SLOW_CONFIGS = ("sqp-numpy", "sqp-unblocked", "ipopt")  # --quick leaves these out
 
 
 def fly(case: str, params: dict) -> dict:
@@ -57,12 +65,13 @@ def main() -> None:
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "mpc.json"))
     ap.add_argument("--cases", default="90/120/partial/auto,45/120/all/slow",
                     help="TRACK/SPEED/EQUIPAGE/DELAY, comma-separated")
-    ap.add_argument("--no-horizons", action="store_true", help="skip the N = 240 / 300 runs")
+    ap.add_argument("--no-horizons", action="store_true", help="skip the N = 240 run")
+    ap.add_argument("--quick", action="store_true", help=f"skip {', '.join(SLOW_CONFIGS)}")
     args = ap.parse_args()
     out = {"machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine(),
                        "cores": os.cpu_count(), "load_avg_at_start": os.getloadavg()},
            "note": "per-solve times of one process; ratios are within this run", "runs": [], "ratios": []}
-    configs = dict(CONFIGS)
+    configs = {k: v for k, v in CONFIGS.items() if not (args.quick and k in SLOW_CONFIGS)}
     if not args.no_horizons:
         configs.update({f"sqp-N{n}": {"solver": "sqp", "horizon": n} for n in HORIZONS})
     for case in args.cases.split(","):
@@ -74,15 +83,19 @@ def main() -> None:
             print(f"{case:22s} {label:14s} wall {row['run_wall_s']:6.1f} s  solves {row['n_solves']:4d}  median "
                   f"{row['solve_median_ms']:7.2f}  p95 {row['solve_p95_ms']:7.2f}  p99 {row['solve_p99_ms']:7.2f}  "
                   f"max {row['solve_max_ms']:7.1f} ms   HMD {row['hmd_m']:6.0f} m  AFD {row['afd_m']:6.0f} m", flush=True)
-        for fast in ("sqp", "sqp-numpy", "sqp-unblocked", "sqp-converged"):
-            r = {"encounter": case, "fast": fast, "reference": "ipopt",
-                 "median_ratio": by["ipopt"]["solve_median_ms"] / by[fast]["solve_median_ms"],
-                 "p99_ratio": by["ipopt"]["solve_p99_ms"] / by[fast]["solve_p99_ms"],
-                 "wall_ratio": by["ipopt"]["run_wall_s"] / by[fast]["run_wall_s"],
-                 "afd_change": by[fast]["afd_m"] / by["ipopt"]["afd_m"] - 1.0}
+        pairs = [(f, "ipopt") for f in ("sqp", "sqp-numpy", "sqp-unblocked", "sqp-converged")]
+        pairs += [("sqp-track-120", "ipopt-track-120"), ("sqp", "sqp-track-120")]
+        for fast, ref in pairs:
+            if fast not in by or ref not in by:
+                continue
+            r = {"encounter": case, "fast": fast, "reference": ref,
+                 "median_ratio": by[ref]["solve_median_ms"] / by[fast]["solve_median_ms"],
+                 "p99_ratio": by[ref]["solve_p99_ms"] / by[fast]["solve_p99_ms"],
+                 "wall_ratio": by[ref]["run_wall_s"] / by[fast]["run_wall_s"],
+                 "afd_change": by[fast]["afd_m"] / by[ref]["afd_m"] - 1.0}
             out["ratios"].append(r)
-            print(f"{case:22s} ipopt / {fast}: median x{r['median_ratio']:.1f}, p99 x{r['p99_ratio']:.1f}, "
-                  f"wall x{r['wall_ratio']:.1f}; AFD {100 * r['afd_change']:+.1f} %", flush=True)
+            print(f"{case:22s} {ref} / {fast}: median x{r['median_ratio']:.2f}, p99 x{r['p99_ratio']:.2f}, "
+                  f"wall x{r['wall_ratio']:.2f}; AFD {100 * r['afd_change']:+.1f} %", flush=True)
         partial = Path(args.out).with_suffix(".partial.json")
         partial.parent.mkdir(parents=True, exist_ok=True)
         partial.write_text(json.dumps(out, indent=1))  # after each encounter: partial results kept

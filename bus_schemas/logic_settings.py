@@ -140,6 +140,14 @@ class MpcSettings(LogicSettings):
         return self
 
 
+# Settings added after results were recorded, with the value that flies as the code did before the
+# setting existed: a run recorded without one flew that value (daa report names its column by the
+# preset of today's code it matches). Issue 31 added the MPC's cost, q, q_f and side_shape.
+SETTINGS_BEFORE_THEY_EXISTED: dict[str, dict[str, Any]] = {
+    "mpc": {"cost": "track", "q": 500.0, "q_f": 500.0, "side_shape": "band"},
+}
+
+
 # -- ACAS Xu (agent/acasxu/logic.py) -----------------------------------------------------------------
 class AcasXuSettings(LogicSettings):
     """The ACAS Xu research networks as a horizontal logic (agent/acasxu/logic.py)."""

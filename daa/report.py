@@ -91,12 +91,16 @@ def current_preset(entry: dict) -> str | None:
     """The preset of today's code whose logic, policy and settings (defaults resolved) are those a
     table recorded for a column (``table.json`` settings.logics), or None: a column is named by what
     it flew, not by the label it had when it was made."""
+    from bus_schemas.logic_settings import SETTINGS_BEFORE_THEY_EXISTED
     from bus_schemas.logics import preset, preset_names
 
+    recorded = entry.get("settings")
+    if isinstance(recorded, dict):  # a setting added since flies as the code did before it existed
+        recorded = {**SETTINGS_BEFORE_THEY_EXISTED.get(entry.get("logic"), {}), **recorded}
     for name in preset_names():
         p = preset(name)
         if p.logic == entry.get("logic") and p.resolved_policy() == entry.get("policy") \
-                and p.resolved_settings().as_wire() == entry.get("settings"):
+                and p.resolved_settings().as_wire() == recorded:
             return name
     return None
 

@@ -7,6 +7,10 @@ from world.grid import paper_encounter
 pytestmark = pytest.mark.slow  # the quick tier (-m "not slow") leaves these out: docs/contributing.md
 
 RHO = 1.8 * 1852.0
+# The entry funnel is a parameter of the band-shaped side rows (agent/passing_side.py side_rows); the
+# disk-shaped rows of the default planner have none. BEFORE_31: the planner the funnel was tuned on
+# (eq. (2)'s tracking cost, the paper's 120 s horizon, band rows).
+BEFORE_31 = {"cost": "track", "horizon": 120, "side_shape": "band", "sqp_block_far": 0}
 
 
 @pytest.mark.parametrize("track,equipage", [(180, "partial"), (90, "all")])
@@ -46,7 +50,7 @@ def test_a_longer_entry_funnel_starts_the_avoidance_earlier():
 
     first, afd = {}, {}
     for f in (1.0, 5.0):
-        sc = paper_encounter(90, 120, "partial", delay="auto", logic_settings={"funnel_rho": f})
+        sc = paper_encounter(90, 120, "partial", delay="auto", logic_settings={**BEFORE_31, "funnel_rho": f})
         res = run_inprocess(sc)
         m = res.metrics
         assert not m.ldwc and not m.nmac and m.hmd_m >= 0.98 * RHO
@@ -68,7 +72,7 @@ def test_a_side_the_funnel_cannot_meet_yet_is_not_switched():
         if d is not None and d.info.get("side_switch"):
             switches.append(world.t)
 
-    sc = paper_encounter(90, 120, "partial", delay="auto", sensor_errors=True, seed=8)
+    sc = paper_encounter(90, 120, "partial", delay="auto", sensor_errors=True, seed=8, logic_settings=BEFORE_31)
     m = run_inprocess(sc, on_step=on_step).metrics
     assert switches == []
     assert not m.ldwc and not m.nmac and m.hmd_m >= 0.98 * RHO
@@ -81,7 +85,7 @@ def test_the_funnel_against_an_equipped_intruder_is_its_own_parameter():
     # before the conflict is detected (240 s ahead), so funnel_rho never binds.
     def afd(params):
         return run_inprocess(paper_encounter(90, 120, "all", delay="auto", duration=420.0,
-                                             logic_settings=params)).metrics.afd_m
+                                             logic_settings={**BEFORE_31, **params})).metrics.afd_m
 
     base = afd({})
     assert afd({"funnel_rho": 8.0}) == base
