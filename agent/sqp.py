@@ -45,7 +45,6 @@ QP_INF = 1e30  # DAQP's infinity for an absent bound
 DAQP_OK = (1, 2)
 DAQP_INFEASIBLE = -1
 EXPLICIT_ROUNDS = 20  # QP solves of the explicit-slack form while rows or slacks join
-STRUCTURE_CACHE = 64  # QP structures kept (by fixed controls, blocking and heading weights)
 # The cost "afd" (afd_weights): the distance over which an offset left at the plan's end is rejoined
 REJOIN_MIN_M = 1000.0  # m: the least (ours: about 15 s of flight at 120 kt; a route's end is near)
 REJOIN_DEFAULT_M = 20_000.0  # m: when the caller gives none (ours: the paper encounters' 10 NM beyond the CPA)
@@ -124,7 +123,8 @@ class SqpSolver:
         self._du = None if params.max_turn_accel is None else params.max_turn_accel * dt
         self._warm: np.ndarray | None = None  # previous plan's controls (rad/s)
         self._active = None  # the last QP's active set, by horizon step, to warm-start the next step's
-        self._structures: dict[int, dict] = {}
+        self._structures: dict[tuple, dict] = {}
+        self._hh_key, self._hh = None, None  # the last heading Hessian (_heading_hessian) and its key
         self.last_rows = 0  # side rows of the last problem (before screening)
         self.full_qp_retries = 0  # steps whose blocked QP failed and were solved in full
         if settings.compiled:
@@ -648,12 +648,9 @@ class SqpSolver:
     def _structure(self, nfix: int, full: bool = False):
         """What the QP's derivatives share for a given number of fixed controls (cached): the move
         blocks and, per block b and step k, how many of its controls act on the position at k."""
-        # keyed by the heading weights too: they make the constant part of the Hessian
-        key = (nfix, full, self._wh.tobytes())
+        key = (nfix, full)
         st = self._structures.get(key)
         if st is None:
-            if len(self._structures) >= STRUCTURE_CACHE:
-                self._structures.clear()
             N, sl = self.N, slice(nfix, self.N)
             starts, lens = self._blocks(N - nfix, full)
             ends = starts + lens
@@ -663,15 +660,37 @@ class SqpSolver:
             J = np.clip(k - 1 - nfix, starts[None, :], ends[None, :])
             M = np.arange(N)[:, None]  # the second-order term: controls l <= M (absolute index)
             Ez = (np.clip(M - nfix + 1, starts[None, :], ends[None, :]) - starts[None, :]).astype(float)
-            T = self._T[:, sl] * DEG
-            # heading residuals and the control-difference term: quadratic in u, a constant Hessian
-            Hc = 2.0 * (T.T @ (self._wh[:, None] * T)) + (2.0 * self._r * DEG * DEG) * self._DtD[sl, sl]
+            # the control-difference term: quadratic in u, a constant Hessian (the heading residuals'
+            # is constant too, but moves with the weights: _heading_hessian)
+            Hr = (2.0 * self._r * DEG * DEG) * self._DtD[sl, sl]
             D = np.diff(np.eye(N - nfix), axis=0)[:self._n_rate_rows(nfix)]  # rate rows: du_i - du_{i-1}
             st = {"starts": starts, "lens": lens, "J": J, "cnt": (J - starts[None, :]).astype(float),
-                  "Ez": Ez, "Hc": _block_sum(Hc, starts), "DtD": np.ascontiguousarray(self._DtD[sl]),
+                  "Ez": Ez, "Hr": _block_sum(Hr, starts), "DtD": np.ascontiguousarray(self._DtD[sl]),
                   "D": np.add.reduceat(D, starts, axis=1) if D.size else D[:, :starts.size]}
             self._structures[key] = st
         return st
+
+    def _heading_hessian(self, nfix: int, st) -> np.ndarray:
+        """The blocked Hessian of the heading residuals, 2 E'T'W_h T E (T: d sigma_k / d u_l = dt for
+        l < k), in closed form: (T'W_h T)[l, m] = dt^2 S[max(l, m) + 1], S the suffix sums of the heading
+        weights, so a block b1 before b2 gives len_b1 x (the sum of S over b2's controls) and a block
+        with itself sum_i (2 (i - start) + 1) S[i + 1]: O(N + blocks^2). Kept while the weights and
+        blocks stay (the cost "afd" moves them only when the route's end is inside the horizon)."""
+        key = (nfix, st["starts"].size, self._wh.tobytes())
+        if self._hh_key == key:
+            return self._hh
+        starts, lens = st["starts"], st["lens"]
+        S = np.cumsum(self._wh[::-1])[::-1]  # S[j] = sum_{k >= j} wh_k
+        g = S[nfix + 1:self.N + 1]  # per free control i (absolute l = nfix + i): S[l + 1]
+        i = np.arange(g.size)
+        col = np.add.reduceat(g, starts)
+        diag = np.add.reduceat((2.0 * (i - np.repeat(starts, lens)) + 1.0) * g, starts)
+        H = np.triu(np.outer(lens.astype(float), col), 1)
+        H = H + H.T
+        H[np.diag_indices_from(H)] = diag
+        self._hh = (2.0 * (self.p.dt * DEG) ** 2) * H
+        self._hh_key = key
+        return self._hh
 
     def _qp(self, u, nfix, model, c_ref, s_ref, rows, lam_rows, full: bool = False):
         """One SQP iteration's QP in the blocked step dz (deg/s; du = E dz over the free controls):
@@ -705,7 +724,8 @@ class SqpSolver:
         Hd = Ra.T @ Ra
         Hd += Rb.T @ Rb
         Hd *= 2.0
-        Hd += st["Hc"]
+        Hd += st["Hr"]
+        Hd += self._heading_hessian(nfix, st)
         # gradient: position residuals through R; heading residuals through T (suffix sums); the
         # control differences through DtD
         wes = _suffix(self._wh * es)  # sum_{k >= m} wh_k es_k
@@ -759,7 +779,8 @@ class SqpSolver:
             sig, a, b, es, u, nfix, c_ref, s_ref, self._wa, self._wb, self._wh, self._r, self.speed, p.dt, DEG,
             st["starts"], st["lens"], self.s.exact_hessian, lam_k, lam_x, lam_y, lam,
             kk, nx, ny, qx, qy, h, x, y, self._umax)
-        Hd += st["Hc"]
+        Hd += st["Hr"]
+        Hd += self._heading_hessian(nfix, st)
         rate = self._rate_terms(u, nfix, st, lo, hi)
         if rows is None:
             return Hd, gd, lo, hi, None, None, None, rate
