@@ -55,6 +55,9 @@ class MpcLogicConfig:
     funnel_rho_equipped: float = ps.FUNNEL_EQUIPPED
     # the side rows' shape along the relative track (agent.passing_side.side_rows): "band" or "disk"
     side_shape: str = "band"
+    # m the side rows ask beyond rho + SIDE_BUFFER: a margin for the errors of the sensed positions
+    # (bus_schemas.logic_settings.SENSOR_MARGIN_M derives one from the AR(1) errors' statistics)
+    separation_margin_m: float = 0.0
 
     def __post_init__(self):
         for name in ("funnel_rho", "funnel_rho_equipped"):
@@ -77,6 +80,8 @@ class MpcLogicConfig:
             raise ValueError(f"policy must be one of {POLICIES}, got {self.policy!r}")
         if not (self.nominal_delay_s >= 0.0 and math.isfinite(self.nominal_delay_s)):
             raise ValueError(f"nominal_delay_s must be finite and >= 0, got {self.nominal_delay_s}")
+        if not (self.separation_margin_m >= 0.0 and math.isfinite(self.separation_margin_m)):
+            raise ValueError(f"separation_margin_m must be finite and >= 0, got {self.separation_margin_m}")
         if not (self.response_lag_s >= 0.0 and math.isfinite(self.response_lag_s)):
             raise ValueError(f"response_lag_s must be finite and >= 0, got {self.response_lag_s}")
 
@@ -104,7 +109,7 @@ def logic_config(settings: MpcSettings, max_turn_rate: float, policy: str, nomin
     return MpcLogicConfig(variant=settings.variant, policy=policy, nominal_delay_s=nominal_delay_s,
                           response_lag_s=float(lag), reference=settings.reference, mpc=mpc, solver=settings.solver,
                           funnel_rho=float(settings.funnel_rho), funnel_rho_equipped=float(settings.funnel_rho_equipped),
-                          side_shape=settings.side_shape,
+                          side_shape=settings.side_shape, separation_margin_m=float(settings.separation_margin_m),
                           sqp=sqp)
 
 
@@ -168,6 +173,7 @@ class MpcLogic:
         # Commands issued but not yet acting (or not yet flown); the world's delay line starts wings-level (0).
         self.queue: deque[float] = deque([0.0] * self.delay_steps)
         self.sides = ps.PassingSideMemory(self.p.rho)
+        self._buffer = ps.SIDE_BUFFER + config.separation_margin_m  # m beyond rho the side rows ask
         self._solvers: dict = {}
         self.fallbacks = 0  # failed solves flown on the previous plan
         # conflicts are looked for DETECT_HORIZON_FACTOR x 120 s ahead (the paper's N), whatever N
@@ -362,7 +368,7 @@ class MpcLogic:
                     hs.append(np.full(p.horizon + 1, np.nan))
                 else:
                     n, h = ps.side_rows(window, q_j, choice, p.rho, funnel=funnel, required=required,
-                                        shape=self.cfg.side_shape)
+                                        shape=self.cfg.side_shape, buffer=self._buffer)
                     ns.append(n)
                     hs.append(h)
         q = np.stack(qs) if qs else np.zeros((0, p.horizon + 1, 2))
@@ -375,11 +381,12 @@ class MpcLogic:
         # The kept side counts as infeasible by its band alone: a longer funnel often cannot be met
         # at the tick the side is chosen, and switching there cost up to 2 km (docs/results/funnel_partial).
         if len(threats) == 1 and threats[0].plan is None and threats[0].ac_id in self.sides.choices \
-                and ps.band_slack(sol.side_slack_m, hs[0], p.rho) > ps.INFEASIBLE_SLACK:
+                and ps.band_slack(sol.side_slack_m, hs[0], p.rho, self._buffer) > ps.INFEASIBLE_SLACK:
             # The kept side is infeasible: switch only if the other side is feasible (all its rows).
             kept = self.sides.choices[threats[0].ac_id]
             flipped_n, flipped_h = ps.side_rows(ref, q[0], ps.SideChoice(-kept.orientation, own.t, kept.t_hat), p.rho,
-                                                funnel=self.cfg.funnel_rho, shape=self.cfg.side_shape)  # only without a plan (above)
+                                                funnel=self.cfg.funnel_rho, shape=self.cfg.side_shape,
+                                                buffer=self._buffer)  # only without a plan (above)
             saved = solver.save_warm()
             solver.reset()
             alt = solver.solve(pose.as_array(), ref, q, flipped_n[None], flipped_h[None], fixed_u=fixed, init_u=ref_u,

@@ -115,6 +115,8 @@ class MpcSettings(LogicSettings):
     # The side rows along the relative track (agent/passing_side.py side_rows): "band", the full
     # offset over the band with the entry funnel before it; "disk", what the disk asks there
     side_shape: Optional[Literal["band", "disk"]] = None  # disk (sided); the paper variant has no side rows
+    # m the side rows ask beyond rho + 30 m: a margin for the sensed positions' errors (SENSOR_MARGIN_M)
+    separation_margin_m: float = Field(0.0, ge=0.0, le=1000.0)
     # s: the autopilot's response lag the plan allows for (in whole steps); None: the aircraft's
     # dynamics' (AUTOPILOT_RESPONSE_LAG_S on an autopilot, UNICYCLE_RESPONSE_LAG_S on the unicycle)
     response_lag_s: Optional[float] = Field(None, ge=0.0, le=10.0)
@@ -142,10 +144,20 @@ class MpcSettings(LogicSettings):
 
 # Settings added after results were recorded, with the value that flies as the code did before the
 # setting existed: a run recorded without one flew that value (daa report names its column by the
-# preset of today's code it matches). Issue 31 added the MPC's cost, q, q_f and side_shape.
+# preset of today's code it matches). Issue 31 added the MPC's cost, q, q_f, side_shape and separation_margin_m.
 SETTINGS_BEFORE_THEY_EXISTED: dict[str, dict[str, Any]] = {
-    "mpc": {"cost": "track", "q": 500.0, "q_f": 500.0, "side_shape": "band"},
+    "mpc": {"cost": "track", "q": 500.0, "q_f": 500.0, "side_shape": "band", "separation_margin_m": 0.0},
 }
+
+
+# A separation margin for sensor errors (ours; issue 31 item 4; docs/mpc.md "A margin for sensor
+# errors"): the sensed position of another aircraft errs by an AR(1) process of stationary SD 37.8 m
+# per axis, correlated over minutes (coefficient 0.997 a second; paper §II-C after Stroeve et al.
+# 2020). Near the closest approach the error along the side's normal is that SD (an equipped
+# intruder's plan is placed at its sensed position; an unequipped one is predicted from its sensed
+# velocity, SD 4.08 m/s, but only over the last few seconds there), so 3 SD, 113 m, keeps the true
+# separation at rho but in 0.13 % of the closest approaches (one-sided normal).
+SENSOR_MARGIN_M = 3.0 * 37.8
 
 
 # -- ACAS Xu (agent/acasxu/logic.py) -----------------------------------------------------------------

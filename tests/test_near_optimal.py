@@ -118,3 +118,16 @@ def test_the_planner_flies_within_1_3_times_the_full_information_bound(track, sp
     m = run_inprocess(sc).metrics
     assert not m.ldwc and not m.nmac and m.hmd_m >= RHO
     assert m.afd_m <= 1.3 * _bound(sc.name)
+
+
+def test_a_swing_is_a_run_of_consecutive_reversals_of_the_turn_rate_change():
+    from world.metrics import longest_swing
+
+    d = math.radians(1.0)
+    # +0.17 / -1.83 deg/s alternating (the swing of issue 31): every change is 2 deg/s and reverses
+    swing = np.radians([0.17, -1.83] * 4)
+    assert longest_swing(swing) == 6  # 7 changes, 6 reversals in a row
+    assert longest_swing(np.radians([0.0, 1.0, 2.0, 2.0, 1.0, 0.0])) == 0  # a turn in and out: no reversal
+    # reversals of changes below 1 deg/s do not count, and a pause ends the run
+    assert longest_swing(np.array([0.0, 0.9 * d, 0.0, 0.9 * d, 0.0])) == 0
+    assert longest_swing(np.array([0.0, 2 * d, 0.0, 2 * d, 2 * d, 0.0, 2 * d])) == 2

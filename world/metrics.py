@@ -102,6 +102,7 @@ def additional_flight_distance(p_actual, p_planned) -> float:
 # --- Chatter of the issued turn rate (ours; issue 12, benchmarks/reversals.py) ------------------
 FULL_REVERSAL_SHARE = 1.9  # a sign change of u by at least 1.9 x the 2 deg/s limit (paper §IV) is full
 WOBBLE_RAD_S = math.radians(0.5)  # a direction change: du reverses, both |du| >= this (3 deg bank at 120 kt)
+SWING_RAD_S = math.radians(1.0)  # a swing's reversals: both changes >= 1 deg/s (issue 31, item 3)
 
 
 def full_reversals(u, max_turn_rate: float = MAX_TURN_RATE_RAD) -> int:
@@ -115,6 +116,18 @@ def direction_changes(u, tol: float = WOBBLE_RAD_S) -> int:
     period-2 cycle of any amplitude, which a limit on the change alone hides from full_reversals."""
     du = np.diff(np.asarray(u, dtype=float))
     return int(np.sum((du[:-1] * du[1:] < 0) & (np.abs(du[:-1]) >= tol) & (np.abs(du[1:]) >= tol)))
+
+
+def longest_swing(u, tol: float = SWING_RAD_S) -> int:
+    """The longest run of consecutive reversals of the change of u, both changes of each at least
+    ``tol``: 3 or more is the period-2 swing no pilot or autopilot would fly (issue 31, item 3)."""
+    du = np.diff(np.asarray(u, dtype=float))
+    rev = (du[:-1] * du[1:] < 0) & (np.abs(du[:-1]) >= tol) & (np.abs(du[1:]) >= tol)
+    best = run = 0
+    for r in rev:
+        run = run + 1 if r else 0
+        best = max(best, run)
+    return int(best)
 
 
 def pair_key(i: int, j: int) -> str:
