@@ -42,7 +42,7 @@ CONFIGS = {  # label: logic parameters
     "ipopt-track-120": {"solver": "ipopt", **TRACK_120},
 }
 HORIZONS = (240,)
-SLOW_CONFIGS = ("sqp-numpy", "sqp-unblocked", "ipopt")  # --quick leaves these out
+SLOW_CONFIGS = ("sqp-numpy", "sqp-unblocked")  # --quick leaves these out
 
 
 def fly(case: str, params: dict) -> dict:
