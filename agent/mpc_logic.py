@@ -55,6 +55,9 @@ class MpcLogicConfig:
     funnel_rho_equipped: float = ps.FUNNEL_EQUIPPED
     # the side rows' shape along the relative track (agent.passing_side.side_rows): "band" or "disk"
     side_shape: str = "band"
+    # what an equipped neighbour's share rows are measured against: "route", its predicted plan projected
+    # on its route line (on_route_line); "intent", its intent path from its present pose
+    share_reference: str = "route"
     # m the side rows ask beyond rho + SIDE_BUFFER: a margin for the errors of the sensed positions
     # (bus_schemas.logic_settings.SENSOR_MARGIN_M derives one from the AR(1) errors' statistics)
     separation_margin_m: float = 0.0
@@ -110,6 +113,7 @@ def logic_config(settings: MpcSettings, max_turn_rate: float, policy: str, nomin
                           response_lag_s=float(lag), reference=settings.reference, mpc=mpc, solver=settings.solver,
                           funnel_rho=float(settings.funnel_rho), funnel_rho_equipped=float(settings.funnel_rho_equipped),
                           side_shape=settings.side_shape, separation_margin_m=float(settings.separation_margin_m),
+                          share_reference=settings.share_reference,
                           sqp=sqp)
 
 
@@ -136,6 +140,19 @@ def flight_plan(initial: Pose, route: list[Pose], speed: float, max_turn_rate: f
         start = Pose(*seg[-1])
     pieces.append(np.array([start.as_array()]))
     return np.vstack(pieces)
+
+
+def on_route_line(xy: np.ndarray, waypoint: Pose) -> np.ndarray:
+    """Positions ``xy`` (K, 2) projected on the route line into ``waypoint`` (through it, along its
+    heading): where a neighbour would be at the same progress had it not left its route. The share
+    rows of an equipped pair are measured against it (``share_reference = "route"``): against the
+    other's intent path from its present pose, a neighbour that had already turned away seemed to need
+    less from the own aircraft, so one aircraft of a pair ended up doing nearly all of the avoidance
+    once sensor errors broke the pair's symmetry (docs/mpc.md, "The cooperative split")."""
+    w = np.array([math.cos(waypoint.sigma), math.sin(waypoint.sigma)])
+    base = np.array([waypoint.x, waypoint.y])
+    along = (xy[:, :2] - base) @ w
+    return base + along[:, None] * w
 
 
 def _allclose(a: np.ndarray, b: np.ndarray, atol: float, rtol: float = 1e-5) -> bool:
@@ -360,7 +377,10 @@ class MpcLogic:
             funnel = self.cfg.funnel_rho if tr.plan is None else self.cfg.funnel_rho_equipped
             slots = [(preds[tr.ac_id], p.rho)]
             if tr.plan is not None:
-                slots.append((intents[tr.ac_id], SHARE * p.rho))
+                share_ref = intents[tr.ac_id]
+                if self.cfg.share_reference == "route" and tr.waypoint is not None:
+                    share_ref = on_route_line(preds[tr.ac_id], tr.waypoint)
+                slots.append((share_ref, SHARE * p.rho))
             for q_j, required in slots:
                 qs.append(q_j)
                 if choice is None:

@@ -87,10 +87,11 @@ SIDED_BLOCK_FAR_LEN = 10
 _VARIANT_DEFAULTS: dict[str, dict[str, Any]] = {
     "sided": {"solver": "sqp", "r": SIDED_R, "cross_ratio": SIDED_CROSS_RATIO, "disk": False,
               "turn_accel_deg": SIDED_TURN_ACCEL_DEG, "reference": "route", "horizon": SIDED_HORIZON,
-              "cost": "afd", "side_shape": "disk", "sqp_block_far": SIDED_BLOCK_FAR,
+              "cost": "afd", "side_shape": "disk", "share_reference": "route", "sqp_block_far": SIDED_BLOCK_FAR,
               "sqp_block_far_len": SIDED_BLOCK_FAR_LEN},
     "paper": {"solver": "ipopt", "r": PAPER_R, "cross_ratio": 1.0, "disk": True, "turn_accel_deg": 0.0,
-              "reference": "intent", "horizon": PAPER_HORIZON, "cost": "track", "side_shape": "band"},
+              "reference": "intent", "horizon": PAPER_HORIZON, "cost": "track", "side_shape": "band",
+              "share_reference": "intent"},
 }
 
 
@@ -115,6 +116,9 @@ class MpcSettings(LogicSettings):
     # The side rows along the relative track (agent/passing_side.py side_rows): "band", the full
     # offset over the band with the entry funnel before it; "disk", what the disk asks there
     side_shape: Optional[Literal["band", "disk"]] = None  # disk (sided); the paper variant has no side rows
+    # An equipped neighbour's share rows (half of rho each) against its plan projected on its route
+    # line ("route") or against its intent path from its present pose ("intent", before issue 31)
+    share_reference: Optional[Literal["route", "intent"]] = None
     # m the side rows ask beyond rho + 30 m: a margin for the sensed positions' errors (SENSOR_MARGIN_M)
     separation_margin_m: float = Field(0.0, ge=0.0, le=1000.0)
     # s: the autopilot's response lag the plan allows for (in whole steps); None: the aircraft's
@@ -144,9 +148,10 @@ class MpcSettings(LogicSettings):
 
 # Settings added after results were recorded, with the value that flies as the code did before the
 # setting existed: a run recorded without one flew that value (daa report names its column by the
-# preset of today's code it matches). Issue 31 added the MPC's cost, q, q_f, side_shape and separation_margin_m.
+# preset of today's code it matches). Issue 31 added the MPC's cost, q, q_f, side_shape, separation_margin_m and share_reference.
 SETTINGS_BEFORE_THEY_EXISTED: dict[str, dict[str, Any]] = {
-    "mpc": {"cost": "track", "q": 500.0, "q_f": 500.0, "side_shape": "band", "separation_margin_m": 0.0},
+    "mpc": {"cost": "track", "q": 500.0, "q_f": 500.0, "side_shape": "band", "separation_margin_m": 0.0,
+            "share_reference": "intent"},
 }
 
 
