@@ -131,3 +131,32 @@ def test_a_swing_is_a_run_of_consecutive_reversals_of_the_turn_rate_change():
     # reversals of changes below 1 deg/s do not count, and a pause ends the run
     assert longest_swing(np.array([0.0, 0.9 * d, 0.0, 0.9 * d, 0.0])) == 0
     assert longest_swing(np.array([0.0, 2 * d, 0.0, 2 * d, 2 * d, 0.0, 2 * d])) == 2
+
+
+def test_a_neighbours_share_is_measured_against_its_route_line():
+    from agent.mpc_logic import on_route_line
+    from agent.types import Pose
+
+    # route into (10 km, 0) heading east: a neighbour 300 m north of it, at x = 2, 4 km, is at
+    # (2, 0) and (4, 0) km at the same progress; its sensed position's error along the route stays
+    wp = Pose(10_000.0, 0.0, 0.0)
+    xy = np.array([[2000.0, 300.0], [4000.0, 300.0], [6000.0, -50.0]])
+    assert on_route_line(xy, wp) == pytest.approx(np.array([[2000.0, 0.0], [4000.0, 0.0], [6000.0, 0.0]]))
+    # a route line at 90 deg (north) through (0, 5 km)
+    wp = Pose(0.0, 5000.0, math.pi / 2)
+    assert on_route_line(np.array([[120.0, 1000.0]]), wp) == pytest.approx(np.array([[0.0, 1000.0]]))
+
+
+@pytest.mark.slow
+def test_an_equipped_head_on_pair_splits_the_avoidance_evenly_despite_sensor_errors():
+    # 180 deg / 120 kt, both equipped, sensor errors, seed 2: with the share rows against the other's
+    # intent path from its present pose, AC1 flew 59 m and AC2 421 m of the pair's 480 m (one aircraft
+    # did nearly all; docs/results/near-optimal/). Against the other's route line both do about half.
+    from daa.runner import run_inprocess
+
+    sc = paper_encounter(180, 120, "all", delay="auto", sensor_errors=True, seed=2)
+    m = run_inprocess(sc).metrics
+    assert not m.ldwc and not m.nmac and m.hmd_m >= RHO
+    a, b = sorted(m.afd_by_aircraft.values())
+    assert a >= 0.75 * b
+    assert m.afd_m <= 1.5 * _bound(sc.name)
