@@ -118,7 +118,7 @@ class MpcSettings(LogicSettings):
     side_shape: Optional[Literal["band", "disk"]] = None  # disk (sided); the paper variant has no side rows
     # An equipped neighbour's share rows (half of rho each) against its plan projected on its route
     # line ("route") or against its intent path from its present pose ("intent", before issue 31)
-    share_reference: Optional[Literal["route", "intent"]] = None
+    share_reference: Optional[Reference] = None
     # m the side rows ask beyond rho + 30 m: a margin for the sensed positions' errors (SENSOR_MARGIN_M)
     separation_margin_m: float = Field(0.0, ge=0.0, le=1000.0)
     # s: the autopilot's response lag the plan allows for (in whole steps); None: the aircraft's
