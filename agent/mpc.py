@@ -27,6 +27,9 @@ DEG = math.pi / 180.0
 OBJ_SCALE = 1e6  # objective divisor (m^2 -> km^2): leaves the optimum unchanged
 ACCEPTABLE = ("Solve_Succeeded", "Solved_To_Acceptable_Level")  # IPOPT statuses with a usable plan
 SIDE_OFF_KM = -1e3  # h_jk for an inactive side-constraint row (a half-plane 1000 km away)
+# The cost "afd" (afd_weights): the distance over which an offset left at the plan's end is rejoined
+REJOIN_MIN_M = 1000.0  # m: the least (ours: about 15 s of flight at 120 kt; a route's end is near)
+REJOIN_DEFAULT_M = 20_000.0  # m: when the caller gives none (ours: the paper encounters' 10 NM beyond the CPA)
 
 
 @dataclass(frozen=True)
@@ -40,7 +43,7 @@ class MpcParams:
     q_f: float = 500.0  # Q_f = 500 I (paper §IV)
     cross_ratio: float = 1.0  # cross-track share of Q on position; 1 = eq. (2)'s isotropic Q (ours)
     # What the plan minimises (ours): "track", eq. (2)'s position error against the reference at every
-    # step (q, q_f, cross_ratio); "afd", the additional flight distance itself (agent.sqp.afd_weights):
+    # step (q, q_f, cross_ratio); "afd", the additional flight distance itself (afd_weights):
     # the lag each step's heading error adds, v dt (1 - cos e) ~ v dt e^2 / 2, plus the lag of rejoining
     # the route from the plan's end, a cross-track offset d rejoined over a distance L costing d^2 / (2 L)
     cost: str = "track"
@@ -85,8 +88,6 @@ class MpcSolver:
         self.speed = float(speed)
         self._build()
         self._warm: dict | None = None
-        from agent.sqp import default_weights  # (agent.sqp imports this module)
-
         self._weights = default_weights(params, self.speed)
 
     # -- construction -------------------------------------------------------------------------
@@ -109,7 +110,7 @@ class MpcSolver:
         s_eps = (p.rho ** 4) / OBJ_SCALE  # eps in rho^2 units -> m^2, squared
 
         # The weights of the along-track, cross-track and heading residuals per step, already
-        # divided by OBJ_SCALE (agent.sqp.default_weights: eq. (2)'s Q, Q_f, or the cost "afd")
+        # divided by OBJ_SCALE (default_weights: eq. (2)'s Q, Q_f, or the cost "afd")
         Wt = ca.SX.sym("W", 3, N + 1)
 
         def residual_cost(k):
@@ -306,6 +307,40 @@ class MpcSolver:
         X[:, :2] /= KM
         w0 = np.concatenate([X.reshape(-1), U, E, S])
         return w0, lam_x, lam_g
+
+
+def default_weights(p: MpcParams, speed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The along-track, cross-track and heading weights per step (N+1, scaled as in agent.mpc) of
+    the cost ``p.cost``: "track", eq. (2)'s Q on every step and Q_f on the last, the cross-track
+    share ``cross_ratio``; "afd", ``afd_weights`` with the rejoin over ``REJOIN_DEFAULT_M``."""
+    N = p.horizon
+    if p.cost == "afd":
+        return afd_weights(p, speed, N, REJOIN_DEFAULT_M)
+    w = np.full(N + 1, p.q)
+    w[N] = p.q_f  # (k = 0 is the measured state: a constant, kept so costs equal IPOPT's)
+    w = w / OBJ_SCALE
+    return w, p.cross_ratio * w, w
+
+
+def afd_weights(p: MpcParams, speed: float, k_end: int, rejoin_m: float):
+    """The cost "afd": the plan's additional flight distance, in ``p.afd_scale`` per metre.
+
+    At constant speed a step flown at heading error e from the route's track gains v dt cos(e) along
+    it instead of v dt: it adds v dt (1 - cos e) ~ v dt e^2 / 2 of lag, which is additional flight
+    distance once the aircraft is back on its route (domain-notes, AFD). What is left at the plan's
+    end step ``k_end`` (its last step, or the step at which the route ends) is a cross-track offset d;
+    rejoining over a distance L at the constant angle d / L costs L (d / L)^2 / 2 = d^2 / (2 L) more.
+    So the heading residuals of steps 1..k_end weigh v dt / 2 per rad^2 and the cross-track residual
+    at k_end 1 / (2 L) per m^2; no along-track weight (the headings already count the lag) and
+    nothing after k_end (past the route's end nothing is scored)."""
+    N = p.horizon
+    k_end = int(min(max(k_end, 1), N))
+    wa = np.zeros(N + 1)
+    wb = np.zeros(N + 1)
+    wh = np.zeros(N + 1)
+    wh[1:k_end + 1] = p.afd_scale * speed * p.dt / 2.0
+    wb[k_end] = p.afd_scale / (2.0 * max(rejoin_m, REJOIN_MIN_M))
+    return wa, wb, wh
 
 
 def rollout(x0: np.ndarray, u: np.ndarray, speed: float, dt: float = 1.0) -> np.ndarray:

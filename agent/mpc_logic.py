@@ -22,9 +22,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from agent import passing_side as ps
-from agent.mpc import MpcParams, MpcSolver, rollout
+from agent.mpc import REJOIN_MIN_M, MpcParams, MpcSolver, afd_weights, rollout
 from agent.prediction import intent_path, predict_track
-from agent.sqp import REJOIN_MIN_M, SqpSettings, SqpSolver, afd_weights
+from agent.sqp import SqpSettings, SqpSolver
 from agent.route import RouteTracker
 from agent.types import Decision, OwnState, Pose, Track
 from bus_schemas.logic_settings import AUTOPILOT_RESPONSE_LAG_S, UNICYCLE_RESPONSE_LAG_S, MpcSettings
@@ -422,7 +422,7 @@ class MpcLogic:
     def _weights(self):
         """This step's residual weights for the cost "afd": the plan ends where the route does, if
         that is within the horizon, and an offset left there is rejoined over the rest of the route
-        (agent.sqp.afd_weights). None: the solver's own (the cost "track", or no flight plan)."""
+        (agent.mpc.afd_weights). None: the solver's own (the cost "track", or no flight plan)."""
         if self.p.cost != "afd" or self._route_end_k is None:
             return None
         N, dt = self.p.horizon, self.p.dt

@@ -34,7 +34,7 @@ import daqp
 import numpy as np
 
 from agent import sqp_kernels
-from agent.mpc import DEG, KM, OBJ_SCALE, MpcParams, MpcSolution
+from agent.mpc import DEG, KM, OBJ_SCALE, MpcParams, MpcSolution, default_weights
 from bus_schemas.logic_settings import SIDED_TURN_ACCEL_DEG
 
 STATUS_CONVERGED = "sqp_converged"  # the last step moved no turn rate by more than step_tol_deg
@@ -45,9 +45,6 @@ QP_INF = 1e30  # DAQP's infinity for an absent bound
 DAQP_OK = (1, 2)
 DAQP_INFEASIBLE = -1
 EXPLICIT_ROUNDS = 20  # QP solves of the explicit-slack form while rows or slacks join
-# The cost "afd" (afd_weights): the distance over which an offset left at the plan's end is rejoined
-REJOIN_MIN_M = 1000.0  # m: the least (ours: about 15 s of flight at 120 kt; a route's end is near)
-REJOIN_DEFAULT_M = 20_000.0  # m: when the caller gives none (ours: the paper encounters' 10 NM beyond the CPA)
 
 
 @dataclass(frozen=True)
@@ -800,40 +797,6 @@ class SqpSolver:
 
 
 _kernels_ready = False
-
-
-def default_weights(p: MpcParams, speed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The along-track, cross-track and heading weights per step (N+1, scaled as in agent.mpc) of
-    the cost ``p.cost``: "track", eq. (2)'s Q on every step and Q_f on the last, the cross-track
-    share ``cross_ratio``; "afd", ``afd_weights`` with the rejoin over ``REJOIN_DEFAULT_M``."""
-    N = p.horizon
-    if p.cost == "afd":
-        return afd_weights(p, speed, N, REJOIN_DEFAULT_M)
-    w = np.full(N + 1, p.q)
-    w[N] = p.q_f  # (k = 0 is the measured state: a constant, kept so costs equal IPOPT's)
-    w = w / OBJ_SCALE
-    return w, p.cross_ratio * w, w
-
-
-def afd_weights(p: MpcParams, speed: float, k_end: int, rejoin_m: float):
-    """The cost "afd": the plan's additional flight distance, in ``p.afd_scale`` per metre.
-
-    At constant speed a step flown at heading error e from the route's track gains v dt cos(e) along
-    it instead of v dt: it adds v dt (1 - cos e) ~ v dt e^2 / 2 of lag, which is additional flight
-    distance once the aircraft is back on its route (domain-notes, AFD). What is left at the plan's
-    end step ``k_end`` (its last step, or the step at which the route ends) is a cross-track offset d;
-    rejoining over a distance L at the constant angle d / L costs L (d / L)^2 / 2 = d^2 / (2 L) more.
-    So the heading residuals of steps 1..k_end weigh v dt / 2 per rad^2 and the cross-track residual
-    at k_end 1 / (2 L) per m^2; no along-track weight (the headings already count the lag) and
-    nothing after k_end (past the route's end nothing is scored)."""
-    N = p.horizon
-    k_end = int(min(max(k_end, 1), N))
-    wa = np.zeros(N + 1)
-    wb = np.zeros(N + 1)
-    wh = np.zeros(N + 1)
-    wh[1:k_end + 1] = p.afd_scale * speed * p.dt / 2.0
-    wb[k_end] = p.afd_scale / (2.0 * max(rejoin_m, REJOIN_MIN_M))
-    return wa, wb, wh
 
 
 def warm_up_kernels() -> float:

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from agent import passing_side as ps
-from agent.mpc import OBJ_SCALE, MpcParams, MpcSolver
-from agent.sqp import REJOIN_MIN_M, SqpSettings, SqpSolver, afd_weights, default_weights
+from agent.mpc import OBJ_SCALE, REJOIN_MIN_M, MpcParams, MpcSolver, afd_weights, default_weights
+from agent.sqp import SqpSettings, SqpSolver
 from world.grid import paper_encounter
 
 RHO = 1.8 * 1852.0
