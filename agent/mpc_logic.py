@@ -22,13 +22,14 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from agent import passing_side as ps
+from agent.dead_time import DeadTimeEstimator
 from agent.mpc import REJOIN_MIN_M, MpcParams, MpcSolver, afd_weights, rollout
 from agent.prediction import intent_path, predict_track
 from agent.sqp import SqpSettings, SqpSolver
 from agent.route import RouteTracker
 from agent.types import Decision, OwnState, Pose, Track
 from bus_schemas.logic_settings import AUTOPILOT_RESPONSE_LAG_S, UNICYCLE_RESPONSE_LAG_S, MpcSettings
-from bus_schemas.vocabulary import MAX_HORIZON, MIN_HORIZON, PAPER_HORIZON, POLICIES, SOLVERS, VARIANTS
+from bus_schemas.vocabulary import DELAY_ESTIMATES, MAX_HORIZON, MIN_HORIZON, PAPER_HORIZON, POLICIES, SOLVERS, VARIANTS
 NEIGHBOUR_RANGE = 40_000.0  # m: neighbours beyond this cannot matter within N=120 s (2*72 m/s*120 s < 20 km, doubled)
 ON_REFERENCE_M = 1.0  # m: closer than this to the reference, with no threat, the reference is the plan
 ON_REFERENCE_RAD = 1e-4  # rad: same, for the heading
@@ -61,6 +62,9 @@ class MpcLogicConfig:
     # m the side rows ask beyond rho + SIDE_BUFFER: a margin for the errors of the sensed positions
     # (bus_schemas.logic_settings.SENSOR_MARGIN_M derives one from the AR(1) errors' statistics)
     separation_margin_m: float = 0.0
+    # the delay planned with: "nominal" (nominal_delay_s + response_lag_s) or "observed", the dead time
+    # the own flight shows (agent.dead_time), the nominal one until a command shows it
+    delay_estimate: str = "nominal"
 
     def __post_init__(self):
         for name in ("funnel_rho", "funnel_rho_equipped"):
@@ -83,6 +87,8 @@ class MpcLogicConfig:
             raise ValueError(f"policy must be one of {POLICIES}, got {self.policy!r}")
         if not (self.nominal_delay_s >= 0.0 and math.isfinite(self.nominal_delay_s)):
             raise ValueError(f"nominal_delay_s must be finite and >= 0, got {self.nominal_delay_s}")
+        if self.delay_estimate not in DELAY_ESTIMATES:
+            raise ValueError(f"delay_estimate must be one of {DELAY_ESTIMATES}, got {self.delay_estimate!r}")
         if not (self.separation_margin_m >= 0.0 and math.isfinite(self.separation_margin_m)):
             raise ValueError(f"separation_margin_m must be finite and >= 0, got {self.separation_margin_m}")
         if not (self.response_lag_s >= 0.0 and math.isfinite(self.response_lag_s)):
@@ -113,7 +119,7 @@ def logic_config(settings: MpcSettings, max_turn_rate: float, policy: str, nomin
                           response_lag_s=float(lag), reference=settings.reference, mpc=mpc, solver=settings.solver,
                           funnel_rho=float(settings.funnel_rho), funnel_rho_equipped=float(settings.funnel_rho_equipped),
                           side_shape=settings.side_shape, separation_margin_m=float(settings.separation_margin_m),
-                          share_reference=settings.share_reference,
+                          share_reference=settings.share_reference, delay_estimate=settings.delay_estimate,
                           sqp=sqp)
 
 
@@ -189,6 +195,10 @@ class MpcLogic:
         self.delay_steps = int(round(config.nominal_delay_s / self.p.dt)) + int(round(config.response_lag_s / self.p.dt))
         # Commands issued but not yet acting (or not yet flown); the world's delay line starts wings-level (0).
         self.queue: deque[float] = deque([0.0] * self.delay_steps)
+        # the delay the own flight shows (delay_estimate "observed"), and the commands it may reach back to
+        self.dead_time = (DeadTimeEstimator(self.delay_steps, self.p.dt) if config.delay_estimate == "observed"
+                          else None)
+        self._issued: deque[float] = deque(maxlen=self.dead_time.max_steps if self.dead_time else 1)
         self.sides = ps.PassingSideMemory(self.p.rho)
         self._buffer = ps.SIDE_BUFFER + config.separation_margin_m  # m beyond rho the side rows ask
         self._solvers: dict = {}
@@ -284,6 +294,8 @@ class MpcLogic:
         p, N = self.p, self.p.horizon
         sided = self.cfg.variant == "sided"
         pose = Pose(own.x, own.y, self._unwrapped(own.sigma))
+        if self.dead_time is not None:
+            self._observe_delay(own.t, pose.sigma)
         waypoint = self.route.update(own)
         if waypoint is not None:  # unwrap the waypoint heading next to the own heading
             waypoint = Pose(waypoint.x, waypoint.y, pose.sigma + math.remainder(waypoint.sigma - pose.sigma, 2 * math.pi))
@@ -338,9 +350,24 @@ class MpcLogic:
         if self.delay_steps:
             self.queue.append(cmd)
             self.queue.popleft()
+        if self.dead_time is not None:
+            self.dead_time.issued(own.t, cmd)
+            self._issued.append(cmd)
+            info["delay_steps"] = self.delay_steps
+            info["delay_consistent"] = self.dead_time.consistent
         self._last_plan = (own.t, plan_states)
         self._last_u = np.asarray(plan_u, dtype=float)
         return Decision(turn_rate=cmd, plan_u=plan_u, plan_states=plan_states, info=info)
+
+    def _observe_delay(self, t: float, heading: float) -> None:
+        """Re-read the delay from the own flight; on a change, the commands on their way are the last
+        ones issued (0 before the first: the world's delay line starts wings level)."""
+        self.dead_time.observe(t, heading)
+        d = self.dead_time.estimate()
+        if d != self.delay_steps:
+            past = list(self._issued)[-d:] if d else []
+            self.queue = deque([0.0] * (d - len(past)) + past)
+            self.delay_steps = d
 
     def _side(self, own, tr, ext_ref, ext_intent) -> ps.SideChoice | None:
         """Start, keep, re-choose or end the passing side against one neighbour, from the own

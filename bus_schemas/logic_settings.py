@@ -18,8 +18,8 @@ from typing import Any, Literal, Optional
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from bus_schemas.units import FT, NM
-from bus_schemas.vocabulary import (MAX_HORIZON, MIN_HORIZON, PAPER_HORIZON, SIDED_HORIZON, Cost, MultiThreat,
-                                    Reference, Resume, Solver, Variant)
+from bus_schemas.vocabulary import (MAX_HORIZON, MIN_HORIZON, PAPER_HORIZON, SIDED_HORIZON, Cost, DelayEstimate,
+                                    MultiThreat, Reference, Resume, Solver, Variant)
 
 
 class LogicSettings(BaseModel):
@@ -88,10 +88,10 @@ _VARIANT_DEFAULTS: dict[str, dict[str, Any]] = {
     "sided": {"solver": "sqp", "r": SIDED_R, "cross_ratio": SIDED_CROSS_RATIO, "disk": False,
               "turn_accel_deg": SIDED_TURN_ACCEL_DEG, "reference": "route", "horizon": SIDED_HORIZON,
               "cost": "afd", "side_shape": "disk", "share_reference": "route", "sqp_block_far": SIDED_BLOCK_FAR,
-              "sqp_block_far_len": SIDED_BLOCK_FAR_LEN},
+              "sqp_block_far_len": SIDED_BLOCK_FAR_LEN, "delay_estimate": "observed"},
     "paper": {"solver": "ipopt", "r": PAPER_R, "cross_ratio": 1.0, "disk": True, "turn_accel_deg": 0.0,
               "reference": "intent", "horizon": PAPER_HORIZON, "cost": "track", "side_shape": "band",
-              "share_reference": "intent"},
+              "share_reference": "intent", "delay_estimate": "nominal"},
 }
 
 
@@ -124,6 +124,10 @@ class MpcSettings(LogicSettings):
     # s: the autopilot's response lag the plan allows for (in whole steps); None: the aircraft's
     # dynamics' (AUTOPILOT_RESPONSE_LAG_S on an autopilot, UNICYCLE_RESPONSE_LAG_S on the unicycle)
     response_lag_s: Optional[float] = Field(None, ge=0.0, le=10.0)
+    # The response delay planned with: "nominal", the one the aircraft is told (a lognormal's mean,
+    # paper §III-B); "observed", the dead time its own flight shows (agent/dead_time.py), the nominal
+    # one until a command shows it (sided); the paper variant keeps the nominal one
+    delay_estimate: Optional[DelayEstimate] = None
     # The fast path's iteration and blocking (agent/sqp.py SqpSettings); None: its own defaults there.
     sqp_max_iter: Optional[int] = Field(None, ge=1)
     sqp_step_tol_deg: Optional[float] = Field(None, gt=0.0)
@@ -148,10 +152,11 @@ class MpcSettings(LogicSettings):
 
 # Settings added after results were recorded, with the value that flies as the code did before the
 # setting existed: a run recorded without one flew that value (daa report names its column by the
-# preset of today's code it matches). Issue 31 added the MPC's cost, q, q_f, side_shape, separation_margin_m and share_reference.
+# preset of today's code it matches). Issue 31 added the MPC's cost, q, q_f, side_shape, separation_margin_m,
+# share_reference and delay_estimate.
 SETTINGS_BEFORE_THEY_EXISTED: dict[str, dict[str, Any]] = {
     "mpc": {"cost": "track", "q": 500.0, "q_f": 500.0, "side_shape": "band", "separation_margin_m": 0.0,
-            "share_reference": "intent"},
+            "share_reference": "intent", "delay_estimate": "nominal"},
 }
 
 

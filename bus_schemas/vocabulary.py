@@ -49,6 +49,10 @@ Cost = Literal["track", "afd"]
 COSTS: tuple[str, ...] = get_args(Cost)
 Reference = Literal["route", "intent"]
 REFERENCES: tuple[str, ...] = get_args(Reference)
+# The response delay the MPC plans with: the nominal one it is told (the mean of a lognormal: paper
+# §III-B), or the one its own flight shows (agent.dead_time; ours).
+DelayEstimate = Literal["nominal", "observed"]
+DELAY_ESTIMATES: tuple[str, ...] = get_args(DelayEstimate)
 
 # ACAS Xu's combination of several intruders' scores (agent/acasxu/logic.py, step 3).
 MultiThreat = Literal["sum", "worst"]
