@@ -45,7 +45,11 @@ class DeadTimeEstimator:
         self.dt = float(dt)
         self.tol = float(tol)
         self.standing = np.ones(self.max_steps + 1, dtype=bool)  # hypothesis d still agrees with every step
-        self._cmd: dict[int, float] = {}  # step -> command issued at that step
+        # the commands issued at the last steps any hypothesis reaches back to, in a ring: the
+        # command of step k at k % size, and which step each slot holds (-1: none)
+        self._size = self.max_steps + 2
+        self._u = np.zeros(self._size)
+        self._k = np.full(self._size, -1, dtype=np.int64)
         self._first: int | None = None  # step of the first command issued
         self._heading: tuple[int, float] | None = None  # the last observed (step, unwrapped heading)
 
@@ -63,24 +67,22 @@ class DeadTimeEstimator:
         dist = np.abs(d - self.nominal)
         return int(d[dist == dist.min()].max())
 
-    def _command(self, k: int) -> float | None:
-        """The command the world's delay line held for step k: 0 before the first issued, None if
-        the agent issued none at k (a tick missed: the world flew something else)."""
-        if self._first is None or k < self._first:
-            return 0.0
-        return self._cmd.get(k)
-
     def observe(self, t: float, heading: float) -> None:
         """The own heading (rad, unwrapped: continuous across +-pi) at time t (s), before deciding."""
         k = int(round(t / self.dt))
-        if self._heading is not None and k == self._heading[0] + 1:
+        if self._heading is not None and k == self._heading[0] + 1 and self.standing.any():
             rate = (heading - self._heading[1]) / self.dt  # the turn rate flown over step k - 1
-            for d in np.flatnonzero(self.standing):
-                c = self._command(k - 1 - int(d))
-                if c is not None and abs(rate - c) > self.tol:
-                    self.standing[d] = False
+            d = np.flatnonzero(self.standing)
+            j = k - 1 - d  # the step whose command each hypothesis says was flown
+            if self._first is None:
+                c, known = np.zeros(len(d)), np.ones(len(d), bool)  # nothing issued yet: the line held 0
+            else:
+                before = j < self._first  # the world's delay line held 0 then
+                slot = j % self._size
+                c = np.where(before, 0.0, self._u[slot])
+                known = before | (self._k[slot] == j)  # no command issued at j: a tick missed
+            self.standing[d[known & (np.abs(rate - c) > self.tol)]] = False
         self._heading = (k, float(heading))
-        self._forget(k)
 
     def issued(self, t: float, command: float) -> None:
         """The turn-rate command (rad/s) issued at time t (s)."""
@@ -89,10 +91,5 @@ class DeadTimeEstimator:
             raise ValueError(f"command must be finite, got {command!r}")
         if self._first is None:
             self._first = k
-        self._cmd[k] = float(command)
-
-    def _forget(self, k: int) -> None:
-        """Drop the commands older than any hypothesis can reach."""
-        old = [j for j in self._cmd if j < k - self.max_steps - 2]
-        for j in old:
-            del self._cmd[j]
+        self._u[k % self._size] = float(command)
+        self._k[k % self._size] = k

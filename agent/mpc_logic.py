@@ -23,6 +23,7 @@ import numpy as np
 
 from agent import passing_side as ps
 from agent.dead_time import DeadTimeEstimator
+from agent.neighbours import may_conflict
 from agent.mpc import REJOIN_MIN_M, MpcParams, MpcSolver, afd_weights, rollout
 from agent.prediction import intent_path, predict_track
 from agent.sqp import SqpSettings, SqpSolver
@@ -30,7 +31,6 @@ from agent.route import RouteTracker
 from agent.types import Decision, OwnState, Pose, Track
 from bus_schemas.logic_settings import AUTOPILOT_RESPONSE_LAG_S, UNICYCLE_RESPONSE_LAG_S, MpcSettings
 from bus_schemas.vocabulary import DELAY_ESTIMATES, MAX_HORIZON, MIN_HORIZON, PAPER_HORIZON, POLICIES, SOLVERS, VARIANTS
-NEIGHBOUR_RANGE = 40_000.0  # m: neighbours beyond this cannot matter within N=120 s (2*72 m/s*120 s < 20 km, doubled)
 ON_REFERENCE_M = 1.0  # m: closer than this to the reference, with no threat, the reference is the plan
 ON_REFERENCE_RAD = 1e-4  # rad: same, for the heading
 SHARE = 0.5  # share of rho each of two equipped aircraft takes on (ours)
@@ -311,12 +311,18 @@ class MpcLogic:
         ref_cost = ref.copy()
         ref_cost[N] = target
 
-        near = [tr for tr in tracks if math.hypot(tr.x - own.x, tr.y - own.y) < NEIGHBOUR_RANGE]
+        f = self._detect_factor if sided else 1.0
+        # Only the neighbours that can come within the detection radius of the reference (which
+        # starts off the aircraft's position when it is off its route) over the detection length
+        # are predicted (agent.neighbours), and any with a kept side, whose side must be ended
+        offset = math.hypot(ref[0, 0] - own.x, ref[0, 1] - own.y)
+        look_ahead = f * N * p.dt
+        near = [tr for tr in tracks if tr.ac_id in self.sides.choices
+                or may_conflict(own, tr, look_ahead, p.rho + SKIP_MARGIN + offset)]
         # what each neighbour will fly (its plan, when it publishes one) and what it intends to fly
         preds = {tr.ac_id: predict_track(tr, own.t, p.max_turn_rate, N, p.dt, use_plan=sided) for tr in near}
         intents = {tr.ac_id: (predict_track(tr, own.t, p.max_turn_rate, N, p.dt, use_plan=False)
                               if sided and tr.plan is not None else preds[tr.ac_id]) for tr in near}
-        f = self._detect_factor if sided else 1.0
         ext_ref = ps.extend_straight(ref, f)
         ext_int = {i: ps.extend_straight(q, f) for i, q in intents.items()}  # also the passing side's
         ext_pred = {i: ext_int[i] if q is intents[i] else ps.extend_straight(q, f) for i, q in preds.items()}
