@@ -247,14 +247,21 @@ class World:
         return msg.AircraftState(self.run_id, ac_id, self.t, a.x, a.y, a.z, a.sigma, a.speed, a.in_effect)
 
     def observations(self, observer: int) -> list[msg.Observation]:
-        """What ``observer`` sees of every other aircraft (sensor errors applied)."""
+        """What ``observer`` sees of every other aircraft within the scenario's surveillance range
+        (sensor errors applied)."""
         run, t, out = self.run_id, self.t, []
         noise = None if isinstance(self.noise, NoSensorErrors) else self.noise  # zeros: nothing to add
+        rng = self.scenario.surveillance_range_m
+        me = self.ac[observer]
         for j, x, y, z, vx, vy in self._truth_now():
             if j == observer:
                 continue
             if noise is not None:
+                # drawn whether or not j is in range: each pair's error stream is the same either way
                 dp, dv = noise.errors(observer, j)
+            if rng is not None and math.hypot(x - me.x, y - me.y) > rng:
+                continue
+            if noise is not None:
                 x, y, vx, vy = x + float(dp[0]), y + float(dp[1]), vx + float(dv[0]), vy + float(dv[1])
             out.append(msg.Observation(run, observer, j, t, x, y, z, vx, vy))
         return out

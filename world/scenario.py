@@ -137,6 +137,10 @@ class Scenario(_Delayed):
     # the logic's settings (bus_schemas.logic_settings), every default resolved once validated
     logic_settings: SettingsTable = Field(default_factory=dict, max_length=64, validate_default=True)
     origin: OriginSpec | None = None  # geodetic origin of the ENU frame; needed by "sitl" aircraft
+    # m: an aircraft observes the others within this horizontal range of it (true distance), none
+    # beyond. None: every aircraft observes every other, as in the paper (§II-C: the sensor errors
+    # are the only limit of surveillance)
+    surveillance_range_m: float | None = Field(default=None, gt=0.0)
 
     @field_validator("logic")
     @classmethod
