@@ -28,6 +28,12 @@ from bus_schemas import messages as msg
 # the standard damping of a period-2 mode; a genuine change of plan is seen at half weight for one
 # tick (ours; benchmarks/reversals.py).
 PLAN_MEAN_MAX_GAP_S = 1.5
+# s: a neighbour's newest intent older than this no longer gives its plan or its queued commands (its
+# route still stands). At 1 Hz an intent is 1 s old when read; in real time one may come a tick late
+# (agent/session.py). A neighbour whose agent is gone for longer is predicted from what is observed,
+# by its intent path, and is given way to as an unequipped one (agent.mpc_logic: full rho, no share),
+# rather than trusted to fly a plan it no longer updates (ours, issue 31).
+PLAN_MAX_AGE_S = 3.0
 
 
 class RouteFollower:
@@ -107,8 +113,9 @@ class AgentCore:
                 if 0 <= it.next_wp < len(it.route):
                     w = it.route[it.next_wp]
                     wp = Pose(w.x, w.y, w.sigma)
-                plan = self._plan(usable)
-                queued = tuple(it.queued_turn_rates)
+                if t - it.t <= PLAN_MAX_AGE_S:
+                    plan = self._plan(usable)
+                    queued = tuple(it.queued_turn_rates)
                 sense, since = it.sense, it.sense_since
             out.append(Track(o.target, o.t, o.x, o.y, o.vx, o.vy, wp, plan, queued, sense, since))
         return out

@@ -10,7 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from agent.core import PLAN_MEAN_MAX_GAP_S, AgentCore
+from agent.core import PLAN_MAX_AGE_S, PLAN_MEAN_MAX_GAP_S, AgentCore
+from agent.types import Pose
 from bus_schemas.logic_settings import SIDED_TURN_ACCEL_DEG
 from bus_schemas import messages as msg
 from daa.runner import run_inprocess
@@ -72,9 +73,22 @@ def test_a_stale_older_plan_is_not_averaged_in():
     core = _core()
     core.on_intent(_intent(10.0, lambda t: (100.0 * t, 0.0)))
     core.on_intent(_intent(10.0 + PLAN_MEAN_MAX_GAP_S + 1.0, lambda t: (100.0 * t, 40.0)))
-    obs = [msg.Observation("r", 1, 2, 20.0, 0.0, 0.0, 2438.4, 100.0, 0.0)]
-    (tr,) = core.tracks(20.0, obs)
+    t = 10.0 + PLAN_MEAN_MAX_GAP_S + 2.0
+    obs = [msg.Observation("r", 1, 2, t, 0.0, 0.0, 2438.4, 100.0, 0.0)]
+    (tr,) = core.tracks(t, obs)
     np.testing.assert_allclose(tr.plan.xy[:, 1], 40.0)
+
+
+def test_a_neighbour_whose_intents_stop_is_no_longer_flown_by_its_plan():
+    core = _core()
+    it = _intent(10.0, lambda t: (100.0 * t, 0.0))
+    core.on_intent(msg.Intent(it.run, it.ac_id, it.t, it.speed, it.route, it.next_wp, it.plan, [0.01, 0.02]))
+    obs = lambda t: [msg.Observation("r", 1, 2, t, 100.0 * t, 0.0, 2438.4, 100.0, 0.0)]  # noqa: E731
+    (fresh,) = core.tracks(10.0 + PLAN_MAX_AGE_S, obs(10.0 + PLAN_MAX_AGE_S))
+    assert fresh.plan is not None and fresh.queued_turn_rates == (0.01, 0.02)
+    (stale,) = core.tracks(10.5 + PLAN_MAX_AGE_S, obs(10.5 + PLAN_MAX_AGE_S))
+    assert stale.plan is None and stale.queued_turn_rates == ()  # its last plan and commands are past
+    assert stale.waypoint == Pose(0.0, 0.0, 0.0)  # its route still says where it is heading
 
 
 def test_a_plans_points_are_a_read_only_array_and_a_decoded_plans_are_not_copied():

@@ -160,3 +160,59 @@ def test_an_equipped_head_on_pair_splits_the_avoidance_evenly_despite_sensor_err
     a, b = sorted(m.afd_by_aircraft.values())
     assert a >= 0.75 * b
     assert m.afd_m <= 1.5 * _bound(sc.name)
+
+
+class _SilencedAfter:
+    """A bus through which one agent's intents stop after a time (its plans go missing)."""
+
+    def __init__(self, bus, run: str, ac_id: int, world, t_stop: float):
+        from bus_schemas import keys
+
+        self._bus, self._key, self._world, self._t_stop = bus, keys.intent(run, ac_id), world, t_stop
+
+    def __getattr__(self, name):
+        return getattr(self._bus, name)
+
+    def publish(self, key: str, payload: bytes) -> None:
+        if key == self._key and self._world.t >= self._t_stop:
+            return
+        self._bus.publish(key, payload)
+
+
+def _pair_with_silent_plans(t_stop: float | None):
+    """180 deg / 120 kt, both equipped: AC1's intents stop reaching anyone at t_stop (None: never).
+    The composition of daa.runner, with AC1's agent on the silencing bus; its own decisions go on."""
+    from agent.node import AgentNode
+    from bus_schemas.bus import InMemoryBus
+    from world.engine import World
+    from world.node import WorldNode
+
+    sc = paper_encounter(180, 120, "all", delay="auto")
+    bus = InMemoryBus()
+    world = World(sc, "r")
+    wnode = WorldNode(bus, world)
+    silent = bus if t_stop is None else _SilencedAfter(bus, "r", 1, world, t_stop)
+    agents = {1: AgentNode(silent, "r", 1), 2: AgentNode(bus, "r", 2)}
+    wnode.send_configs()
+    try:
+        while not world.done:
+            wnode.tick()
+            wnode.advance()
+    finally:
+        for a in agents.values():
+            a.close()
+        wnode.close()
+        bus.close()
+    return world.result().metrics
+
+
+@pytest.mark.slow
+def test_a_neighbour_whose_plans_go_missing_is_given_way_to_as_an_unequipped_one():
+    # Both equipped, head-on: each does about half. AC1's intents stop at t = 60 s, before either has
+    # turned much: AC2 no longer flies against AC1's last plan (agent.core.PLAN_MAX_AGE_S) but gives
+    # way to it with the full rho against its intent path, while AC1 still does its share: the pair
+    # stays well clear, and AC2 takes on more than its half.
+    m0 = _pair_with_silent_plans(None)
+    m = _pair_with_silent_plans(60.0)
+    assert not m.ldwc and not m.nmac and m.hmd_m >= RHO
+    assert m.afd_by_aircraft[2] > 1.3 * m0.afd_by_aircraft[2]
