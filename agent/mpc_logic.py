@@ -23,7 +23,7 @@ import numpy as np
 
 from agent import passing_side as ps
 from agent.dead_time import DeadTimeEstimator
-from agent.neighbours import may_conflict
+from agent.neighbours import near_neighbours
 from agent.mpc import REJOIN_MIN_M, MpcParams, MpcSolver, afd_weights, rollout
 from agent.prediction import intent_path, predict_track
 from agent.sqp import SqpSettings, SqpSolver
@@ -317,8 +317,7 @@ class MpcLogic:
         # are predicted (agent.neighbours), and any with a kept side, whose side must be ended
         offset = math.hypot(ref[0, 0] - own.x, ref[0, 1] - own.y)
         look_ahead = f * N * p.dt
-        near = [tr for tr in tracks if tr.ac_id in self.sides.choices
-                or may_conflict(own, tr, look_ahead, p.rho + SKIP_MARGIN + offset)]
+        near = near_neighbours(own, tracks, look_ahead, p.rho + SKIP_MARGIN + offset, keep=self.sides.choices)
         # what each neighbour will fly (its plan, when it publishes one) and what it intends to fly
         preds = {tr.ac_id: predict_track(tr, own.t, p.max_turn_rate, N, p.dt, use_plan=sided) for tr in near}
         intents = {tr.ac_id: (predict_track(tr, own.t, p.max_turn_rate, N, p.dt, use_plan=False)

@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from agent.types import OwnState, Track
+from bus_schemas.messages import MAX_SPEED
 
 
 def plan_speed(track: Track) -> float:
@@ -40,3 +41,25 @@ def may_conflict(own: OwnState, track: Track, look_ahead_s: float, radius_m: flo
     v = max(track.speed, plan_speed(track))
     d = math.hypot(track.x - own.x, track.y - own.y)
     return d <= reach_m(own.speed, v, look_ahead_s, radius_m, own.t - track.t)
+
+
+def near_neighbours(own: OwnState, tracks: list[Track], look_ahead_s: float, radius_m: float,
+                    keep=frozenset()) -> list[Track]:
+    """The tracks ``may_conflict`` keeps, and those whose id is in ``keep``, in their order: the same
+    test on arrays. A plan's fastest step is only computed for a track beyond the reach of its sensed
+    speed and within that of the wire's speed limit (bus_schemas.messages.MAX_SPEED): in a wide
+    airspace most tracks are decided by their sensed speed alone."""
+    if not tracks:
+        return []
+    x = np.array([tr.x for tr in tracks]) - own.x
+    y = np.array([tr.y for tr in tracks]) - own.y
+    vx, vy = np.array([tr.vx for tr in tracks]), np.array([tr.vy for tr in tracks])
+    age = np.maximum(own.t - np.array([tr.t for tr in tracks]), 0.0)
+    d = np.hypot(x, y)
+    base = radius_m + own.speed * look_ahead_s
+    ok = d <= base + np.hypot(vx, vy) * (look_ahead_s + age)
+    maybe = ~ok & (d <= base + MAX_SPEED * (look_ahead_s + age))
+    for i in np.flatnonzero(maybe):
+        if tracks[i].plan is not None:
+            ok[i] = d[i] <= base + plan_speed(tracks[i]) * (look_ahead_s + age[i])
+    return [tr for tr, k in zip(tracks, ok) if k or tr.ac_id in keep]

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 import agent.mpc_logic as mpc_logic
 from agent.mpc import rollout
 from agent.mpc_logic import MpcLogic, logic_config
-from agent.neighbours import may_conflict, plan_speed, reach_m
+from agent.neighbours import may_conflict, near_neighbours, plan_speed, reach_m
 from agent.types import OwnState, Pose, Track, TrackPlan
 from bus_schemas.logic_settings import MpcSettings
 from bus_schemas.vocabulary import MAX_TURN_RATE_RAD
@@ -43,6 +43,9 @@ def test_a_plan_faster_than_the_sensed_speed_widens_the_reach():
     edge_sensed = reach_m(V, 50.0, 300.0, 5000.0)
     far = Track(2, 0.0, 0.0, edge_sensed + 100.0, 0.0, 50.0, plan=TrackPlan(0.0, 1.0, xy))
     assert may_conflict(_own(), far, 300.0, 5000.0)
+    farther = Track(3, 0.0, 0.0, reach_m(V, 90.0, 300.0, 5000.0) + 100.0, 0.0, 50.0, plan=TrackPlan(0.0, 1.0, xy))
+    assert near_neighbours(_own(), [far, farther], 300.0, 5000.0) == [far]
+    assert near_neighbours(_own(), [far, farther], 300.0, 5000.0, keep={3}) == [far, farther]  # a kept side
 
 
 def test_a_far_aircraft_flying_away_that_turns_in_is_kept_and_found_a_threat():
@@ -88,10 +91,12 @@ def _tracks(draw):
 @given(tr=_tracks())
 def test_the_filter_never_drops_a_neighbour_the_full_set_finds_in_conflict(tr):
     filtered = _logic().decide(_own(), [tr]).info
-    saved = mpc_logic.may_conflict
-    mpc_logic.may_conflict = lambda *a, **k: True  # the full set: every neighbour predicted
+    saved = mpc_logic.near_neighbours
+    mpc_logic.near_neighbours = lambda own, tracks, *a, **k: list(tracks)  # the full set: all predicted
     try:
         full = _logic().decide(_own(), [tr]).info
     finally:
-        mpc_logic.may_conflict = saved
+        mpc_logic.near_neighbours = saved
     assert full["threats"] == filtered["threats"]
+    # the array form keeps what the one-track test keeps
+    assert (near_neighbours(_own(), [tr], 300.0, 5400.0) == [tr]) == may_conflict(_own(), tr, 300.0, 5400.0)
