@@ -16,7 +16,6 @@ up to 2x between hours here: compare the ratios within one run.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import statistics
 import sys
@@ -104,8 +103,10 @@ def main() -> int:
            "code": code_fingerprint(), "machine": machine()}
     print(f"filter: largest median / smallest {out['filter_max_over_min']:.2f}; "
           f"full set: {out['full_max_over_min']:.2f}")
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(out, indent=1) + "\n")
+    from results_store import record
+
+    record(a.out, out, "one MPC agent's decision time against the aircraft count at a fixed density, "
+                       "with the neighbour filter and with every aircraft predicted")
     return 0
 
 

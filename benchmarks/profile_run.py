@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import cProfile
-import json
 import pstats
 import sys
 from collections import defaultdict
@@ -80,8 +79,9 @@ def main() -> int:
         for k, v in r["profiled_split"].items():
             print(f"    {k:28s} {100 * v['share']:5.1f} %")
     out = {"runs": rows, "code": code_fingerprint(), "machine": machine()}
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(out, indent=1) + "\n")
+    from results_store import record
+
+    record(a.out, out, "where a table run's time goes: wall and reported solve time, and the profiled split by part")
     return 0
 
 
