@@ -16,7 +16,7 @@ import numpy as np
 
 from bus_schemas import messages as msg
 from bus_schemas.vocabulary import MAX_TURN_RATE_RAD, NO_LOGIC, SITL
-from world import metrics, streams
+from world import conflicts, metrics, streams
 from world.delays import DELAY_PRESETS, LOGNORMAL_MEAN, draw_delay, quantize_delay
 from world.scenario import Scenario, to_toml_dict
 from world.sensor_noise import NoSensorErrors, SensorErrorModel
@@ -104,6 +104,11 @@ class RunResult:
     commands_refused: dict[int, int] = field(default_factory=dict)
     external: tuple[int, ...] = ()  # aircraft flown by an external simulator
     without_command: dict[int, dict] = field(default_factory=dict)  # per aircraft: ticks flown on its last plan / level
+    # per aircraft the samples it flew, first and last (inclusive): [0, T] unless it entered later
+    # or left the airspace (traffic); an aircraft that had not entered when the run ended is absent
+    flights: dict[int, tuple[int, int]] = field(default_factory=dict)
+    # a traffic run's (an airspace, or aircraft entering later) density metrics (world.conflicts)
+    traffic: dict | None = None
 
     def turn_rate_tracking(self) -> dict[int, dict]:
         """Per externally flown aircraft: how its true course rate followed the turn rate in effect
@@ -145,6 +150,10 @@ class RunResult:
             "issued_rad_s": self.issued[i].tolist(), "applied_rad_s": self.applied[i].tolist()}
             for i, st in self.states.items()}}
 
+    @property
+    def _dt(self) -> float:
+        return float(self.times[1] - self.times[0]) if len(self.times) > 1 else 1.0
+
     def summary(self) -> dict:
         return {"scenario": self.scenario["name"], "seed": self.seed, "streams": self.streams,
                 "status": "degraded" if self.degraded else "ok", "degraded": self.degraded,
@@ -158,6 +167,9 @@ class RunResult:
                 "without_command": {str(k): v for k, v in self.without_command.items() if any(v.values())},
                 **({"turn_rate_tracking": {str(k): v for k, v in self.turn_rate_tracking().items()}}
                    if self.external else {}),
+                **({"flights": {str(k): {"enter_t": v[0] * self._dt, "exit_t": v[1] * self._dt}
+                                for k, v in self.flights.items()}, "traffic": self.traffic}
+                   if self.traffic is not None else {}),
                 "events": self.events}
 
 
@@ -209,11 +221,35 @@ class World:
         self.solve_times: dict[int, list[float]] = {i: [] for i in ids}
         self.events: list[dict] = []
         self._truth: tuple[int, list] = (-1, [])  # _truth_now's cache, by tick
+        # traffic: the tick each aircraft enters at, and the one it left the airspace at
+        self.enter_k = {a.id: int(round(a.enter_s / self.dt)) for a in scenario.aircraft}
+        self.exit_k: dict[int, int] = {}
+        self._been_inside: set[int] = set()
+        self.flying: list[int] = []  # the aircraft in the run at this tick, by id: flown, observed, told
+        self._update_flights()
         self._record()
 
     @property
     def t(self) -> float:
         return self.k * self.dt
+
+    def _update_flights(self) -> None:
+        """Which aircraft are in the run at tick k: those that have entered (``enter_s``) and not
+        left the airspace. With an airspace, one that has been inside it leaves at the first
+        sample it is outside; its last sample is that one (``RunResult.flights``)."""
+        k, air, out = self.k, self.scenario.airspace, []
+        for i in sorted(self.ac):
+            if i in self.exit_k or self.enter_k[i] > k:
+                continue
+            if air is not None:
+                a = self.ac[i]
+                if math.hypot(a.x - air.x_m, a.y - air.y_m) <= air.radius_m:
+                    self._been_inside.add(i)
+                elif i in self._been_inside:
+                    self.exit_k[i] = k
+                    continue
+            out.append(i)
+        self.flying = out
 
     @property
     def done(self) -> bool:
@@ -271,7 +307,8 @@ class World:
         once per observer (N percepts a tick would otherwise take N² cosines)."""
         if self._truth[0] != self.k:
             rows = []
-            for j, b in sorted(self.ac.items()):
+            for j in self.flying:
+                b = self.ac[j]
                 rows.append((j, float(b.x), float(b.y), float(b.z), b.speed * math.cos(b.sigma),
                              b.speed * math.sin(b.sigma)))
             self._truth = (self.k, rows)
@@ -326,7 +363,8 @@ class World:
         replaced the same way (counted, and recorded as an event), never applied. A command beyond the aircraft's turn-rate limit is applied clipped to it,
         counted, and recorded as an event when clipping starts: the aircraft cannot turn faster.
         """
-        for i, a in self.ac.items():
+        for i in self.flying:
+            a = self.ac[i]
             c = commands.get(i)
             if c is None or not math.isfinite(c) or abs(c) > msg.MAX_TURN_RATE:
                 u, how = self.fallback_command(i)
@@ -349,7 +387,8 @@ class World:
             self._applied[i][self.k] = a.in_effect
             if solve_times and i in solve_times:
                 self.solve_times[i].append(solve_times[i])
-        for i, a in self.ac.items():
+        for i in self.flying:
+            a = self.ac[i]
             ext = self.external.get(i)
             if ext is None:  # paper §II-A: Euler step of the unicycle, t_e = dt
                 a.x += self.dt * a.speed * math.cos(a.sigma)
@@ -363,6 +402,7 @@ class World:
             a.x, a.y, a.z, a.speed = x, y, z, speed
             a.sigma += math.remainder(sigma - a.sigma, 2.0 * math.pi)
         self.k += 1
+        self._update_flights()
         self._record()
 
     def _record(self) -> None:
@@ -377,7 +417,7 @@ class World:
     def result(self) -> RunResult:
         T = self.k
         times = np.arange(T + 1) * self.dt
-        pos, vel, plan = {}, {}, {}
+        pos, vel, plan, flights = {}, {}, {}, {}
         for spec in self.scenario.aircraft:
             i = spec.id
             st = self._states[i][: T + 1]
@@ -385,9 +425,16 @@ class World:
             v = self._speeds[i][: T + 1] if i in self.external else spec.speed  # kinematic: as it always was
             vel[i] = np.stack([v * np.cos(st[:, 3]), v * np.sin(st[:, 3]), np.zeros(T + 1)], 1)
             route = [(w.x_m, w.y_m, w.sigma) for w in spec.route]
-            pl = planned_trajectory(spec.x_m, spec.y_m, spec.speed, route, T, self.dt)
+            k0 = min(self.enter_k[i], T)  # the route is flown from the aircraft's entry; held before it
+            pl = planned_trajectory(spec.x_m, spec.y_m, spec.speed, route, T - k0, self.dt)
+            pl = np.concatenate([np.repeat(pl[:1], k0, axis=0), pl])
             plan[i] = np.column_stack([pl, np.full(T + 1, spec.z)])
-        m = metrics.score_run(pos, vel, plan)
+            if self.enter_k[i] <= T:
+                flights[i] = (self.enter_k[i], min(self.exit_k.get(i, T), T))
+        m = metrics.score_run(pos, vel, plan, spans=flights)
+        traffic = None
+        if self.scenario.airspace is not None or any(self.enter_k.values()):
+            traffic = conflicts.traffic_metrics(pos, vel, flights, self.dt)
         return RunResult(
             scenario=to_toml_dict(self.scenario), seed=self.scenario.seed,
             delays_s={i: a.delay_s for i, a in self.ac.items()}, times=times,
@@ -399,4 +446,5 @@ class World:
             commands_refused={i: a.refused for i, a in self.ac.items()},
             external=tuple(sorted(self.external)),
             without_command={i: {"last_plan": a.held, "wings_level": a.levelled} for i, a in self.ac.items()},
+            flights=flights, traffic=traffic,
         )

@@ -218,12 +218,19 @@ def score_run(
     planned: Mapping[int, np.ndarray],
     wc: WellClearParams = DO365_EN_ROUTE,
     nm: NmacParams = NMAC,
+    spans: Mapping[int, tuple[int, int]] | None = None,
 ) -> RunMetrics:
     """Score one run.
 
     ``positions[id]``: true positions (T, 3) at each sample; ``velocities[id]``: true velocities (T, 3)
     at the same samples; ``planned[id]``: the planned (unmodified) trajectory (T, 3) on the same samples.
     All aircraft share the time grid. Every unordered pair is scored.
+
+    ``spans`` (traffic): per aircraft the samples it flew, first and last inclusive; None: all of
+    them. An aircraft is scored only over its span: a pair only while both fly (a pair that never
+    flies together is not scored at all), its AFD over its own flight, against the planned
+    trajectory over the same samples. An aircraft absent from ``spans`` is not scored. Sample
+    indices reported (``t_hmd``, ``first_ldwc_t``) stay those of the run.
     """
     ids = sorted(positions)
     if set(velocities) != set(ids) or set(planned) != set(ids):
@@ -235,25 +242,34 @@ def score_run(
     if len(shapes) != 1:
         raise ValueError(f"all trajectories must share the time grid, got shapes {sorted(shapes)}")
 
+    n = next(iter(shapes))[0]
+    span = {k: (0, n - 1) for k in ids} if spans is None else {k: tuple(spans[k]) for k in ids if k in spans}
     pairs: dict[str, PairMetrics] = {}
     for i, j in combinations(ids, 2):
-        sep = horizontal_separation(pos[i], pos[j])
-        wcv = well_clear_violation(pos[i], vel[i], pos[j], vel[j], wc)
-        nmc = nmac(pos[i], pos[j], nm)
+        if i not in span or j not in span:
+            continue
+        lo, hi = max(span[i][0], span[j][0]), min(span[i][1], span[j][1])
+        if lo > hi:
+            continue  # never in the run together
+        w = slice(lo, hi + 1)
+        sep = horizontal_separation(pos[i][w], pos[j][w])
+        wcv = well_clear_violation(pos[i][w], vel[i][w], pos[j][w], vel[j][w], wc)
+        nmc = nmac(pos[i][w], pos[j][w], nm)
         t_min = int(np.argmin(sep))
+        f_ldwc, f_nmac = _first_true(wcv), _first_true(nmc)
         pairs[pair_key(i, j)] = PairMetrics(
             i=i,
             j=j,
             hmd_m=float(sep[t_min]),
-            t_hmd=t_min,
+            t_hmd=lo + t_min,
             ldwc=bool(wcv.any()),
-            first_ldwc_t=_first_true(wcv),
+            first_ldwc_t=None if f_ldwc is None else lo + f_ldwc,
             nmac=bool(nmc.any()),
-            first_nmac_t=_first_true(nmc),
+            first_nmac_t=None if f_nmac is None else lo + f_nmac,
             ldwc_steps=int(wcv.sum()),
         )
 
-    afd = {k: additional_flight_distance(pos[k], plan[k]) for k in ids}
+    afd = {k: additional_flight_distance(pos[k][s[0]:s[1] + 1], plan[k][s[0]:s[1] + 1]) for k, s in span.items()}
     first = [p.first_ldwc_t for p in pairs.values() if p.first_ldwc_t is not None]
     return RunMetrics(
         ldwc=any(p.ldwc for p in pairs.values()),

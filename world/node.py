@@ -100,12 +100,12 @@ class WorldNode:
     def tick(self) -> None:
         self.commands = {}
         w = self.world
-        for i in sorted(w.ac):
+        for i in w.flying:  # an aircraft not yet entered, or gone from the airspace, is told nothing
             self.bus.publish(self.percept_keys[i], codec.encode(w.percept(i)))
 
     def advance(self) -> None:
         w = self.world
-        for i in sorted(w.ac):
+        for i in w.flying:
             if i not in self.commands:
                 w.event("command_missed", i, f"no command for t={w.t:.1f}; flying {w.fallback_command(i)[1]}")
             elif self.commands[i].status.startswith(FALLBACK_PREFIX):

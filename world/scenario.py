@@ -80,6 +80,16 @@ class OriginSpec(_Strict):
     alt_m: float = Field(default=0.0, ge=-1000.0, le=20000.0)
 
 
+class AirspaceSpec(_Strict):
+    """The airspace of a traffic run: a circle about (x_m, y_m). An aircraft that has been inside
+    it leaves the run at the first sample it is outside (it is no longer flown, observed or
+    scored), as BlueSky's experiment area deletes the aircraft that leave it."""
+
+    radius_m: float = Field(gt=0.0, le=2.0e6)
+    x_m: float = 0.0
+    y_m: float = 0.0
+
+
 class _Delayed(_Strict):
     """What a scenario and its aircraft share: a delay (named or seconds), and the keys of earlier
     formats refused with what replaced them."""
@@ -110,6 +120,9 @@ class AircraftSpec(_Delayed):
     route: list[WaypointSpec] = Field(min_length=1)
     delay: float | DelayName | None = None  # None: scenario's delay
     dynamics: Literal["sitl"] | None = None  # None: the paper's unicycle; "sitl": daa-sitl (JSBSim)
+    # s: when the aircraft enters the run at (x_m, y_m) (traffic: a flight spawned mid-run); before
+    # it, it is not flown, observed or scored. 0: from the start, as every aircraft of the paper
+    enter_s: float = Field(default=0.0, ge=0.0)
 
     @property
     def speed(self) -> float:
@@ -141,6 +154,7 @@ class Scenario(_Delayed):
     # beyond. None: every aircraft observes every other, as in the paper (§II-C: the sensor errors
     # are the only limit of surveillance)
     surveillance_range_m: float | None = Field(default=None, gt=0.0)
+    airspace: AirspaceSpec | None = None  # None: no aircraft leaves before the end (the paper's runs)
 
     @field_validator("logic")
     @classmethod
@@ -187,6 +201,17 @@ class Scenario(_Delayed):
         if sitl and self.origin is None:
             raise ValueError(f"aircraft {sitl} fly dynamics 'sitl': the scenario needs an [origin] "
                              "(lat_deg, lon_deg, alt_m) to place them on the Earth")
+        return self
+
+    @model_validator(mode="after")
+    def _enter_within_run(self):
+        for a in self.aircraft:
+            if a.enter_s >= self.duration_s:
+                raise ValueError(f"aircraft id {a.id}: enter_s = {a.enter_s:g} s is not before the end of the "
+                                 f"run (duration_s = {self.duration_s:g} s)")
+            if a.enter_s > 0 and a.dynamics == "sitl":
+                raise ValueError(f"aircraft id {a.id}: an aircraft on dynamics 'sitl' flies from the start "
+                                 "(enter_s = 0): its autopilot is flown from the first step")
         return self
 
     @model_validator(mode="after")
@@ -320,7 +345,7 @@ def dump_toml(s: Scenario) -> str:
     """The scenario as a TOML scenario file; ``load_scenario`` reads it back equal."""
     d = to_toml_dict(s)
     lines = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in d.items() if not isinstance(v, (list, dict))]
-    for table in ("logic_settings", "origin"):
+    for table in ("logic_settings", "origin", "airspace"):
         if d.get(table):
             lines += ["", f"[{table}]"] + [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in d[table].items()]
     for ac in d["aircraft"]:

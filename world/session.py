@@ -168,7 +168,7 @@ class SessionWorldNode(WorldNode):
         w = self.world
         with self.cond:
             owners = dict(self.owner)
-        for i in sorted(w.ac):  # as WorldNode.tick, outside the lock (commands may arrive meanwhile)
+        for i in w.flying:  # as WorldNode.tick, outside the lock (commands may arrive meanwhile)
             self.bus.publish(self.percept_keys[i], codec.encode(w.percept(i, owners.get(i, ""))))
 
     def advance(self, live: set[int]) -> int:
@@ -178,7 +178,7 @@ class SessionWorldNode(WorldNode):
             cmds = dict(self.commands)
             self.commands = {}
             missed = 0
-            for i in sorted(w.ac):
+            for i in w.flying:
                 if i not in cmds:
                     if i in live:
                         missed += 1
@@ -479,8 +479,8 @@ class DistributedWorld:
             k = w.k
             if self.clock == "lockstep" and self.rejoin_wait_s > 0:
                 self._pause_for_lost(flown, stop)
-            with self.cond:
-                self.node.awaited = set(self.alive & self.ready)
+            with self.cond:  # the agents of the aircraft in the run at this tick (traffic: entered, not left)
+                self.node.awaited = set(self.alive & self.ready) & set(w.flying)
             t0 = time.monotonic()
             if self.clock == "realtime":
                 lag = t0 - (t_start + k * period)
@@ -525,7 +525,7 @@ class DistributedWorld:
         nobody to wait for, in milliseconds. An agent that does not come back in time is flown on
         without (its last plan, then wings level: ``command_missed``)."""
         with self.cond:
-            lost = {i for i in flown if i not in self.ready} - self.given_up
+            lost = {i for i in flown if i not in self.ready} - self.given_up - set(self.world.exit_k)
             if not lost:
                 return
             t0 = time.monotonic()
