@@ -385,6 +385,86 @@ def table(
         raise typer.Exit(EXIT_DEGRADED)
 
 
+@app.command()
+def traffic(
+    densities: str = typer.Option("25,50,100,200", help="aircraft per 10,000 NM², comma-separated: the mean "
+                                  "number in the airspace (25 is 3 aircraft in the default 20 NM circle)"),
+    seeds: int = typer.Option(5, min=1, help="traffic draws (seeds 0..N-1) per density"),
+    logic: str = typer.Option("mpc,acasxu", rich_help_panel=opt.LOGIC_PANEL,
+                              help="comma-separated presets or installed logics (`daa logics`); the same "
+                                   "traffic is always flown with none too, the domino effect's base"),
+    radius_nm: float = typer.Option(20.0, "--radius-nm", help="the airspace: a circle of this radius (NM)"),
+    duration: float = typer.Option(1200.0, help="s of each run"),
+    equipped_share: float = typer.Option(1.0, help="share of flights with the logic (the rest fly their route blind)"),
+    delay: str = typer.Option("auto", help="response delay: auto | quick | slow | stoch | seconds"),
+    sensor_errors: bool = typer.Option(False, "--sensor-errors", metavar="", help="AR(1) sensor errors (paper §II-C)"),
+    surveillance_range_nm: Optional[float] = typer.Option(None, "--surveillance-range-nm",
+                                                          help="each aircraft observes the others within this range "
+                                                               "only (default: every aircraft, as the paper)"),
+    out: Path = typer.Option(Path("results/traffic"), help="output folder (runs.jsonl, traffic.md/.json/.png)"),
+    workers: int = typer.Option(2, min=1, help="worker processes of the embedded Dask LocalCluster"),
+    scheduler: Optional[str] = typer.Option(None, help="tcp://host:8786: run on this Dask cluster instead"),
+    acasxu_dir: Optional[Path] = typer.Option(None, "--acasxu-dir", envvar="DAA_ACASXU_DIR",
+                                              help="folder of the ACAS Xu .nnet files (default ../shared/acasxu)"),
+    emit: Optional[Path] = typer.Option(None, "--emit", metavar="FILE", help="write the scenario of the first "
+                                        "density and seed 0 for the first logic as TOML (for `daa run` or "
+                                        "`daa-world`) and stop"),
+) -> None:
+    """A density experiment: random traffic entering and leaving a circular airspace, per logic and density.
+
+    Counts, from truth, conflicts (predicted losses of well clear within 180 s, once per pair and
+    encounter), losses of well clear and of rho, NMACs, the AFD per flight, and the domino effect
+    against the same traffic flown with no logic. Runs go through the Dask sweep and resume by key.
+    """
+    _use_acasxu_dir(acasxu_dir)
+    from daa import traffic as tr
+    from daa.sweep import SweepError
+    from world.provenance import provenance
+    from world.scenario import ScenarioError, dump_toml
+    from world.traffic import traffic_scenario
+
+    logics = [x.strip() for x in logic.split(",") if x.strip()]
+    try:
+        dens = [float(x) for x in densities.split(",") if x.strip()]
+        if not dens or not all(0 < d < math.inf for d in dens):
+            raise ValueError(f"--densities must be positive numbers, got {densities!r}")
+        if not logics:
+            raise ValueError("--logic: give at least one logic")
+        if surveillance_range_nm is not None and not (0 < surveillance_range_nm < math.inf):
+            raise ValueError("--surveillance-range-nm must be a positive number")
+        dl = delay if delay in ("auto", "quick", "slow", "stoch") else float(delay)
+        common = dict(radius_nm=radius_nm, duration_s=duration, equipped_share=equipped_share, delay=dl,
+                      sensor_errors=sensor_errors, surveillance_range_nm=surveillance_range_nm)
+        runs = tr.runs_for(logics, dens, seeds, **common)
+        for r in {r.logic: r for r in runs}.values():
+            traffic_scenario(r.spec())  # every logic and setting checked before anything runs
+    except (ValueError, ScenarioError) as err:
+        _fail(str(err))
+    if emit is not None:
+        sc, drawn = traffic_scenario(runs[0].spec())
+        emit.parent.mkdir(parents=True, exist_ok=True)
+        emit.write_text(dump_toml(sc))
+        typer.echo(f"written: {emit} ({drawn['flights']} flights, {drawn['left_out']} left out)")
+        return
+    t0 = time.perf_counter()
+    try:
+        recs = tr.run_experiment(runs, out, workers, scheduler)
+    except SweepError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(1)
+    rows = tr.aggregate(runs, recs)
+    settings = {"densities": dens, "seeds": f"0-{seeds - 1}", "logics": logics, **common,
+                "workers": workers, "scheduler": scheduler or "LocalCluster", "wall_s": time.perf_counter() - t0,
+                "provenance": provenance()}
+    md = tr.write_outputs(rows, out, settings)
+    typer.echo(md)
+    typer.echo(f"\nwritten: {out}/traffic.md, traffic.json, traffic.png, runs.jsonl")
+    degraded = [r.key for r in runs if recs[r.key]["status"] != "ok"]
+    if degraded:
+        typer.echo(f"warning: {len(degraded)} degraded run(s) (reasons in runs.jsonl): {degraded[0]}", err=True)
+        raise typer.Exit(EXIT_DEGRADED)
+
+
 @app.command("logics")
 def logics_cmd(
     settings_of: Optional[str] = typer.Option(None, "--settings", metavar="NAME",

@@ -46,6 +46,7 @@ class TrafficSpec:
     equipped_share: float = 1.0  # the share of flights with the logic (the others fly their route blind)
     logic: str = "mpc"
     logic_settings: dict | None = None
+    policy: str = "predict"  # the delay policy (paper §III-B; bus_schemas.vocabulary.Policy)
     delay: float | str = "auto"
     sensor_errors: bool = False
     surveillance_range_nm: float | None = None
@@ -178,7 +179,7 @@ def traffic_scenario(spec: TrafficSpec) -> tuple[Scenario, dict]:
         raise ValueError(f"{spec.name}: no flight was drawn (density {spec.density:g} over "
                          f"{spec.duration_s:g} s): raise the density or the duration")
     data = {"name": spec.name, "duration_s": spec.duration_s, "seed": spec.seed, "delay": spec.delay,
-            "sensor_errors": spec.sensor_errors, "logic": spec.logic, "aircraft": aircraft,
+            "sensor_errors": spec.sensor_errors, "logic": spec.logic, "policy": spec.policy, "aircraft": aircraft,
             "airspace": {"radius_m": R}}
     if spec.logic_settings:
         data["logic_settings"] = dict(spec.logic_settings)
