@@ -387,14 +387,14 @@ def table(
 
 @app.command()
 def traffic(
-    densities: str = typer.Option("25,50,100,200", help="aircraft per 10,000 NM², comma-separated: the mean "
-                                  "number in the airspace (25 is 3 aircraft in the default 20 NM circle)"),
+    densities: str = typer.Option("50,100,200,300", help="aircraft per 10,000 NM², comma-separated: the mean "
+                                  "number in the airspace (100 is 4.5 aircraft in the default 12 NM circle)"),
     seeds: int = typer.Option(5, min=1, help="traffic draws (seeds 0..N-1) per density"),
     logic: str = typer.Option("mpc,acasxu", rich_help_panel=opt.LOGIC_PANEL,
                               help="comma-separated presets or installed logics (`daa logics`); the same "
                                    "traffic is always flown with none too, the domino effect's base"),
-    radius_nm: float = typer.Option(20.0, "--radius-nm", help="the airspace: a circle of this radius (NM)"),
-    duration: float = typer.Option(1200.0, help="s of each run"),
+    radius_nm: float = typer.Option(12.0, "--radius-nm", help="the airspace: a circle of this radius (NM)"),
+    duration: float = typer.Option(900.0, help="s of each run"),
     equipped_share: float = typer.Option(1.0, help="share of flights with the logic (the rest fly their route blind)"),
     delay: str = typer.Option("auto", help="response delay: auto | quick | slow | stoch | seconds"),
     sensor_errors: bool = typer.Option(False, "--sensor-errors", metavar="", help="AR(1) sensor errors (paper §II-C)"),

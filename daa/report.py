@@ -206,6 +206,26 @@ def render_commands(_source: Path) -> str:
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
+def render_traffic(folder: Path) -> str:
+    """The density experiment's table of a ``daa traffic`` folder (``daa.traffic.markdown``)."""
+    from daa.traffic import markdown
+
+    path = folder / "traffic.json"
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ReportError(f"{path}: no such file (made by `daa traffic --out {folder}`)") from None
+    except json.JSONDecodeError as err:
+        raise ReportError(f"{path}: not JSON: {err}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("rows"), list):
+        raise ReportError(f"{path}: expected the object `daa traffic` writes, with a 'rows' list")
+    st = data.get("settings", {})
+    rel = folder.relative_to(ROOT) if folder.is_relative_to(ROOT) else folder
+    return (markdown(data["rows"]) + f"\n\nFrom `{rel}/traffic.json`: seeds {st.get('seeds')} per density, "
+            f"a {st.get('radius_nm')} NM airspace, {st.get('duration_s')} s runs, delay {st.get('delay')}; "
+            "mean ± SD over the seeds of each run's count, totals over them in brackets.\n")
+
+
 @dataclass(frozen=True)
 class Generator:
     source: Path  # what it is made from (named in errors)
@@ -215,6 +235,7 @@ class Generator:
 GENERATORS: dict[str, Generator] = {
     "baselines": Generator(RESULTS / "table-baselines", render_baselines),
     "commands": Generator(ROOT / "pyproject.toml", render_commands),  # the command lines (their code)
+    "traffic": Generator(RESULTS / "traffic", render_traffic),
 }
 
 

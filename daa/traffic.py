@@ -26,7 +26,7 @@ from world.conflicts import domino
 from world.provenance import code_fingerprint, machine, networks_fingerprint
 from world.traffic import TrafficSpec, traffic_scenario
 
-DENSITIES = (25.0, 50.0, 100.0, 200.0)  # aircraft per 10,000 NM^2: 3, 6, 13 and 25 in the default airspace
+DENSITIES = (50.0, 100.0, 200.0, 300.0)  # aircraft per 10,000 NM^2: 2.3, 4.5, 9 and 13.6 in the default airspace
 METRICS = ("conflicts", "ldwc", "rho_losses", "nmac")
 
 
@@ -35,8 +35,8 @@ class TrafficRun:
     logic: str  # a preset or logic (``daa logics``), or "none"
     density: float
     seed: int
-    radius_nm: float = 20.0
-    duration_s: float = 1200.0
+    radius_nm: float = 12.0
+    duration_s: float = 900.0
     equipped_share: float = 1.0
     delay: str = "auto"
     sensor_errors: bool = False

@@ -147,13 +147,13 @@ def test_a_pair_is_scored_only_while_both_fly():
 
 # -- random traffic --------------------------------------------------------------------------------
 def test_traffic_is_reproducible_from_its_seed_and_keeps_its_spawn_rule():
-    a, info = traffic_scenario(TrafficSpec(100.0, seed=3))
-    b, _ = traffic_scenario(TrafficSpec(100.0, seed=3))
-    c, _ = traffic_scenario(TrafficSpec(100.0, seed=4))
+    a, info = traffic_scenario(TrafficSpec(200.0, seed=3))
+    b, _ = traffic_scenario(TrafficSpec(200.0, seed=3))
+    c, _ = traffic_scenario(TrafficSpec(200.0, seed=4))
     assert dump_toml(a) == dump_toml(b) and dump_toml(a) != dump_toml(c)
     assert info["flights"] == len(a.aircraft) and info["entered_at_start"] > 0
-    assert any(x.enter_s > 0 for x in a.aircraft) and a.airspace.radius_m == 20 * 1852.0
-    flights, _ = draw_flights(TrafficSpec(100.0, seed=3))
+    assert any(x.enter_s > 0 for x in a.aircraft) and a.airspace.radius_m == 12 * 1852.0
+    flights, _ = draw_flights(TrafficSpec(200.0, seed=3))
     for i, f in enumerate(flights):  # no flight starts within the spawn separation of another
         for g in flights[:i]:
             for t in np.linspace(f.enter_s, f.enter_s + SPAWN_CLEAR_S, 7):
@@ -163,19 +163,19 @@ def test_traffic_is_reproducible_from_its_seed_and_keeps_its_spawn_rule():
 
 
 def test_the_mean_count_in_the_airspace_is_the_density_times_its_area():
-    spec = TrafficSpec(100.0, seed=0)
+    spec = TrafficSpec(200.0, seed=0)
     counts = []
     for seed in range(12):
-        flights, _ = draw_flights(TrafficSpec(100.0, seed=seed))
-        for t in (0.0, 400.0, 800.0):
+        flights, _ = draw_flights(TrafficSpec(200.0, seed=seed))
+        for t in (0.0, 300.0, 600.0):
             counts.append(sum(f.enter_s <= t <= f.exit_s for f in flights))
-    assert spec.mean_count == pytest.approx(100.0 * math.pi * 400.0 / 10_000.0)
+    assert spec.mean_count == pytest.approx(200.0 * math.pi * 144.0 / 10_000.0)
     assert abs(np.mean(counts) - spec.mean_count) < 0.2 * spec.mean_count
 
 
 def test_the_traffic_command_writes_a_scenario_and_refuses_a_bad_density(tmp_path):
     f = tmp_path / "t.toml"
-    p = subprocess.run([str(BIN / "daa"), "traffic", "--densities", "50", "--logic", "mvp", "--emit", str(f)],
+    p = subprocess.run([str(BIN / "daa"), "traffic", "--densities", "200", "--logic", "mvp", "--emit", str(f)],
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     sc = load_scenario(f)

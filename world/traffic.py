@@ -40,8 +40,8 @@ class TrafficSpec:
 
     density: float  # aircraft per 10,000 NM^2, the mean number in the airspace
     seed: int = 0
-    radius_nm: float = 20.0
-    duration_s: float = 1200.0
+    radius_nm: float = 12.0
+    duration_s: float = 900.0
     speed_kt: tuple[float, float] = (100.0, 140.0)
     equipped_share: float = 1.0  # the share of flights with the logic (the others fly their route blind)
     logic: str = "mpc"
