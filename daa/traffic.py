@@ -87,7 +87,11 @@ def run_one(run: TrafficRun) -> dict:
             "flights": len(res.flights), "exited": exited, "traffic": res.traffic,
             "afd_per_flight_m": float(np.mean(list(afd.values()))) if afd else 0.0, "afd_by_aircraft": afd,
             "hmd_m": float(res.metrics.hmd_m), "solve_time_total_s": float(sum(solves)),
-            "decisions": len(solves), "wall_s": wall, "machine": machine()}
+            "decisions": len(solves), "wall_s": wall, "machine": machine(),
+            # what made a degraded run so: the first few events of each kind that degrades
+            "degrading_events": {k: [e for e in res.events if e["kind"] == k][:5]
+                                 for k in ("solver_fallback", "command_missed", "decision_failed",
+                                           "command_clipped", "command_refused") if any(e["kind"] == k for e in res.events)}}
 
 
 def _stats(v: list[float]) -> dict:
