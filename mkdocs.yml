@@ -36,6 +36,7 @@ nav:
   - Scenario files: scenarios.md
   - Logics: logics.md
   - The MPC: mpc.md
+  - Traffic experiments: traffic.md
   - Distributed runs: distributed.md
   - Security: security.md
   - Flying an autopilot: autopilot.md

@@ -337,3 +337,21 @@ def test_an_agent_says_what_it_waits_for(procs, tmp_path):
     assert "it keeps waiting until the world starts" in a.logfile.read_text()
     for p in (a, w):
         p.send_signal(signal.SIGINT)
+
+
+def test_traffic_entering_and_leaving_runs_distributed_as_in_process(procs, tmp_path):
+    """Random traffic (world.traffic) in lock-step: the aircraft not yet entered, or gone from the
+    airspace, are not waited for nor counted as missing, and the run equals the in-process one."""
+    from world.scenario import dump_toml
+    from world.traffic import TrafficSpec, traffic_scenario
+
+    sc, _ = traffic_scenario(TrafficSpec(300.0, seed=2, radius_nm=6.0, duration_s=200.0, logic="mvp"))
+    assert sum(a.enter_s > 0 for a in sc.aircraft) >= 2
+    f = tmp_path / "traffic.toml"
+    f.write_text(dump_toml(sc))
+    dist = _distributed_equals_inprocess(procs, tmp_path, ["--scenario", str(f)], len(sc.aircraft), "traffic")
+    flights = dist["flights"]
+    assert any(v["enter_t"] > 0 for v in flights.values())
+    assert any(v["exit_t"] < 200 for v in flights.values())  # one left the airspace
+    for k, v in flights.items():  # it decided only while it flew
+        assert dist["solve_time_s"][k]["n"] == v["exit_t"] - v["enter_t"]
