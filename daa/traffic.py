@@ -119,7 +119,7 @@ def aggregate(runs: list[TrafficRun], recs: dict[str, dict]) -> list[dict]:
             vals = [rec["traffic"][m] for _, rec in items]
             row[m] = {**_stats(vals), "total": int(sum(vals))}
         dom = [domino(rec["traffic"], base[(r.density, r.seed)]["traffic"]) for r, rec in items
-               if (r.density, r.seed) in base]
+               if (r.density, r.seed) in base and lg != NO_LOGIC]  # no logic is the base itself
         row["dep"] = _stats([x["dep"] for x in dom])
         row["domino_conflicts"] = _stats([x["domino_conflicts"] for x in dom])
         row["ipr"] = _stats([x["ipr"] for x in dom])

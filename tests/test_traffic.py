@@ -182,3 +182,28 @@ def test_the_traffic_command_writes_a_scenario_and_refuses_a_bad_density(tmp_pat
     assert sc.airspace is not None and sc.logic == "mvp" and len(sc.aircraft) > 3
     p = subprocess.run([str(BIN / "daa"), "traffic", "--densities", "0,50"], capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and "--densities" in p.stderr
+
+
+def test_the_experiment_compares_each_run_with_the_same_traffic_flown_with_no_logic():
+    from daa.traffic import aggregate, markdown, runs_for
+
+    runs = runs_for(["mvp"], densities=[100.0], seeds=2)
+    assert sorted({r.logic for r in runs}) == ["mvp", "none"] and len(runs) == 4
+
+    def rec(conf, pairs, ldwc, afd):
+        return {"flights": 10, "afd_per_flight_m": afd, "status": "ok",
+                "traffic": {"conflicts": conf, "conflict_pairs": pairs, "ldwc": ldwc, "rho_losses": 0, "nmac": 0}}
+
+    recs = {}
+    for r in runs:
+        if r.logic == "none":
+            recs[r.key] = rec(4, {"1-2": 2, "3-4": 2}, 2, 0.0) if r.seed == 0 else rec(2, {"1-2": 2}, 1, 0.0)
+        else:
+            recs[r.key] = rec(5, {"1-2": 1, "2-5": 4}, 0, 300.0) if r.seed == 0 else rec(2, {"1-2": 2}, 0, 100.0)
+    rows = {r["logic"]: r for r in aggregate(runs, recs)}
+    m = rows["mvp"]
+    assert m["dep"]["mean"] == pytest.approx((0.25 + 0.0) / 2)  # (5 - 4) / 4 and (2 - 2) / 2
+    assert m["domino_conflicts"]["mean"] == pytest.approx(0.5) and m["ipr"]["mean"] == 1.0
+    assert m["conflicts"]["total"] == 7 and m["afd_per_flight_m"]["mean"] == 200.0
+    assert rows["none"]["dep"]["mean"] is None  # the base itself
+    assert "| mvp | 100 | 2 |" in markdown(list(rows.values()))
