@@ -409,6 +409,8 @@ def traffic(
     emit: Optional[Path] = typer.Option(None, "--emit", metavar="FILE", help="write the scenario of the first "
                                         "density and seed 0 for the first logic as TOML (for `daa run` or "
                                         "`daa-world`) and stop"),
+    only_done: bool = typer.Option(False, "--only-done", metavar="", help="run nothing: aggregate every run in "
+                                   "OUT/runs.jsonl, whatever code made it (each run's key names its code)"),
 ) -> None:
     """A density experiment: random traffic entering and leaving a circular airspace, per logic and density.
 
@@ -447,19 +449,34 @@ def traffic(
         typer.echo(f"written: {emit} ({drawn['flights']} flights, {drawn['left_out']} left out)")
         return
     t0 = time.perf_counter()
-    try:
-        recs = tr.run_experiment(runs, out, workers, scheduler)
-    except SweepError as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(1)
-    rows = tr.aggregate(runs, recs)
+    if only_done:
+        from daa.sweep import RUNS_FILE
+
+        done = tr.recorded(out / RUNS_FILE)
+        if not done:
+            _fail(f"--only-done: no traffic run in {out / RUNS_FILE}")
+        dens = sorted({r.density for r, _ in done})
+        logics = list(dict.fromkeys(r.logic for r, _ in done if r.logic != "none"))
+        common = {k: v for k, v in vars(done[0][0]).items() if k in common}
+        seeds = 1 + max(r.seed for r, _ in done)
+        codes = sorted({rec["key"].split("code=")[1].split("|")[0] for _, rec in done})
+    else:
+        try:
+            done = tr.finished(runs, tr.run_experiment(runs, out, workers, scheduler))
+        except SweepError as err:
+            typer.echo(f"error: {err}", err=True)
+            raise typer.Exit(1)
+        codes = sorted({rec["key"].split("code=")[1].split("|")[0] for _, rec in done})
+    rows = tr.aggregate(done)
     settings = {"densities": dens, "seeds": f"0-{seeds - 1}", "logics": logics, **common,
-                "workers": workers, "scheduler": scheduler or "LocalCluster", "wall_s": time.perf_counter() - t0,
+                "workers": workers, "scheduler": scheduler or "LocalCluster",
+                "wall_s": None if only_done else time.perf_counter() - t0,
+                "run_wall_s_sum": sum(rec["wall_s"] for _, rec in done), "code_fingerprints": codes,
                 "provenance": provenance()}
     md = tr.write_outputs(rows, out, settings)
     typer.echo(md)
-    typer.echo(f"\nwritten: {out}/traffic.md, traffic.json, traffic.png, runs.jsonl")
-    degraded = [r.key for r in runs if recs[r.key]["status"] != "ok"]
+    typer.echo(f"\nwritten: {out}/traffic.md, traffic.json, traffic.png" + ("" if only_done else ", runs.jsonl"))
+    degraded = [rec["key"] for _, rec in done if rec["status"] != "ok"]
     if degraded:
         typer.echo(f"warning: {len(degraded)} degraded run(s) (reasons in runs.jsonl): {degraded[0]}", err=True)
         raise typer.Exit(EXIT_DEGRADED)

@@ -101,14 +101,26 @@ def _stats(v: list[float]) -> dict:
     return {"mean": float(a.mean()), "sd": float(a.std(ddof=1)) if a.size > 1 else 0.0, "n": int(a.size)}
 
 
-def aggregate(runs: list[TrafficRun], recs: dict[str, dict]) -> list[dict]:
+def finished(runs: list[TrafficRun], recs: dict[str, dict]) -> list[tuple[TrafficRun, dict]]:
+    """The runs of ``runs`` that are in ``recs`` (by key), each with its record."""
+    return [(r, recs[r.key]) for r in runs if r.key in recs]
+
+
+def recorded(path: Path) -> list[tuple[TrafficRun, dict]]:
+    """Every run of a ``runs.jsonl``, rebuilt from its record (whatever code made it: its key says)."""
+    from daa.sweep import load_done
+
+    return [(TrafficRun(**rec["run"]), rec) for rec in load_done(Path(path)).values()
+            if rec["key"].startswith("traffic|")]
+
+
+def aggregate(done: list[tuple[TrafficRun, dict]]) -> list[dict]:
     """Per (logic, density): each metric's mean and SD over the seeds (per run), the totals of the
     losses, the AFD per flight, and the domino effect against the same traffic with no logic."""
-    base = {(r.density, r.seed): recs[r.key] for r in runs if r.logic == NO_LOGIC and r.key in recs}
+    base = {(r.density, r.seed): rec for r, rec in done if r.logic == NO_LOGIC}
     groups: dict[tuple[str, float], list[dict]] = {}
-    for r in runs:
-        if r.key in recs:
-            groups.setdefault((r.logic, r.density), []).append((r, recs[r.key]))
+    for r, rec in done:
+        groups.setdefault((r.logic, r.density), []).append((r, rec))
     out = []
     for (lg, d), items in groups.items():
         row = {"logic": lg, "density": d, "runs": len(items),
@@ -156,14 +168,15 @@ def plot(rows: list[dict], path: Path) -> None:
     panels = [("conflicts", "conflicts per run"), ("ldwc", "losses of well clear per run"),
               ("dep", "domino effect parameter"), ("afd_per_flight_m", "AFD per flight (m)")]
     fig, axes = plt.subplots(2, 2, figsize=(10, 7.5))
+    colour = {lg: f"C{i}" for i, lg in enumerate(dict.fromkeys(r["logic"] for r in rows))}  # one per logic, every panel
     for ax, (m, title) in zip(axes.flat, panels):
-        for lg in dict.fromkeys(r["logic"] for r in rows):
+        for lg in colour:
             pts = [(r["density"], r[m]["mean"], r[m]["sd"]) for r in rows if r["logic"] == lg and r[m]["mean"] is not None]
             if m == "dep" and lg == NO_LOGIC:
                 continue
             if pts:
                 x, y, e = zip(*pts)
-                ax.errorbar(x, y, yerr=e, marker="o", capsize=3, label=lg)
+                ax.errorbar(x, y, yerr=e, marker="o", capsize=3, label=lg, color=colour[lg])
         ax.set_title(title)
         ax.set_xlabel("aircraft per 10,000 NM²")
         ax.grid(alpha=0.3)

@@ -200,7 +200,7 @@ def test_the_experiment_compares_each_run_with_the_same_traffic_flown_with_no_lo
             recs[r.key] = rec(4, {"1-2": 2, "3-4": 2}, 2, 0.0) if r.seed == 0 else rec(2, {"1-2": 2}, 1, 0.0)
         else:
             recs[r.key] = rec(5, {"1-2": 1, "2-5": 4}, 0, 300.0) if r.seed == 0 else rec(2, {"1-2": 2}, 0, 100.0)
-    rows = {r["logic"]: r for r in aggregate(runs, recs)}
+    rows = {r["logic"]: r for r in aggregate([(r, recs[r.key]) for r in runs])}
     m = rows["mvp"]
     assert m["dep"]["mean"] == pytest.approx((0.25 + 0.0) / 2)  # (5 - 4) / 4 and (2 - 2) / 2
     assert m["domino_conflicts"]["mean"] == pytest.approx(0.5) and m["ipr"]["mean"] == 1.0
