@@ -16,7 +16,7 @@ import numpy as np
 from agent.logic import LogicSetup, build_logic
 from agent.prediction import intent_turn_rates, plan_positions
 from agent.route import RouteTracker
-from agent.types import Decision, OwnState, Pose, Track, TrackPlan
+from agent.types import Decision, MeanPlan, OwnState, Pose, Track, TrackPlan
 from bus_schemas import messages as msg
 
 
@@ -88,8 +88,9 @@ class AgentCore:
     def _intents_before(self, ac_id: int, t: float) -> list[msg.Intent]:
         return [m for m in self._intents.get(ac_id, []) if m.t < t][-2:]
 
-    def _plan(self, usable: list[msg.Intent]) -> TrackPlan | None:
-        """The newest usable plan, averaged with the one before it (``PLAN_MEAN_MAX_GAP_S``)."""
+    def _plan(self, usable: list[msg.Intent]) -> TrackPlan | MeanPlan | None:
+        """The newest usable plan, averaged with the one before it (``PLAN_MEAN_MAX_GAP_S``) when
+        its points are first read (``MeanPlan``)."""
         new = usable[-1].plan
         if new is None:
             return None
@@ -97,8 +98,12 @@ class AgentCore:
         if len(usable) == 2 and usable[0].plan is not None and len(usable[0].plan.xy) >= 2 and \
                 len(xy) >= 2 and usable[1].t - usable[0].t <= PLAN_MEAN_MAX_GAP_S:
             old = usable[0].plan
-            times = new.t0 + np.arange(len(xy)) * new.dt
-            xy = 0.5 * (xy + plan_positions(old.t0, old.dt, self._xy(old), times))
+
+            def mean(xy=xy, old=old, new=new):
+                times = new.t0 + np.arange(len(xy)) * new.dt
+                return 0.5 * (xy + plan_positions(old.t0, old.dt, self._xy(old), times))
+
+            return MeanPlan(new.t0, new.dt, mean)
         return TrackPlan(new.t0, new.dt, xy)
 
     def tracks(self, t: float, observations: list[msg.Observation]) -> list[Track]:

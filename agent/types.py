@@ -47,6 +47,25 @@ class TrackPlan:
     xy: np.ndarray  # shape (K, 2)
 
 
+class MeanPlan:
+    """A TrackPlan whose points are the mean of a neighbour's newest plan and the one before it,
+    computed when first read (``xy``): every neighbour observed gets one each tick, and a logic's
+    neighbour filter (agent/neighbours.py) reads the points of only those it may predict; with 50
+    aircraft an agent would otherwise average 49 plans of 301 points a tick. The same numbers as
+    averaging at once (``mean``: the averaging, given the plans)."""
+
+    __slots__ = ("t0", "dt", "_mean", "_xy")
+
+    def __init__(self, t0: float, dt: float, mean):
+        self.t0, self.dt, self._mean, self._xy = t0, dt, mean, None
+
+    @property
+    def xy(self) -> np.ndarray:
+        if self._xy is None:
+            self._xy, self._mean = self._mean(), None
+        return self._xy
+
+
 @dataclass(frozen=True)
 class Track:
     """The own aircraft's estimate of one neighbour at time t.
@@ -63,7 +82,7 @@ class Track:
     vx: float
     vy: float
     waypoint: Pose | None = None
-    plan: TrackPlan | None = None
+    plan: TrackPlan | MeanPlan | None = None
     queued_turn_rates: tuple[float, ...] = ()  # commands it announced as already on their way
     sense: int = 0  # the resolution sense it announced (+1 left, -1 right, 0 none; Intent.sense)
     sense_since: float = 0.0  # when it took that sense (s)
