@@ -35,17 +35,22 @@ class ReportError(ValueError):
     """A generated block names no generator, or its result files are missing or malformed (named)."""
 
 
-def _load_table(folder: Path) -> dict:
-    path = folder / "table.json"
+def _load_result(path: Path, command: str, lists: tuple[str, ...]) -> dict:
+    """The JSON object ``command`` wrote at ``path``, with the lists ``lists``; else a ReportError
+    that names the file and what is wrong with it."""
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError:
-        raise ReportError(f"{path}: no such file (made by `daa table --out {folder}`)") from None
+        raise ReportError(f"{path}: no such file (made by `{command} --out {path.parent}`)") from None
     except json.JSONDecodeError as err:
         raise ReportError(f"{path}: not JSON: {err}") from None
-    if not isinstance(data, dict) or not isinstance(data.get("rows"), list) or not isinstance(data.get("runs"), list):
-        raise ReportError(f"{path}: expected the object `daa table` writes, with 'rows' and 'runs' lists")
+    if not isinstance(data, dict) or not all(isinstance(data.get(k), list) for k in lists):
+        raise ReportError(f"{path}: expected the object `{command}` writes, with the lists {', '.join(map(repr, lists))}")
     return data
+
+
+def _load_table(folder: Path) -> dict:
+    return _load_result(folder / "table.json", "daa table", ("rows", "runs"))
 
 
 def _fmt_m(v: float | None) -> str:
@@ -210,15 +215,7 @@ def render_traffic(folder: Path) -> str:
     """The density experiment's table of a ``daa traffic`` folder (``daa.traffic.markdown``)."""
     from daa.traffic import markdown
 
-    path = folder / "traffic.json"
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ReportError(f"{path}: no such file (made by `daa traffic --out {folder}`)") from None
-    except json.JSONDecodeError as err:
-        raise ReportError(f"{path}: not JSON: {err}") from None
-    if not isinstance(data, dict) or not isinstance(data.get("rows"), list):
-        raise ReportError(f"{path}: expected the object `daa traffic` writes, with a 'rows' list")
+    data = _load_result(folder / "traffic.json", "daa traffic", ("rows",))
     st = data.get("settings", {})
     rel = folder.relative_to(ROOT) if folder.is_relative_to(ROOT) else folder
     return (markdown(data["rows"]) + f"\n\nFrom `{rel}/traffic.json`: seeds {st.get('seeds')} per density, "
