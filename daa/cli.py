@@ -434,7 +434,9 @@ def traffic(
             raise ValueError("--logic: give at least one logic")
         if surveillance_range_nm is not None and not (0 < surveillance_range_nm < math.inf):
             raise ValueError("--surveillance-range-nm must be a positive number")
-        dl = delay if delay in ("auto", "quick", "slow", "stoch") else float(delay)
+        from bus_schemas.vocabulary import delay_value
+
+        dl = delay_value(delay)
         common = dict(radius_nm=radius_nm, duration_s=duration, equipped_share=equipped_share, delay=dl,
                       sensor_errors=sensor_errors, surveillance_range_nm=surveillance_range_nm)
         runs = tr.runs_for(logics, dens, seeds, **common)
