@@ -22,8 +22,8 @@ from typing import Mapping
 
 import numpy as np
 
-from bus_schemas.well_clear import DO365_EN_ROUTE, WellClearParams, horizontal_wcv
-from world.metrics import NMAC, NmacParams
+from bus_schemas.well_clear import DO365_EN_ROUTE, WellClearParams
+from world.metrics import NMAC, NmacParams, nmac, well_clear_violation
 
 # s: the look-ahead of a conflict: DAIDALUS's lookahead_time in Configurations/DO_365B_no_SUM.conf,
 # which bounds every alert level (as the bands logic's settings, bus_schemas.logic_settings)
@@ -99,8 +99,9 @@ def traffic_metrics(positions: Mapping[int, np.ndarray], velocities: Mapping[int
         if lo > hi:
             continue
         w = slice(lo, hi + 1)
-        d = np.asarray(positions[i][w], dtype=float) - np.asarray(positions[j][w], dtype=float)
-        dv = np.asarray(velocities[i][w], dtype=float) - np.asarray(velocities[j][w], dtype=float)
+        pi, pj = np.asarray(positions[i][w], dtype=float), np.asarray(positions[j][w], dtype=float)
+        vi, vj = np.asarray(velocities[i][w], dtype=float), np.asarray(velocities[j][w], dtype=float)
+        d, dv = pi - pj, vi - vj
         # a cheap bound first: a pair farther apart than it can close in the look-ahead plus
         # TAUMOD (the tau clause holds up to |v| TAUMOD beyond DMOD) is clear
         reach = np.hypot(dv[:, 0], dv[:, 1]) * (lookahead_s + params.TAUMOD) + params.DMOD
@@ -114,12 +115,12 @@ def traffic_metrics(positions: Mapping[int, np.ndarray], velocities: Mapping[int
         if pred.any():
             conflicts[k] = len(intervals(pred, gap))
         lost = np.zeros(rng.size, dtype=bool)
-        lost[near] = horizontal_wcv(d[near, :2], dv[near, :2], params) & (np.abs(d[near, 2]) <= params.ZTHR)
+        lost[near] = well_clear_violation(pi[near], vi[near], pj[near], vj[near], params)
         if lost.any():
             losses[k] = len(intervals(lost, gap))
         if rng.min() < rho_m:
             rho[k] = float(rng.min())
-        hit = (rng < nm.horizontal) & (np.abs(d[:, 2]) < nm.vertical)
+        hit = nmac(pi, pj, nm)
         if hit.any():
             nmacs[k] = len(intervals(hit, gap))
     return {"conflicts": int(sum(conflicts.values())), "conflict_pairs": conflicts,

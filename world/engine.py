@@ -115,8 +115,7 @@ class RunResult:
         (deg/s): RMS and max of the difference, over the steps."""
         out = {}
         for i in self.external:
-            dt = float(self.times[1] - self.times[0]) if len(self.times) > 1 else 1.0
-            err = np.degrees(np.diff(self.states[i][:, 3]) / dt - self.applied[i])
+            err = np.degrees(np.diff(self.states[i][:, 3]) / self._dt - self.applied[i])
             out[i] = {"rms_deg_s": float(np.sqrt(np.mean(err ** 2))) if err.size else 0.0,
                       "max_deg_s": float(np.max(np.abs(err))) if err.size else 0.0}
         return out
@@ -223,6 +222,7 @@ class World:
         self._truth: tuple[int, list] = (-1, [])  # _truth_now's cache, by tick
         # traffic: the tick each aircraft enters at, and the one it left the airspace at
         self.enter_k = {a.id: int(round(a.enter_s / self.dt)) for a in scenario.aircraft}
+        self._ids = ids  # by id, once
         self.exit_k: dict[int, int] = {}
         self._been_inside: set[int] = set()
         self.flying: list[int] = []  # the aircraft in the run at this tick, by id: flown, observed, told
@@ -238,7 +238,7 @@ class World:
         left the airspace. With an airspace, one that has been inside it leaves at the first
         sample it is outside; its last sample is that one (``RunResult.flights``)."""
         k, air, out = self.k, self.scenario.airspace, []
-        for i in sorted(self.ac):
+        for i in self._ids:
             if i in self.exit_k or self.enter_k[i] > k:
                 continue
             if air is not None:
