@@ -34,7 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bus_schemas.zenoh_bus import ZenohBus  # noqa: E402
+from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, ZenohBus  # noqa: E402
 from tests.dist_util import free_port  # noqa: E402
 from world.grid import circle_encounter  # noqa: E402
 from world.session import DistributedWorld  # noqa: E402
@@ -44,22 +44,23 @@ WARMUP_S = 10.0
 _RUNS = 0  # runs started by this process
 
 
-def run_distributed(sc, clock: str, speed_factor: float = 1.0, deadline_s: float = 60.0):
+def run_distributed(sc, clock: str, speed_factor: float = 1.0, deadline_s: float = 60.0,
+                    lease_ms: int = DEFAULT_LEASE_MS, ready_timeout_s: float = 300.0):
     # a run id of its own: the agents of the run before may still be exiting, and reconnect to this
     # router if it got their port; under the same id their tokens would come and go as this run's agents
     global _RUNS
     _RUNS += 1
     port, run = free_port(), f"bench{os.getpid()}-{_RUNS}"
-    bus = ZenohBus(mode="router", listen=[f"tcp/127.0.0.1:{port}"])
+    bus = ZenohBus(mode="router", listen=[f"tcp/127.0.0.1:{port}"], lease_ms=lease_ms)
     dw = DistributedWorld(bus, sc, run, clock=clock, deadline_s=deadline_s, speed_factor=speed_factor)
     logdir = Path(os.environ.get("DAA_BENCH_LOGS", "/tmp/daa-bench-logs"))
     logdir.mkdir(parents=True, exist_ok=True)
     procs = [subprocess.Popen([sys.executable, "-m", "agent.main", "--id", str(a.id), "--connect",
-                               f"tcp/127.0.0.1:{port}", "--run", run, "-v"], cwd=ROOT,
+                               f"tcp/127.0.0.1:{port}", "--run", run, "--lease-ms", str(lease_ms), "-v"], cwd=ROOT,
                               stdout=open(logdir / f"{sc.name}-{clock}-agent{a.id}.log", "w"), stderr=subprocess.STDOUT)
              for a in sc.aircraft]
     try:
-        if not dw.wait_for_agents(300):
+        if not dw.wait_for_agents(ready_timeout_s):
             raise RuntimeError(f"agents missing: {dw.missing_agents()}")
         load = os.getloadavg()[0]
         pids = [os.getpid()] + [p.pid for p in procs]

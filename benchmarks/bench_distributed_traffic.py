@@ -22,7 +22,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench_distributed import run_distributed  # noqa: E402
+from bench_distributed import WARMUP_S, run_distributed  # noqa: E402
+from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS  # noqa: E402
 from daa.table import table_logic  # noqa: E402
 from results_store import record  # noqa: E402
 from world.provenance import machine  # noqa: E402
@@ -36,6 +37,11 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--logic", default="mpc")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                    help="lock-step (the world waits for every command) or real time at 1 Hz (a late command is missed)")
+    ap.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS,
+                    help="zenoh link lease of the world and every agent (a host with more processes than cores "
+                         "can leave one unscheduled for longer than the default)")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "distributed_traffic.json")
     a = ap.parse_args()
     p = table_logic(a.logic)
@@ -44,16 +50,18 @@ def main() -> int:
                                              logic_settings=p.settings or None, policy=p.resolved_policy()))
     print(f"{len(sc.aircraft)} flights ({drawn['entered_at_start']} at the start) in a {radius_nm:.1f} NM airspace; "
           "starting one agent process each", flush=True)
-    dw, res, wall, load = run_distributed(sc, "lockstep", deadline_s=60.0)
+    dw, res, wall, load = run_distributed(sc, a.clock, deadline_s=60.0, lease_ms=a.lease_ms)
     ticks = np.asarray(dw.tick_wall_s)
     s = dw.summary(res, wall)
     d = s["distributed"]
     flying = [sum(1 for f, last in res.flights.values() if f <= k < last) for k in range(len(ticks))]  # flown at tick k
     out = {"logic": a.logic, "density": a.density, "mean_count": a.count, "radius_nm": radius_nm, "seed": a.seed,
-           "duration_s": a.duration, "agents": len(sc.aircraft), "at_start": drawn["entered_at_start"],
+           "duration_s": a.duration, "clock": a.clock, "lease_ms": a.lease_ms, "agents": len(sc.aircraft), "at_start": drawn["entered_at_start"],
            "flying_per_tick": {"min": int(min(flying)), "max": int(max(flying)), "mean": float(np.mean(flying))},
            "status": s["status"], "degraded": s["degraded"], "run_status": d["status"],
            "commands_missed_live": d["commands_missed_live"], "commands_late": d["commands_late"],
+           "missed_after_warmup": sum(1 for e in res.events if e["kind"] == "command_missed" and e["t"] >= WARMUP_S),
+           "warmup_s": WARMUP_S, "overruns": dw.overruns,
            "tick_median_ms": 1e3 * float(np.median(ticks)), "tick_p95_ms": 1e3 * float(np.percentile(ticks, 95)),
            "tick_max_ms": 1e3 * float(ticks.max()), "run_wall_s": wall, "ready_after_s": d["ready_after_s"],
            "load_avg_1min": load, "traffic": {k: res.traffic[k] for k in ("conflicts", "ldwc", "rho_losses", "nmac")},
@@ -63,7 +71,12 @@ def main() -> int:
           f"{out['run_status']}, missed {out['commands_missed_live']}, late {out['commands_late']}; tick "
           f"{out['tick_median_ms']:.0f} ms median, {out['tick_p95_ms']:.0f} p95; all ready after "
           f"{out['ready_after_s']:.0f} s; written {a.out}", flush=True)
-    return 0 if out["run_status"] == "completed" and out["commands_missed_live"] == 0 else 3
+    ok = out["run_status"] == "completed" and (out["commands_missed_live"] == 0 if a.clock == "lockstep"
+                                               else out["missed_after_warmup"] == 0 and dw.overruns == 0)
+    if a.clock == "realtime":
+        print(f"real time: {out['missed_after_warmup']} commands missed after {WARMUP_S:.0f} s of warm-up, "
+              f"{dw.overruns} overruns -> {'keeps' if ok else 'does not keep'} real time at 1 Hz", flush=True)
+    return 0 if ok else 3
 
 
 if __name__ == "__main__":

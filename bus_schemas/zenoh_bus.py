@@ -50,9 +50,10 @@ drops one because a queue is full (the lock-step clock relies on both).
 Configuration (``zenoh_config``): ``mode`` is ``"router"``, ``"peer"`` or ``"client"``;
 ``listen`` / ``connect`` are lists of endpoints such as ``"tcp/0.0.0.0:7447"`` and
 ``"tcp/10.0.0.1:7447"``. Multicast scouting (and gossip) are always off: a session only ever talks
-to the endpoints it is given. The link lease is short (1 s by default), so a peer that vanishes
-without closing its connection is declared dead, and its liveliness tokens dropped, within about a
-second; a process that dies closes its TCP connection and is seen at once.
+to the endpoints it is given. The link lease is short (``DEFAULT_LEASE_MS``, 3 s), so a peer that vanishes without closing its
+connection is declared dead, and its liveliness tokens dropped, within a few seconds; a process that
+dies closes its TCP connection and is seen at once. A host so loaded that a process is not scheduled
+for a lease (dozens of agent processes on two cores) needs a longer one (``--lease-ms``).
 """
 from __future__ import annotations
 
@@ -72,7 +73,7 @@ from .codec import MAX_PAYLOAD_BYTES
 __all__ = ["DEFAULT_PORT", "DEFAULT_LEASE_MS", "ZenohBus", "zenoh_config", "LivelinessCallback"]
 
 DEFAULT_PORT = 7447
-DEFAULT_LEASE_MS = 3000
+DEFAULT_LEASE_MS = 3000  # link lease (ours): a vanished peer is dropped within it; keep-alive every 1/4
 # Samples waiting per data subscription before its oldest is dropped (ours): a lock-step agent
 # needs one percept and one intent per neighbour per tick, so 1000 is minutes of backlog at 1 Hz.
 MAX_BACKLOG = 1000
