@@ -282,7 +282,7 @@ def _main(a: argparse.Namespace) -> int:
             if claim is not None and node.configured.is_set():  # its own token holds the aircraft now
                 claim.undeclare()
                 claim = None
-            if not node.configured.is_set() and time.monotonic() - t_token > CONFIG_RETRY_S:
+            if not node.config_arrived.is_set() and time.monotonic() - t_token > CONFIG_RETRY_S:
                 log.info("aircraft %d: no config yet; declaring the token again", a.id)
                 token.undeclare()
                 token = bus.declare_token(keys.alive(a.run, a.id))

@@ -5,7 +5,8 @@ Agent side only: this module never imports ``world``. It connects to the world's
 (``--connect tcp/HOST:PORT``, default tcp/127.0.0.1:7447), declares its subscriptions and then its
 liveliness token ``daa/{run}/ac/{id}/alive``, receives its ``AgentConfig`` from the world (sent
 whenever the token appears; if none comes within 5 s the token is declared again, which makes the
-world send it again), builds its logic, answers ``Event(agent_joined, "configured")`` and runs an
+world send it again; never once one has come, however long its logic takes to build on a loaded
+host: each new token would be a leave and a join at the world, and one more config), builds its logic, answers ``Event(agent_joined, "configured")`` and runs an
 ``AgentNode``. It exits on ``RunControl`` stop/abort, on SIGTERM/SIGINT (exit code 0), or when the
 world's token ``daa/{run}/world/alive`` goes away (exit code 1).
 
@@ -177,6 +178,9 @@ class DistributedAgentNode(AgentNode):
         self.clock = "lockstep"
         self.intent_wait_s = DEFAULT_INTENT_WAIT_S
         self.configured = threading.Event()
+        # a config for this aircraft has reached the worker (set before its logic is built): the token
+        # is declared again only while none has, never while a slow build is under way (agent.main)
+        self.config_arrived = threading.Event()
         self.stop = threading.Event()
         self.stop_reason = ""
         self._world_seen = False
@@ -355,6 +359,7 @@ class DistributedAgentNode(AgentNode):
         cfg = self._decode(payload, msg.AgentConfig)  # counted when refused
         if cfg is None or cfg.ac_id != self.ac_id:
             return
+        self.config_arrived.set()
         if self.core is not None and cfg == self._config:
             # the same config again: the world lost this agent (a partition) and found it; the logic
             # goes on with its memory (plans, passing sides, queued commands), and says it is ready

@@ -34,6 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from agent.sqp import warm_up_kernels  # noqa: E402
 from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS, ZenohBus  # noqa: E402
 from tests.dist_util import free_port  # noqa: E402
 from world.grid import circle_encounter  # noqa: E402
@@ -50,6 +51,9 @@ def run_distributed(sc, clock: str, speed_factor: float = 1.0, deadline_s: float
     # router if it got their port; under the same id their tokens would come and go as this run's agents
     global _RUNS
     _RUNS += 1
+    # the MPC's compiled loops into Numba's on-disk cache first: on a fresh checkout every agent would
+    # compile them itself, dozens of compilers at once on two cores (minutes before any is ready)
+    warm_up_kernels()
     port, run = free_port(), f"bench{os.getpid()}-{_RUNS}"
     bus = ZenohBus(mode="router", listen=[f"tcp/127.0.0.1:{port}"], lease_ms=lease_ms)
     dw = DistributedWorld(bus, sc, run, clock=clock, deadline_s=deadline_s, speed_factor=speed_factor)
