@@ -23,7 +23,7 @@ import numpy as np
 
 from agent import passing_side as ps
 from agent.dead_time import DeadTimeEstimator
-from agent.neighbours import near_neighbours
+from agent.neighbours import clear_of_reference, near_neighbours
 from agent.mpc import REJOIN_MIN_M, MpcParams, MpcSolver, afd_weights, rollout
 from agent.prediction import intent_path, predict_track
 from agent.sqp import SqpSettings, SqpSolver
@@ -318,6 +318,14 @@ class MpcLogic:
         offset = math.hypot(ref[0, 0] - own.x, ref[0, 1] - own.y)
         look_ahead = f * N * p.dt
         near = near_neighbours(own, tracks, look_ahead, p.rho + SKIP_MARGIN + offset, keep=self.sides.choices)
+        # of those, the ones no prediction can bring within rho + SKIP_MARGIN of the reference, over
+        # the longer of the threat test's and the passing side's lengths, are neither threats nor
+        # start a side (within rho + DETECT_MARGIN): not predicted (agent.neighbours.clear_of_reference)
+        free = [tr for tr in near if tr.ac_id not in self.sides.choices]
+        clear = clear_of_reference(ps.extend_straight(ref, max(f, self._detect_factor)), own.t, p.dt, free,
+                                   p.rho + max(SKIP_MARGIN, ps.DETECT_MARGIN))
+        skipped = {tr.ac_id for tr, c in zip(free, clear) if c}
+        near = [tr for tr in near if tr.ac_id not in skipped]
         # what each neighbour will fly (its plan, when it publishes one) and what it intends to fly
         preds = {tr.ac_id: predict_track(tr, own.t, p.max_turn_rate, N, p.dt, use_plan=sided) for tr in near}
         intents = {tr.ac_id: (predict_track(tr, own.t, p.max_turn_rate, N, p.dt, use_plan=False)

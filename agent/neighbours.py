@@ -7,7 +7,14 @@ prediction flown at those speeds could bring into conflict, a far one turning in
 cost grows with the neighbours within that range, not with the aircraft in the airspace.
 
 The neighbour's speed is the faster of what is sensed and what its published plan flies (its
-fastest step): its prediction may follow either (agent.prediction). A track observed before now
+fastest step): its prediction may follow either (agent.prediction).
+
+``clear_of_reference`` is the same bound sample by sample along the own reference instead of a
+disk around the own aircraft: at sample k (time now + k dt) any prediction of the neighbour lies
+within v (age + (k + 1) dt) of where it was sensed (the Dubins intent flies at v and its samples are
+chords of it, a plan's steps are at most its fastest, the straight extensions repeat a last step),
+so a neighbour whose sensed position is farther than that plus the radius from the reference at
+every sample cannot be found in conflict with it, and need not be predicted at all. A track observed before now
 (``Track.t`` < now) has moved since, at most that speed times the age, which widens the range by as
 much. The own aircraft's speed is its own (constant in the paper's model, §II-A).
 """
@@ -63,3 +70,32 @@ def near_neighbours(own: OwnState, tracks: list[Track], look_ahead_s: float, rad
         if tracks[i].plan is not None:
             ok[i] = d[i] <= base + plan_speed(tracks[i]) * (look_ahead_s + age[i])
     return [tr for tr, k in zip(tracks, ok) if k or tr.ac_id in keep]
+
+
+# m added to the reach of clear_of_reference: rounding in the predictions' sums (ours; they are
+# sums of some hundred steps of ~100 m, exact to far below a millimetre)
+REFERENCE_BOUND_SLACK_M = 1.0
+
+
+def clear_of_reference(ref_xy: np.ndarray, t: float, dt: float, tracks: list[Track], radius_m: float) -> list[bool]:
+    """For each track, True when no prediction of it (agent.prediction, extended straight to the
+    length of ``ref_xy``) can come within ``radius_m`` of the own reference ``ref_xy`` ((K, 2+), its
+    sample k at time t + k dt) at the same sample: module docstring. A plan's fastest step is only
+    computed for a track the sensed speed alone would clear."""
+    if not tracks:
+        return []
+    ref = np.asarray(ref_xy, dtype=float)[:, :2]
+    p0 = np.array([(tr.x, tr.y) for tr in tracks])
+    d = np.hypot(ref[None, :, 0] - p0[:, None, 0], ref[None, :, 1] - p0[:, None, 1])  # (n, K)
+    steps = (np.arange(len(ref)) + 1.0) * dt  # one step more: a track's lead is rounded to whole steps
+    age = np.maximum(t - np.array([tr.t for tr in tracks]), 0.0)
+    reach = (age[:, None] + steps[None, :])  # s, times the speed below
+    v = np.maximum(np.array([tr.speed for tr in tracks]), 1e-3)  # prediction.predict_track's floor
+    margin = np.min(d - v[:, None] * reach, axis=1) - REFERENCE_BOUND_SLACK_M
+    out = [bool(m > radius_m) for m in margin]
+    for i, tr in enumerate(tracks):
+        if out[i] and tr.plan is not None and len(tr.plan.xy) >= 2:
+            vp = plan_speed(tr)
+            if vp > v[i]:
+                out[i] = bool(np.min(d[i] - vp * reach[i]) - REFERENCE_BOUND_SLACK_M > radius_m)
+    return out

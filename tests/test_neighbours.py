@@ -9,7 +9,9 @@ from hypothesis import strategies as st
 import agent.mpc_logic as mpc_logic
 from agent.mpc import rollout
 from agent.mpc_logic import MpcLogic, logic_config
-from agent.neighbours import may_conflict, near_neighbours, plan_speed, reach_m
+from agent.neighbours import clear_of_reference, may_conflict, near_neighbours, plan_speed, reach_m
+from agent.passing_side import extend_straight
+from agent.prediction import predict_track
 from agent.types import OwnState, Pose, Track, TrackPlan
 from bus_schemas.logic_settings import MpcSettings
 from bus_schemas.vocabulary import MAX_TURN_RATE_RAD
@@ -90,13 +92,45 @@ def _tracks(draw):
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(tr=_tracks())
 def test_the_filter_never_drops_a_neighbour_the_full_set_finds_in_conflict(tr):
-    filtered = _logic().decide(_own(), [tr]).info
-    saved = mpc_logic.near_neighbours
+    filtered = _logic().decide(_own(), [tr])
+    saved = mpc_logic.near_neighbours, mpc_logic.clear_of_reference
     mpc_logic.near_neighbours = lambda own, tracks, *a, **k: list(tracks)  # the full set: all predicted
+    mpc_logic.clear_of_reference = lambda ref, t, dt, tracks, radius: [False] * len(tracks)
     try:
-        full = _logic().decide(_own(), [tr]).info
+        full = _logic().decide(_own(), [tr])
     finally:
-        mpc_logic.near_neighbours = saved
-    assert full["threats"] == filtered["threats"]
+        mpc_logic.near_neighbours, mpc_logic.clear_of_reference = saved
+    assert full.info["threats"] == filtered.info["threats"]
+    assert np.array_equal(full.plan_u, filtered.plan_u) and full.turn_rate == filtered.turn_rate
     # the array form keeps what the one-track test keeps
     assert (near_neighbours(_own(), [tr], 300.0, 5400.0) == [tr]) == may_conflict(_own(), tr, 300.0, 5400.0)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(tr=_tracks(), turns=st.lists(st.floats(-MAX_TURN_RATE_RAD, MAX_TURN_RATE_RAD), min_size=300, max_size=300))
+def test_a_neighbour_clear_of_the_reference_has_no_prediction_within_the_radius(tr, turns):
+    # any own reference (random turns from the own aircraft), the neighbour predicted both ways
+    # (its plan, its intent path) and extended to the reference's 301 samples, as the MPC does
+    ref = rollout(np.array([0.0, 0.0, NORTH]), np.array(turns), V)
+    radius = 5400.0
+    clear = clear_of_reference(ref, 0.0, 1.0, [tr], radius)[0]
+    closest = min(float(np.min(np.hypot(*(ref[:, :2] - extend_straight(
+        predict_track(tr, 0.0, MAX_TURN_RATE_RAD, 150, 1.0, use_plan=use), 2.0)).T)))
+                  for use in (True, False))
+    if clear:
+        assert closest > radius
+    # and the bound is the reach of near_neighbours along the reference: clear of the own position's
+    # reach means clear of the reference at its first sample
+    if not may_conflict(_own(), tr, 0.0, radius):
+        assert np.hypot(tr.x, tr.y) > radius
+
+
+def test_clear_of_reference_keeps_one_that_turns_onto_the_reference_and_drops_one_that_cannot_reach_it():
+    ref = rollout(np.array([0.0, 0.0, NORTH]), np.zeros(300), V)  # 18.5 km north
+    # 14 km east, flying away east, its waypoint 20 km west: it turns back and crosses the reference
+    back = Track(2, 0.0, 14_000.0, 12_000.0, V, 0.0, waypoint=Pose(-20_000.0, 12_000.0, math.pi))
+    # 45 km east at the same speed: in 300 s it covers 18.5 km, never within 5.4 km of the reference
+    away = Track(3, 0.0, 45_000.0, 9_000.0, V, 0.0)
+    assert clear_of_reference(ref, 0.0, 1.0, [back, away], 5400.0) == [False, True]
+    d = min(np.min(np.hypot(*(ref[:, :2] - predict_track(back, 0.0, MAX_TURN_RATE_RAD, 300, 1.0)).T)), 1e9)
+    assert d < 5400.0  # the one kept does come within the radius
