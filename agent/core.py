@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from agent.logic import LogicSetup, build_logic
+from agent.neighbours import fastest_step
 from agent.prediction import intent_turn_rates, plan_positions
 from agent.route import RouteTracker
 from agent.types import Decision, MeanPlan, OwnState, Pose, Track, TrackPlan
@@ -67,6 +68,7 @@ class AgentCore:
         self.reads_tracks = bool(getattr(self.logic, "reads_tracks", True))
         self.publishes_plan = bool(getattr(self.logic, "publishes_plan", False))
         self._intents: dict[int, list[msg.Intent]] = {}  # newest last, at most three kept
+        self._fastest: dict[int, float] = {}  # id of a plan in _intents -> its fastest step (m/s)
         self.last_decision: Decision | None = None
 
     def on_intent(self, intent: msg.Intent) -> None:
@@ -75,7 +77,19 @@ class AgentCore:
         lst = self._intents.setdefault(intent.ac_id, [])
         lst.append(intent)
         lst.sort(key=lambda m: m.t)
-        del lst[:-3]  # the two before this tick, and one that may have come during it
+        for old in lst[:-3]:  # the two before this tick, and one that may have come during it
+            if old.plan is not None:
+                self._fastest.pop(id(old.plan), None)
+        del lst[:-3]
+
+    def _plan_fastest(self, plan: msg.Plan) -> float:
+        """A received plan's fastest step (m/s; 0 for one point), once per plan: each is read for
+        two ticks, and by the neighbour filters of every tick (agent.neighbours.plan_speed)."""
+        v = self._fastest.get(id(plan))  # the plan is held by _intents while its id is a key here
+        if v is None:
+            xy = self._xy(plan)
+            v = self._fastest[id(plan)] = fastest_step(xy, plan.dt) if len(xy) >= 2 else 0.0
+        return v
 
     @staticmethod
     def _xy(plan: msg.Plan) -> np.ndarray:
@@ -103,8 +117,9 @@ class AgentCore:
                 times = new.t0 + np.arange(len(xy)) * new.dt
                 return 0.5 * (xy + plan_positions(old.t0, old.dt, self._xy(old), times))
 
-            return MeanPlan(new.t0, new.dt, mean)
-        return TrackPlan(new.t0, new.dt, xy)
+            # the mean's steps are the means of the two plans' (the older one's interpolated, no faster)
+            return MeanPlan(new.t0, new.dt, mean, 0.5 * (self._plan_fastest(new) + self._plan_fastest(old)))
+        return TrackPlan(new.t0, new.dt, xy, self._plan_fastest(new))
 
     def tracks(self, t: float, observations: list[msg.Observation]) -> list[Track]:
         out = []

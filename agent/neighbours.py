@@ -7,7 +7,7 @@ prediction flown at those speeds could bring into conflict, a far one turning in
 cost grows with the neighbours within that range, not with the aircraft in the airspace.
 
 The neighbour's speed is the faster of what is sensed and what its published plan flies (its
-fastest step): its prediction may follow either (agent.prediction).
+fastest step, or a bound on it): its prediction may follow either (agent.prediction).
 
 ``clear_of_reference`` is the same bound sample by sample along the own reference instead of a
 disk around the own aircraft: at sample k (time now + k dt) any prediction of the neighbour lies
@@ -28,13 +28,25 @@ from agent.types import OwnState, Track
 from bus_schemas.messages import MAX_SPEED
 
 
+def fastest_step(xy: np.ndarray, dt: float) -> float:
+    """The fastest step (m/s) of positions ``xy`` (K >= 2, 2) sampled every ``dt`` s."""
+    step = np.diff(np.asarray(xy, dtype=float), axis=0)
+    return float(np.hypot(step[:, 0], step[:, 1]).max() / dt)
+
+
 def plan_speed(track: Track) -> float:
-    """The fastest step of the neighbour's published plan (m/s); 0 without one."""
+    """The fastest step of the neighbour's published plan (m/s), or the bound on it the plan carries
+    (``speed_bound``: agent.core knows it from the plans it received, without reading a mean's
+    points); 0 without a plan."""
     plan = track.plan
-    if plan is None or len(plan.xy) < 2:
+    if plan is None:
         return 0.0
-    step = np.diff(np.asarray(plan.xy, dtype=float), axis=0)
-    return float(np.hypot(step[:, 0], step[:, 1]).max() / plan.dt)
+    bound = getattr(plan, "speed_bound", None)
+    if bound is not None:
+        return bound
+    if len(plan.xy) < 2:
+        return 0.0
+    return fastest_step(plan.xy, plan.dt)
 
 
 def reach_m(own_speed: float, other_speed: float, look_ahead_s: float, radius_m: float, age_s: float = 0.0) -> float:
@@ -94,7 +106,7 @@ def clear_of_reference(ref_xy: np.ndarray, t: float, dt: float, tracks: list[Tra
     margin = np.min(d - v[:, None] * reach, axis=1) - REFERENCE_BOUND_SLACK_M
     out = [bool(m > radius_m) for m in margin]
     for i, tr in enumerate(tracks):
-        if out[i] and tr.plan is not None and len(tr.plan.xy) >= 2:
+        if out[i] and tr.plan is not None:
             vp = plan_speed(tr)
             if vp > v[i]:
                 out[i] = bool(np.min(d[i] - vp * reach[i]) - REFERENCE_BOUND_SLACK_M > radius_m)

@@ -45,6 +45,9 @@ class TrackPlan:
     t0: float
     dt: float
     xy: np.ndarray  # shape (K, 2)
+    # m/s, at least the fastest step of xy (agent.neighbours.plan_speed), when its maker knows one
+    # without reading the points; None: computed from them
+    speed_bound: float | None = None
 
 
 class MeanPlan:
@@ -54,10 +57,11 @@ class MeanPlan:
     aircraft an agent would otherwise average 49 plans of 301 points a tick. The same numbers as
     averaging at once (``mean``: the averaging, given the plans)."""
 
-    __slots__ = ("t0", "dt", "_mean", "_xy")
+    __slots__ = ("t0", "dt", "_mean", "_xy", "speed_bound")
 
-    def __init__(self, t0: float, dt: float, mean):
+    def __init__(self, t0: float, dt: float, mean, speed_bound: float | None = None):
         self.t0, self.dt, self._mean, self._xy = t0, dt, mean, None
+        self.speed_bound = speed_bound  # as TrackPlan's: the mean of two plans is no faster than their mean speed
 
     @property
     def xy(self) -> np.ndarray:
