@@ -1,5 +1,5 @@
 """One MPC agent's decision time against the number of aircraft in the airspace, at a fixed local
-density: with the neighbour filter (agent/neighbours.py) it should stay flat, and without it (every
+density: with the neighbour filters (agent/neighbours.py) it should stay flat, and without them (every
 aircraft predicted: the full set) grow with the count.
 
 The own aircraft flies north at 120 kt from the centre of a disk whose area grows with the count, so
@@ -57,9 +57,10 @@ def _times(n: int, density: float, seed: int, full: bool) -> list[float]:
     traffic = _traffic(n - 1, radius, np.random.default_rng(seed))
     cfg = logic_config(MpcSettings(), MAX_TURN_RATE_RAD, "predict", 1.0)
     logic = MpcLogic(1, V_OWN, [Pose(0.0, 200_000.0, NORTH)], cfg, Pose(0.0, 0.0, NORTH))
-    saved = mpc_logic.near_neighbours
-    if full:
+    saved = mpc_logic.near_neighbours, mpc_logic.clear_of_reference
+    if full:  # neither filter: every aircraft predicted
         mpc_logic.near_neighbours = lambda own, tracks, *a, **k: list(tracks)
+        mpc_logic.clear_of_reference = lambda ref, t, dt, tracks, radius: [False] * len(tracks)
     out = []
     try:
         for k in range(TICKS):
@@ -73,7 +74,7 @@ def _times(n: int, density: float, seed: int, full: bool) -> list[float]:
             if k >= TIMED_FROM:
                 out.append(time.perf_counter() - t0)
     finally:
-        mpc_logic.near_neighbours = saved
+        mpc_logic.near_neighbours, mpc_logic.clear_of_reference = saved
     return out
 
 
