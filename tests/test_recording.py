@@ -245,3 +245,42 @@ def test_recorders_need_one_sink():
     with pytest.raises(ValueError):
         AgentRecorder("x", 1)
     assert math.isfinite(L.colour(7)[0])
+
+
+def test_traffic_aircraft_are_recorded_over_their_own_flights(tmp_path):
+    # AC2 enters at t = 20 s; AC1 leaves the 5 km airspace at about t = 84 s (60 m/s east)
+    from world.scenario import scenario_from_dict
+
+    def ac(i, x, y, track, route, **kw):
+        return {"id": i, "x_m": x, "y_m": y, "track_deg": track, "speed_kt": 116.6, "equipped": False,
+                "route": [{"x_m": route[0], "y_m": route[1], "track_deg": track}], **kw}
+
+    sc = scenario_from_dict({"name": "enter-leave", "duration_s": 120, "logic": "none",
+                             "airspace": {"radius_m": 5_000.0},
+                             "aircraft": [ac(1, 0.0, 0.0, 90, (5_000.0, 0.0)),
+                                          ac(2, 0.0, 4_000.0, 180, (0.0, -5_000.0), enter_s=20.0)]})
+    rec_ = InProcessRecorder(tmp_path / "t.rrd", "traffic-rec")
+    try:
+        res = run_inprocess(sc, "traffic-rec", on_step=rec_.on_step)
+    finally:
+        rec_.finish()
+    _, rec = load(tmp_path / "t.rrd")
+    (f1, l1), (f2, l2) = res.flights[1], res.flights[2]
+    assert (f1, f2, l2) == (0, 20, 120) and 83 <= l1 <= 85
+
+    def times(entity, component):
+        return sorted(t for t, row in rec["/" + entity] if t is not None and row.get(component) is not None)
+
+    pos2 = times(L.position(2), "Points2D:positions")
+    assert pos2[0] == 20.0 and pos2 == [float(k) for k in range(20, 121)]  # nothing before it entered
+    pos1 = times(L.position(1), "Points2D:positions")
+    assert pos1 == [float(k) for k in range(0, l1 + 1)]  # its flight's samples, the last one included
+    cleared = [t for t, row in rec["/" + L.position(1)] if t is not None and "Clear:is_recursive" in row]
+    assert cleared == [float(l1 + 1)]  # off the map from the sample after its last
+    np.testing.assert_allclose(latest(rec, L.position(1), "Points2D:positions", float(l1))[0], res.states[1][l1, :2])
+    sep_t, sep = series(rec, L.separation("1-2"))
+    np.testing.assert_array_equal(sep_t, np.arange(20.0, l1 + 1))  # the samples both fly
+    np.testing.assert_allclose(sep, metrics.horizontal_separation(res.states[1][20:l1 + 1, :3],
+                                                                  res.states[2][20:l1 + 1, :3]), atol=1e-6)
+    issued1 = times(L.command_issued(1), "Scalars:scalars")
+    assert issued1 == [float(k) for k in range(0, l1)]  # the steps it was flown

@@ -9,6 +9,11 @@ Layout (entity paths, timeline, application id): ``bus_schemas/rerun_layout.py``
   pure functions of ``world.metrics`` on the true states at t; and, at t = (k-1)·dt, the command
   issued and the command in effect over that step (deg/s), so the response delay is visible.
 
+In traffic (aircraft that enter and leave: ``enter_s``, ``[airspace]``) an aircraft is recorded
+over its own flight only, the samples ``RunResult.flights`` gives it, as it is scored: nothing
+before it enters, and its position and trail are cleared at the sample after its last, so the map
+shows only the aircraft in the run; a pair's series cover the samples both fly.
+
 Per-step data is buffered and sent in columns (``send_columns``) every ``flush_every`` samples
 and at ``close()``: one Rerun call per entity per batch instead of one per entity per step, which
 keeps the overhead of recording a few per cent of the run (benchmarks/bench_recording.py). Every
@@ -124,15 +129,21 @@ class WorldRecorder:
         self._speed: dict[int, float] = {}
         self._trails: dict[int, list[tuple[float, float]]] = {}  # the whole true track so far
         self._last_k: int | None = None
+        self._recorded_prev: set[int] = set()  # the aircraft recorded at the sample before
+        self._dt = 1.0  # s, the world's (start)
         self._reset_buffers()
 
     def _reset_buffers(self) -> None:
-        self._t: list[float] = []  # sample times of the buffered states
-        self._tlen: list[int] = []  # trail length (points) at each buffered sample
+        # per aircraft, over the samples it is recorded at (its flight): the sample index k, the
+        # state, and its trail's length then; the steps it was flown, with their commands
+        self._k: dict[int, list[int]] = {i: [] for i in self._ids}
         self._state: dict[int, list[tuple[float, float, float, float]]] = {i: [] for i in self._ids}
-        self._cmd_t: list[float] = []  # start times of the buffered steps
+        self._tlen: dict[int, list[int]] = {i: [] for i in self._ids}
+        self._cmd_k: dict[int, list[int]] = {i: [] for i in self._ids}
         self._issued: dict[int, list[float]] = {i: [] for i in self._ids}
         self._in_effect: dict[int, list[float]] = {i: [] for i in self._ids}
+        self._cleared: list[tuple[int, int]] = []  # (k, aircraft): its flight ended at the sample before
+        self._samples = 0
 
     # -- once ---------------------------------------------------------------------------------
     def start(self, world: World) -> None:
@@ -140,6 +151,7 @@ class WorldRecorder:
         s = self.stream
         self._ids = ids = sorted(world.ac)
         self._speed = {i: world.ac[i].speed for i in ids}
+        self._dt = world.dt
         self._reset_buffers()
         s.log(L.SETTINGS, rr.TextDocument(settings_markdown(world, self.run_id),
                                           media_type=rr.MediaType.MARKDOWN), static=True)
@@ -178,58 +190,77 @@ class WorldRecorder:
         if self._last_k is not None and k <= self._last_k:
             return
         self._last_k = k
-        if k > 0:  # the step that just ended: [t - dt, t)
-            self._cmd_t.append((k - 1) * world.dt)
-            for i in self._ids:
+        if k > 0:  # the step that just ended, [t - dt, t): flown by the aircraft of sample k - 1
+            for i in self._recorded_prev:
+                if world.exit_k.get(i, k) < k:
+                    continue  # its flight ended at k - 1 (it left the airspace): not flown on
                 a = world.ac[i]
+                self._cmd_k[i].append(k - 1)
                 self._issued[i].append(a.last_issued)
                 self._in_effect[i].append(a.in_effect)
-        self._t.append(k * world.dt)
-        for i in self._ids:
+        # this sample's aircraft: those flying, and one whose flight ends here (RunResult.flights)
+        now = set(world.flying) | {i for i, ke in world.exit_k.items() if ke == k}
+        for i in sorted(now):
             a = world.ac[i]
+            self._k[i].append(k)
             self._state[i].append((a.x, a.y, a.z, a.sigma))
             self._trails.setdefault(i, []).append((a.x, a.y))
-        self._tlen.append(len(self._trails[self._ids[0]]) if self._ids else 0)
-        if len(self._t) >= self.flush_every:
+            self._tlen[i].append(len(self._trails[i]))
+        self._cleared += [(k, i) for i in sorted(self._recorded_prev - now)]
+        self._recorded_prev = now
+        self._samples += 1
+        if self._samples >= self.flush_every:
             self.flush()
 
     def flush(self) -> None:
         """Send the buffered samples to the recording, in columns."""
-        s = self.stream
-        if self._cmd_t:
-            idx = [rr.TimeColumn(L.TIMELINE, duration=np.asarray(self._cmd_t))]
-            for i in self._ids:
+        s, dt = self.stream, self._dt
+        pos, vel, at = {}, {}, {}
+        for i in self._ids:
+            if self._cmd_k[i]:
+                idx = [rr.TimeColumn(L.TIMELINE, duration=dt * np.asarray(self._cmd_k[i], dtype=float))]
                 s.send_columns(L.command_issued(i), indexes=idx,
                                columns=rr.Scalars.columns(scalars=np.degrees(self._issued[i])))
                 s.send_columns(L.command_in_effect(i), indexes=idx,
                                columns=rr.Scalars.columns(scalars=np.degrees(self._in_effect[i])))
-        if self._t:
-            times = np.asarray(self._t)
-            idx = [rr.TimeColumn(L.TIMELINE, duration=times)]
-            n = len(times)
-            pos, vel = {}, {}
-            for i in self._ids:
-                st = np.asarray(self._state[i])
-                pos[i] = st[:, :3]
-                vel[i] = self._speed[i] * np.stack([np.cos(st[:, 3]), np.sin(st[:, 3]), np.zeros(n)], axis=1)
-                c = L.colour(i)
-                s.send_columns(L.position(i), indexes=idx, columns=rr.Points2D.columns(
-                    positions=st[:, :2], colors=[c] * n, radii=[-6.0] * n, labels=[f"AC{i}"] * n))
-                trail = np.asarray(self._trails[i])
-                rows = [r for r, m in enumerate(self._tlen) if m > 1]  # a trail needs two points
-                if rows:
-                    s.send_columns(L.trail(i), indexes=[rr.TimeColumn(L.TIMELINE, duration=times[rows])],
-                                   columns=rr.LineStrips2D.columns(strips=[trail[: self._tlen[r]] for r in rows],
-                                                                   colors=[c] * len(rows), radii=[-1.5] * len(rows)))
-            for i, j in combinations(self._ids, 2):  # world.metrics, sample by sample on the true states
-                p = metrics.pair_key(i, j)
-                sep = metrics.horizontal_separation(pos[i], pos[j])
-                lowc = metrics.well_clear_violation(pos[i], vel[i], pos[j], vel[j])
-                nm = metrics.nmac(pos[i], pos[j])
-                s.send_columns(L.separation(p), indexes=idx, columns=rr.Scalars.columns(scalars=sep))
-                s.send_columns(L.loss_of_well_clear(p), indexes=idx,
-                               columns=rr.Scalars.columns(scalars=lowc.astype(float)))
-                s.send_columns(L.nmac(p), indexes=idx, columns=rr.Scalars.columns(scalars=nm.astype(float)))
+            if not self._k[i]:
+                continue
+            ks = np.asarray(self._k[i])
+            times = dt * ks.astype(float)
+            n = len(ks)
+            st = np.asarray(self._state[i])
+            pos[i] = st[:, :3]
+            vel[i] = self._speed[i] * np.stack([np.cos(st[:, 3]), np.sin(st[:, 3]), np.zeros(n)], axis=1)
+            at[i] = {int(kk): r for r, kk in enumerate(ks)}
+            c = L.colour(i)
+            s.send_columns(L.position(i), indexes=[rr.TimeColumn(L.TIMELINE, duration=times)],
+                           columns=rr.Points2D.columns(positions=st[:, :2], colors=[c] * n, radii=[-6.0] * n,
+                                                       labels=[f"AC{i}"] * n))
+            trail = np.asarray(self._trails[i])
+            rows = [r for r, m in enumerate(self._tlen[i]) if m > 1]  # a trail needs two points
+            if rows:
+                s.send_columns(L.trail(i), indexes=[rr.TimeColumn(L.TIMELINE, duration=times[rows])],
+                               columns=rr.LineStrips2D.columns(strips=[trail[: self._tlen[i][r]] for r in rows],
+                                                               colors=[c] * len(rows), radii=[-1.5] * len(rows)))
+        for i, j in combinations(sorted(pos), 2):  # world.metrics, sample by sample on the true states
+            common = sorted(set(at[i]) & set(at[j]))  # the samples both fly
+            if not common:
+                continue
+            ri, rj = [at[i][kk] for kk in common], [at[j][kk] for kk in common]
+            idx = [rr.TimeColumn(L.TIMELINE, duration=dt * np.asarray(common, dtype=float))]
+            p = metrics.pair_key(i, j)
+            pi, pj = pos[i][ri], pos[j][rj]
+            sep = metrics.horizontal_separation(pi, pj)
+            lowc = metrics.well_clear_violation(pi, vel[i][ri], pj, vel[j][rj])
+            nm = metrics.nmac(pi, pj)
+            s.send_columns(L.separation(p), indexes=idx, columns=rr.Scalars.columns(scalars=sep))
+            s.send_columns(L.loss_of_well_clear(p), indexes=idx,
+                           columns=rr.Scalars.columns(scalars=lowc.astype(float)))
+            s.send_columns(L.nmac(p), indexes=idx, columns=rr.Scalars.columns(scalars=nm.astype(float)))
+        for k, i in self._cleared:  # its flight is over: off the map from the next sample on
+            s.set_time(L.TIMELINE, duration=dt * k)
+            s.log(L.position(i), rr.Clear(recursive=False))
+            s.log(L.trail(i), rr.Clear(recursive=False))
         self._reset_buffers()
 
     def close(self) -> None:
