@@ -75,6 +75,11 @@ class AgentCore:
         if intent.ac_id == self.cfg.ac_id:
             return
         lst = self._intents.setdefault(intent.ac_id, [])
+        if any(m.t == intent.t for m in lst):  # the same tick again (a resend): the newest stands
+            for old in lst:
+                if old.t == intent.t and old.plan is not None:
+                    self._fastest.pop(id(old.plan), None)
+            lst[:] = [m for m in lst if m.t != intent.t]
         lst.append(intent)
         lst.sort(key=lambda m: m.t)
         for old in lst[:-3]:  # the two before this tick, and one that may have come during it

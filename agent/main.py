@@ -301,8 +301,9 @@ def _main(a: argparse.Namespace) -> int:
         print(f"daa-agent[{a.id}]: faults injected: {json.dumps(bus.counts, sort_keys=True)}", file=sys.stderr, flush=True)
     w = node.intent_waits
     log.info("aircraft %d: exit (%s): %d decisions, intent waits %d (%.2f s, %d timeouts), %d percepts skipped, "
-             "%d queued messages dropped, bus drops %s", a.id, node.stop_reason, node.decisions, w["n"], w["total_s"],
-             w["timeouts"], node.skipped_states, node.dropped_queued, bus.dropped or "none")
+             "%d queued messages dropped, %d ticks answered again, bus drops %s", a.id, node.stop_reason, node.decisions,
+             w["n"], w["total_s"], w["timeouts"], node.skipped_states, node.dropped_queued, node.resent,
+             bus.dropped or "none")
     if node.stop_reason in ("stop", "SIGTERM", "SIGINT") and not node.configured.is_set():
         # the run ended (or this agent was stopped) before it had its aircraft: it flew nothing
         print(f"error: aircraft {a.id}: the run ended before this agent got its config ({node.stop_reason})",

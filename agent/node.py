@@ -26,6 +26,7 @@ class AgentNode:
         self.stats = codec.DecodeStats()
         self.failure: str | None = None  # why this aircraft's logic could not be built
         self.decisions_failed = 0
+        self.last_sent: tuple[int, float, list[tuple[str, bytes]]] | None = None  # (epoch, t, [(key, payload)])
         self.core: AgentCore | None = AgentCore(config, self.session) if config is not None else None
         self._subs = [
             bus.subscribe(keys.config(run, ac_id), self._on_config),
@@ -105,8 +106,10 @@ class AgentNode:
                 self.run, self.ac_id, p.t, 0.0, 0.0, f"{DECISION_FAILED}{type(err).__name__}: {err}"[:64],
                 self.session)))
             return
-        self.bus.publish(keys.intent(self.run, self.ac_id), codec.encode(intent))
-        self.bus.publish(keys.cmd(self.run, self.ac_id), codec.encode(cmd))
+        sent = [(keys.intent(self.run, self.ac_id), codec.encode(intent)), (keys.cmd(self.run, self.ac_id), codec.encode(cmd))]
+        self.last_sent = (p.epoch, p.t, sent)  # what the tick was answered with (agent.session resends it)
+        for key, data in sent:
+            self.bus.publish(key, data)
 
     def own_state(self, p: msg.Percept) -> msg.AircraftState:
         """The aircraft's own state for the decision: the world's, unless it has an autopilot."""

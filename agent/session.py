@@ -178,6 +178,7 @@ class DistributedAgentNode(AgentNode):
         self.clock = "lockstep"
         self.intent_wait_s = DEFAULT_INTENT_WAIT_S
         self.configured = threading.Event()
+        self.resent = 0  # ticks answered again (the world published their percept again)
         # a config for this aircraft has reached the worker (set before its logic is built): the token
         # is declared again only while none has, never while a slow build is under way (agent.main)
         self.config_arrived = threading.Event()
@@ -499,6 +500,15 @@ class DistributedAgentNode(AgentNode):
 
     def decide(self, p: msg.Percept) -> None:
         if self._stopping:
+            return
+        last = self.last_sent
+        if self.clock == "lockstep" and last is not None and (last[0], last[1]) == (p.epoch, p.t):
+            # the world published this tick's percept again: our answer did not reach it (Zenoh can
+            # lose a message in flight when another session's link dies; world.session.RESEND_AFTER_S).
+            # The same intent and command again, not a second decision: the logic has moved on
+            self.resent += 1
+            for key, data in last[2]:
+                self.bus.publish(key, data)
             return
         if self.clock == "lockstep" and self.core is not None and self.core.reads_intents:
             self._await_intents(p)  # the neighbours' plans of the last tick: the in-process run's decision

@@ -323,6 +323,32 @@ def test_lockstep_run_completes_through_lost_delayed_and_duplicated_messages(pro
     assert dist["solve_time_s"]["1"]["n"] > 45 and dist["solve_time_s"]["2"]["n"] > 45  # they did decide
 
 
+def test_a_lost_command_is_recovered_by_the_percept_again_and_the_run_equals_in_process(procs, tmp_path):
+    """Lock-step: the MPC agent loses 15 % of what it publishes (its commands among them). The world,
+    with no command after RESEND_AFTER_S, publishes the percept again; the agent answers the tick it
+    has decided with the same command, not a second decision. So no command is missed, and the
+    trajectories are the in-process run's to the last bit (its lost intents are read by nobody: the
+    other aircraft flies its route blind)."""
+    scenario = ["--track", "90", "--speed", "120", "--t-cpa", "60", "--duration", "90", "--equipage", "partial"]
+    port, out, ref = free_port(), tmp_path / "dist.json", tmp_path / "ref.json"
+    r = procs.reference(ref, scenario)
+    w = procs.world(port, out, scenario, run="resend")
+    agents = {1: procs.agent(1, port, run="resend"),
+              2: procs.agent(2, port, run="resend", extra=["--faults", "drop=0.15,seed=3", "-v"])}
+    assert procs.wait(w, 600) == 0, procs.logs()
+    assert procs.wait(r, 600) == 0, procs.logs()
+    assert procs.wait(agents[2], 60) in (0, 1)  # 1 if its acknowledgement of the stop was the one lost
+    dist, inproc = json.loads(out.read_text()), json.loads(ref.read_text())
+    d = dist["distributed"]
+    line = [ln for ln in agents[2].logfile.read_text().splitlines() if "faults injected:" in ln]
+    lost = json.loads(line[-1].split("faults injected:", 1)[1]).get("cmd", {}).get("dropped", 0)
+    assert lost > 0 and d["percepts_resent"] >= lost  # commands were lost, and each tick asked again
+    answered = [ln for ln in agents[2].logfile.read_text().splitlines() if "ticks answered again" in ln]
+    assert answered and int(answered[-1].split(" ticks answered again")[0].rsplit(", ", 1)[-1]) > 0
+    assert d["commands_missed_live"] == 0 and "command_missed" not in [e["kind"] for e in dist["events"]]
+    assert d["trajectory_sha256"] == inproc["trajectory_sha256"] and metrics_of(dist) == metrics_of(inproc)
+
+
 def test_an_agent_says_what_it_waits_for(procs, tmp_path):
     """Nothing to connect to: it names the endpoint and how long it tries; connected to a world of
     another run: it says it has no config and keeps waiting."""

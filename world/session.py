@@ -29,7 +29,9 @@ Clocks.
 * ``lockstep`` (deterministic). Tick t: the world publishes, per aircraft in id order, the
   aircraft's ``Percept`` (its state and its observations, one message; ``WorldNode.tick``); then it waits until every agent that was
   ready when tick t was published and is still alive has sent its command for t, at most
-  ``--deadline`` seconds; then it advances. A command that has not arrived is missing: the
+  ``--deadline`` seconds (after each ``RESEND_AFTER_S`` without one it publishes the percept again
+  to the agents still awaited, which answer a tick they have decided with the same intent and
+  command: a message lost in flight costs a second, not the deadline); then it advances. A command that has not arrived is missing: the
   aircraft flies its last plan (then wings level) and ``command_missed`` is recorded. Late commands (for an earlier
   tick) are dropped and counted. The agents' side of determinism (using exactly the neighbours'
   intents of t-1 at tick t) is in ``agent.main``; the agent publishes its intent before its command,
@@ -91,6 +93,10 @@ CLAIM_HOLD_S = 15.0
 DEFAULT_REJOIN_WAIT_S = 60.0
 STOP_REPEAT_S = 5.0  # s the final stop is repeated for, until every live agent has acknowledged it (ours)
 STOP_EVERY_S = 0.25  # s between repeats
+# s a lock-step tick waits for a command before it publishes the percept again to the agents still
+# awaited (ours; SessionWorldNode.resend): well above a tick's decision time here (ms), far below
+# the deadline
+RESEND_AFTER_S = 1.0
 # s an agent that reported it is building its logic may take beyond the join timeout (ours: a first MPC
 # build on a cold cache took 39 s, three on two cores about 2.5 min; a logic that takes longer is broken)
 BUILD_TIMEOUT_S = 600.0
@@ -135,6 +141,8 @@ class SessionWorldNode(WorldNode):
     def __init__(self, bus, world: World, cond: threading.Condition, realtime: bool, sims: dict):
         self.cond, self.realtime, self.sims = cond, realtime, sims  # sims: the world's hosted SITL aircraft
         self.late = 0
+        self.sent: dict[int, bytes] = {}  # this tick's percepts, by aircraft: published again if overdue
+        self.resent = 0
         self.awaited: set[int] = set()
         super().__init__(bus, world)
 
@@ -168,8 +176,22 @@ class SessionWorldNode(WorldNode):
         w = self.world
         with self.cond:
             owners = dict(self.owner)
+        self.sent = {}
         for i in w.flying:  # as WorldNode.tick, outside the lock (commands may arrive meanwhile)
-            self.bus.publish(self.percept_keys[i], codec.encode(w.percept(i, owners.get(i, ""))))
+            data = self.sent[i] = codec.encode(w.percept(i, owners.get(i, "")))
+            self.bus.publish(self.percept_keys[i], data)
+
+    def resend(self, aircraft) -> None:
+        """This tick's percept once more to ``aircraft`` (lock-step, a command overdue): Zenoh can
+        lose a message in flight when another session's link dies (seen: a route follower's command
+        gone as a neighbour was killed), and the agent answers a percept it has decided already with
+        the same intent and command again (agent.session), so the tick goes on without waiting out
+        the deadline. Outside the lock, as ``tick``."""
+        for i in sorted(aircraft):
+            data = self.sent.get(i)
+            if data is not None:
+                self.resent += 1
+                self.bus.publish(self.percept_keys[i], data)
 
     def advance(self, live: set[int]) -> int:
         """Step the world with the commands received; return how many live agents missed."""
@@ -488,15 +510,20 @@ class DistributedWorld:
                     self.overruns += 1
             self.node.tick()
             if self.clock == "lockstep":
-                t_dead = t0 + self.deadline_s
-                with self.cond:
-                    while True:
+                t_dead, t_resend = t0 + self.deadline_s, t0 + RESEND_AFTER_S
+                while True:
+                    with self.cond:
                         waiting = (self.node.awaited & self.alive) - set(self.node.commands)
-                        left = t_dead - time.monotonic()
+                        now = time.monotonic()
+                        left = t_dead - now
                         if not waiting or left <= 0 or stop.is_set():
                             break
-                        self._idle_sims()
-                        self.cond.wait(min(left, 0.005 if self.sims else 0.2))
+                        if now < t_resend:
+                            self._idle_sims()
+                            self.cond.wait(min(left, t_resend - now, 0.005 if self.sims else 0.2))
+                            continue
+                    t_resend = now + RESEND_AFTER_S
+                    self.node.resend(waiting)
                 self.tick_wall_s.append(time.monotonic() - t0)
             else:
                 while not stop.is_set():
@@ -559,6 +586,7 @@ class DistributedWorld:
             "paused": self.paused, "rejoin_wait_s": self.rejoin_wait_s, "ready_after_s": self.ready_after_s,
             "agent_logics": {str(k): v for k, v in sorted(self.agent_logics.items())},
             "commands_missed_live": self.missed_live, "commands_late": self.node.late,
+            "percepts_resent": self.node.resent,
             "agents_refused": {str(k): len(v) for k, v in self.node.refused_sessions.items()},
             "realtime_overruns": self.overruns,
             "decode_rejected": {**self.node.stats.snapshot(), **self.stats.snapshot()},
