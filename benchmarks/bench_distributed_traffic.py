@@ -61,6 +61,9 @@ def main() -> int:
            "status": s["status"], "degraded": s["degraded"], "run_status": d["status"],
            "commands_missed_live": d["commands_missed_live"], "commands_late": d["commands_late"],
            "missed_after_warmup": sum(1 for e in res.events if e["kind"] == "command_missed" and e["t"] >= WARMUP_S),
+           # when they were missed: per 10 s of the run (a start that settles late shows in the first bins)
+           "missed_per_10s": [sum(1 for e in res.events if e["kind"] == "command_missed" and b <= e["t"] < b + 10.0)
+                              for b in np.arange(0.0, a.duration, 10.0)],
            "warmup_s": WARMUP_S, "overruns": dw.overruns,
            "tick_median_ms": 1e3 * float(np.median(ticks)), "tick_p95_ms": 1e3 * float(np.percentile(ticks, 95)),
            "tick_max_ms": 1e3 * float(ticks.max()), "run_wall_s": wall, "ready_after_s": d["ready_after_s"],
@@ -74,7 +77,8 @@ def main() -> int:
     ok = out["run_status"] == "completed" and (out["commands_missed_live"] == 0 if a.clock == "lockstep"
                                                else out["missed_after_warmup"] == 0 and dw.overruns == 0)
     if a.clock == "realtime":
-        print(f"real time: {out['missed_after_warmup']} commands missed after {WARMUP_S:.0f} s of warm-up, "
+        print(f"real time: {out['missed_after_warmup']} commands missed after {WARMUP_S:.0f} s of warm-up "
+              f"(per 10 s: {out['missed_per_10s']}), "
               f"{dw.overruns} overruns -> {'keeps' if ok else 'does not keep'} real time at 1 Hz", flush=True)
     return 0 if ok else 3
 
