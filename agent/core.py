@@ -74,18 +74,14 @@ class AgentCore:
     def on_intent(self, intent: msg.Intent) -> None:
         if intent.ac_id == self.cfg.ac_id:
             return
-        lst = self._intents.setdefault(intent.ac_id, [])
-        if any(m.t == intent.t for m in lst):  # the same tick again (a resend): the newest stands
-            for old in lst:
-                if old.t == intent.t and old.plan is not None:
-                    self._fastest.pop(id(old.plan), None)
-            lst[:] = [m for m in lst if m.t != intent.t]
-        lst.append(intent)
-        lst.sort(key=lambda m: m.t)
-        for old in lst[:-3]:  # the two before this tick, and one that may have come during it
-            if old.plan is not None:
+        before = self._intents.get(intent.ac_id, [])
+        # the two before this tick, and one that may have come during it; the same tick again (a
+        # resend) replaces the one held
+        lst = sorted([m for m in before if m.t != intent.t] + [intent], key=lambda m: m.t)[-3:]
+        self._intents[intent.ac_id] = lst
+        for old in before:  # a plan no longer held: its cached fastest step goes with it
+            if old.plan is not None and not any(old is m for m in lst):
                 self._fastest.pop(id(old.plan), None)
-        del lst[:-3]
 
     def _plan_fastest(self, plan: msg.Plan) -> float:
         """A received plan's fastest step (m/s; 0 for one point), once per plan: each is read for

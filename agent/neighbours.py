@@ -7,16 +7,16 @@ prediction flown at those speeds could bring into conflict, a far one turning in
 cost grows with the neighbours within that range, not with the aircraft in the airspace.
 
 The neighbour's speed is the faster of what is sensed and what its published plan flies (its
-fastest step, or a bound on it): its prediction may follow either (agent.prediction).
+fastest step, or a bound on it): its prediction may follow either (agent.prediction). A track
+observed before now (``Track.t`` < now) has moved since, at most that speed times the age, which
+widens the range by as much. The own aircraft's speed is its own (constant in the paper's model, §II-A).
 
 ``clear_of_reference`` is the same bound sample by sample along the own reference instead of a
 disk around the own aircraft: at sample k (time now + k dt) any prediction of the neighbour lies
 within v (age + (k + 1) dt) of where it was sensed (the Dubins intent flies at v and its samples are
 chords of it, a plan's steps are at most its fastest, the straight extensions repeat a last step),
 so a neighbour whose sensed position is farther than that plus the radius from the reference at
-every sample cannot be found in conflict with it, and need not be predicted at all. A track observed before now
-(``Track.t`` < now) has moved since, at most that speed times the age, which widens the range by as
-much. The own aircraft's speed is its own (constant in the paper's model, §II-A).
+every sample cannot be found in conflict with it, and need not be predicted at all.
 """
 from __future__ import annotations
 

@@ -106,7 +106,8 @@ class AgentNode:
                 self.run, self.ac_id, p.t, 0.0, 0.0, f"{DECISION_FAILED}{type(err).__name__}: {err}"[:64],
                 self.session)))
             return
-        sent = [(keys.intent(self.run, self.ac_id), codec.encode(intent)), (keys.cmd(self.run, self.ac_id), codec.encode(cmd))]
+        sent = [(keys.intent(self.run, self.ac_id), codec.encode(intent)),
+                (keys.cmd(self.run, self.ac_id), codec.encode(cmd))]
         self.last_sent = (p.epoch, p.t, sent)  # what the tick was answered with (agent.session resends it)
         for key, data in sent:
             self.bus.publish(key, data)

@@ -6,8 +6,8 @@ Agent side only: this module never imports ``world``. It connects to the world's
 liveliness token ``daa/{run}/ac/{id}/alive``, receives its ``AgentConfig`` from the world (sent
 whenever the token appears; if none comes within 5 s the token is declared again, which makes the
 world send it again; never once one has come, however long its logic takes to build on a loaded
-host: each new token would be a leave and a join at the world, and one more config), builds its logic, answers ``Event(agent_joined, "configured")`` and runs an
-``AgentNode``. It exits on ``RunControl`` stop/abort, on SIGTERM/SIGINT (exit code 0), or when the
+host: each new token would be a leave and a join at the world, and one more config), builds its
+logic, answers ``Event(agent_joined, "configured")`` and runs an ``AgentNode``. It exits on ``RunControl`` stop/abort, on SIGTERM/SIGINT (exit code 0), or when the
 world's token ``daa/{run}/world/alive`` goes away (exit code 1).
 
 Ids handed out at join (``--id auto``). Without credentials the agent first publishes a

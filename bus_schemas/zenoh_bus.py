@@ -50,9 +50,9 @@ drops one because a queue is full (the lock-step clock relies on both).
 Configuration (``zenoh_config``): ``mode`` is ``"router"``, ``"peer"`` or ``"client"``;
 ``listen`` / ``connect`` are lists of endpoints such as ``"tcp/0.0.0.0:7447"`` and
 ``"tcp/10.0.0.1:7447"``. Multicast scouting (and gossip) are always off: a session only ever talks
-to the endpoints it is given. The link lease is short (``DEFAULT_LEASE_MS``, 3 s), so a peer that vanishes without closing its
-connection is declared dead, and its liveliness tokens dropped, within a few seconds; a process that
-dies closes its TCP connection and is seen at once. A host so loaded that a process is not scheduled
+to the endpoints it is given. The link lease is short (``DEFAULT_LEASE_MS``, 3 s), so a peer that
+vanishes without closing its connection is declared dead, and its liveliness tokens dropped, within
+a few seconds; a process that dies closes its TCP connection and is seen at once. A host so loaded that a process is not scheduled
 for a lease (dozens of agent processes on two cores) needs a longer one (``--lease-ms``).
 """
 from __future__ import annotations

@@ -31,8 +31,9 @@ Clocks.
   ready when tick t was published and is still alive has sent its command for t, at most
   ``--deadline`` seconds (after each ``RESEND_AFTER_S`` without one it publishes the percept again
   to the agents still awaited, which answer a tick they have decided with the same intent and
-  command: a message lost in flight costs a second, not the deadline); then it advances. A command that has not arrived is missing: the
-  aircraft flies its last plan (then wings level) and ``command_missed`` is recorded. Late commands (for an earlier
+  command: a message lost in flight costs a second, not the deadline); then it advances. A command
+  that has not arrived is missing: the aircraft flies its last plan (then wings level) and
+  ``command_missed`` is recorded. Late commands (for an earlier
   tick) are dropped and counted. The agents' side of determinism (using exactly the neighbours'
   intents of t-1 at tick t) is in ``agent.main``; the agent publishes its intent before its command,
   so the world, by awaiting the commands, has waited for the intents too.
