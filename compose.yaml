@@ -6,6 +6,10 @@
 # DAA_SCENARIO names a file in DAA_SCENARIOS (default ./scenarios, mounted read-only); DAA_AGENTS is
 # how many agent containers to start (one per aircraft; a surplus one exits 3 "no aircraft left").
 # The ACAS Xu networks are mounted read-only from DAA_ACASXU_DIR (default ../shared/acasxu).
+# DAA_LEASE_MS: the Zenoh link lease of the world and the agents (default 3000, DEFAULT_LEASE_MS); with
+# many more agent containers than cores give them longer (20000 for 52 on 2 cores), or a container
+# left unscheduled that long is dropped and rejoins. Random traffic (`daa traffic --emit FILE`):
+#   DAA_SCENARIO=traffic.toml DAA_AGENTS=52 DAA_LEASE_MS=20000 docker compose up --build
 # The world alone decides when the run ends: an agent container that stops (or is killed) leaves
 # its aircraft on its last plan, the world finishes and scores the run (`degraded`), and the other
 # agents exit when it says stop. Results: ${DAA_OUT:-./out}/result.json.
@@ -32,6 +36,7 @@ services:
     # --trusted-network: the sim network is internal (no route out, no published port), so only this
     # run's containers reach the world's port; a run across hosts uses --secure instead (docs/security.md)
     command: [daa-world, --listen, "tcp/0.0.0.0:7447", --trusted-network, --run, compose, --join-timeout, "300", --progress, "10",
+              --lease-ms, "${DAA_LEASE_MS:-3000}",
               --sitl, process, --scenario, "/scenarios/${DAA_SCENARIO:-paper_90deg_120kt_partial.toml}",
               --out, /out/result.json]
     volumes:
@@ -41,7 +46,7 @@ services:
     stop_grace_period: 10s
   agent:
     <<: *image
-    command: [daa-agent, --id, auto, --connect, "tcp/world:7447", --run, compose]
+    command: [daa-agent, --id, auto, --connect, "tcp/world:7447", --run, compose, --lease-ms, "${DAA_LEASE_MS:-3000}"]
     volumes:
       - "${DAA_ACASXU_DIR:-../shared/acasxu}:/acasxu:ro"
     deploy:

@@ -16,12 +16,19 @@
 #  3. --profile sitl: AC2 on a JSBSim autopilot in its own daa-sitl container, stepped by the world,
 #     flown over MAVLink by its agent container; AC1's agent takes its id at join: completed, every
 #     tick's guidance received, no loss of well clear, every container exits 0.
+#  traffic (only when asked for, DAA_COMPOSE_RUNS=traffic: about 5 minutes on 2 cores): random
+#     traffic (density 200 / 10,000 NM², seed 0, 60 s, every flight on the MPC), one agent container
+#     per flight taking its id at join, 20 s leases: completed, no command missed, bit for bit the
+#     in-process run; its figures go to benchmarks/results/compose_traffic.json.
 # Nothing is cached across runs: everything lives in a temporary folder removed at the end.
 #
-# Usage: .ci/compose_test.sh [PYTHON]   (PYTHON: the project's interpreter, default .venv/bin/python)
+# Usage: [DAA_COMPOSE_RUNS="1 2 3 traffic"] .ci/compose_test.sh [PYTHON]
+#   PYTHON: the project's interpreter, default .venv/bin/python; DAA_COMPOSE_RUNS: the runs, default "1 2 3"
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY="${1:-.venv/bin/python}"
+RUNS=" ${DAA_COMPOSE_RUNS:-1 2 3} "
+want() { [[ "$RUNS" == *" $1 "* ]]; }
 T0=$(date +%s)
 WORK="$(mktemp -d /tmp/daa-compose.XXXXXX)"
 export DOCKER_HOST="unix://$WORK/docker.sock" DOCKER_CONFIG="$WORK/docker-config"
@@ -92,6 +99,13 @@ c["aircraft"][7]["logic"] = "acasxu"
 (d / "short.toml").write_text(dump_toml(paper_encounter(90.0, 120.0, "partial", t_cpa=150.0, duration=200.0)))
 (d / "short_sitl.toml").write_text(dump_toml(paper_encounter(90.0, 120.0, "partial", t_cpa=100.0, duration=150.0,
                                                              dynamics="sitl")))
+from daa.table import table_logic
+from world.traffic import TrafficSpec, traffic_scenario
+mpc = table_logic("mpc")  # what `daa traffic --densities 200 --radius-nm 28.2 --duration 60 --emit` writes
+sc, _ = traffic_scenario(TrafficSpec(200.0, 0, 28.2, 60.0, logic=mpc.logic, logic_settings=mpc.settings or None,
+                                     policy=mpc.resolved_policy()))
+(d / "traffic.toml").write_text(dump_toml(sc))
+(d / "traffic.count").write_text(str(len(sc.aircraft)))
 PYEOF
 "$PY" -m daa.cli keys "$WORK/keys" --aircraft 1,2 --host localhost --host 127.0.0.1 >/dev/null
 for i in 1 2; do  # what the host of aircraft i is given: the CA's certificate and its own pair
@@ -102,6 +116,7 @@ export DAA_SCENARIOS="$WORK/scenarios" DAA_KEYS="$WORK/keys"
 step "docker compose build"
 "${COMPOSE[@]}" build >"$WORK/build.log" 2>&1 || { tail -n 40 "$WORK/build.log"; exit 1; }
 
+if want 1; then
 step "run 1: 8 aircraft (one on ACAS Xu), ids at join, one agent container killed mid-run"
 export DAA_SCENARIO=circle8.toml DAA_AGENTS=8
 "${COMPOSE[@]}" up -d >"$WORK/up1.log" 2>&1 || { cat "$WORK/up1.log"; exit 1; }
@@ -149,7 +164,9 @@ print(f"compose_test: run 1 ok: aircraft {victim} absent from t={gap[0]:.0f} s, 
 PYEOF
 "${COMPOSE[@]}" down --remove-orphans -t 5 >/dev/null 2>&1
 rm -f out/result.json
+fi
 
+if want 2; then
 step "run 2: secure world on a published port, agents on the host with only their own certificates"
 PORT="$("$PY" -c 'from tests.dist_util import free_port; print(free_port())')"
 REMOTE=("${COMPOSE[@]}" -f compose.remote.yaml)
@@ -184,7 +201,9 @@ PYEOF
 "${REMOTE[@]}" down --remove-orphans -t 5 >/dev/null 2>&1
 rm -f out/result.json
 unset DAA_PORT
+fi
 
+if want 3; then
 step "run 3: --profile sitl: AC2 on its own daa-sitl container, flown over MAVLink by its agent"
 SITL=("${COMPOSE[@]}" --profile sitl)
 export DAA_SCENARIO=short_sitl.toml DAA_AGENTS=1
@@ -211,4 +230,56 @@ assert exits == {"world": "0", "agent": "0", "sitl": "0", "sitl-agent": "0"}, ex
 print(f"compose_test: run 3 ok: HMD {res['hmd_m']:.0f} m, AFD {res['afd_m']:.0f} m, AC2's guidance "
       f"{s['guidance_received']} of 150 ticks, turn-rate tracking rms {res['turn_rate_tracking']['2']['rms_deg_s']:.2f} deg/s")
 PYEOF
+"${SITL[@]}" down --remove-orphans -t 5 >/dev/null 2>&1
+rm -f out/result.json
+fi
+
+if want traffic; then
+FLIGHTS="$(cat "$WORK/scenarios/traffic.count")"
+step "run traffic: $FLIGHTS flights of random traffic, one agent container each, ids at join"
+"$PY" -m tests.dist_util "$WORK/ref_traffic.json" -- --scenario "$WORK/scenarios/traffic.toml" >"$WORK/ref_traffic.log" 2>&1 \
+  || { cat "$WORK/ref_traffic.log"; exit 1; }  # before the containers: they need both cores
+export DAA_SCENARIO=traffic.toml DAA_AGENTS="$FLIGHTS" DAA_LEASE_MS=20000
+T_UP=$(date +%s)
+"${COMPOSE[@]}" up -d >"$WORK/up4.log" 2>&1 || { cat "$WORK/up4.log"; exit 1; }
+"${COMPOSE[@]}" wait world >/dev/null 2>&1 || true
+WALL=$(( $(date +%s) - T_UP ))
+RC="$("${COMPOSE[@]}" ps -a world --format '{{.ExitCode}}')"
+"${COMPOSE[@]}" logs world >"$WORK/run4.log" 2>&1
+tail -n 4 "$WORK/run4.log"
+for _ in $(seq 100); do  # the agents leave on the world's stop
+  [ -z "$("${COMPOSE[@]}" ps -q --status running)" ] && break; sleep 0.2
+done
+"${COMPOSE[@]}" ps -a --format '{{.Service}} {{.ExitCode}}' >"$WORK/exits4.txt"
+[ "$RC" = 0 ] || { tail -n 60 "$WORK/run4.log"; echo "compose_test: world exited with '$RC'"; exit 1; }
+"$PY" - "$WORK/ref_traffic.json" "$WORK/exits4.txt" "$FLIGHTS" "$WALL" <<'PYEOF'
+import json, sys
+sys.path.insert(0, "benchmarks")
+from results_store import record
+from tests.dist_util import metrics_of
+from world.provenance import machine
+ref, exits, flights, wall = json.load(open(sys.argv[1])), open(sys.argv[2]).read().splitlines(), int(sys.argv[3]), int(sys.argv[4])
+res = json.load(open("out/result.json"))
+d = res["distributed"]
+codes = sorted(line.split()[1] for line in exits if line.startswith("agent "))
+out = {"flights": flights, "agent_containers": len(codes), "status": res["status"], "run_status": d["status"],
+       "steps": d["steps"], "commands_missed_live": d["commands_missed_live"], "commands_late": d["commands_late"],
+       "percepts_resent": d["percepts_resent"], "ready_after_s": d["ready_after_s"],
+       "tick_median_ms": 1e3 * d["tick_wall_s"]["median"], "tick_p95_ms": 1e3 * d["tick_wall_s"]["p95"],
+       "tick_max_ms": 1e3 * d["tick_wall_s"]["max"], "compose_up_to_world_exit_s": wall,
+       "equals_inprocess": d["trajectory_sha256"] == ref["trajectory_sha256"] and metrics_of(res) == metrics_of(ref),
+       "agent_exit_codes": {c: codes.count(c) for c in set(codes)}, "machine": machine()}
+record("benchmarks/results/compose_traffic.json", out,
+       "docker compose up: random traffic, one agent container per flight (.ci/compose_test.sh, run traffic)")
+assert res["status"] == "ok" and d["status"] == "completed" and d["steps"] == 60, (res["status"], res["degraded"], d["status"])
+assert d["commands_missed_live"] == 0, d["commands_missed_live"]
+assert d["joins"] == {str(i): 1 for i in range(1, flights + 1)}, d["joins"]
+assert out["equals_inprocess"], (metrics_of(res), metrics_of(ref))
+assert codes == ["0"] * flights, out["agent_exit_codes"]
+print(f"compose_test: run traffic ok: {flights} agent containers, {d['steps']} ticks, tick {out['tick_median_ms']:.0f} ms "
+      f"median, all ready after {d['ready_after_s']:.0f} s, bit for bit the in-process run, every agent exited 0")
+PYEOF
+"${COMPOSE[@]}" down --remove-orphans -t 5 >/dev/null 2>&1
+rm -f out/result.json
+fi
 step "passed"

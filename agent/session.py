@@ -133,8 +133,9 @@ class _Dispatch:
         self.bus.publish(key, payload)
 
     def subscribe(self, key_expr: str, callback, *, inline: bool = False):
-        if key_expr == self.direct:
-            return self.bus.subscribe(key_expr, callback)
+        if key_expr == self.direct:  # inline: a neighbour's intent is only decoded and recorded, and with
+            # 50 neighbours a tick the dispatcher's hand-off (a wake-up and a GIL transfer each) was most of its cost
+            return self.bus.subscribe(key_expr, callback, inline=True)
         if key_expr == self.percept_key:  # decoded here, so garbage never queues as "the newest percept";
             # inline: straight from Zenoh's thread to the worker, one hand-off per tick instead of two
             return self.bus.subscribe(key_expr, lambda k, p: self.agent._enqueue_percept(p), inline=True)

@@ -67,13 +67,23 @@ def main() -> int:
            "warmup_s": WARMUP_S, "overruns": dw.overruns,
            "tick_median_ms": 1e3 * float(np.median(ticks)), "tick_p95_ms": 1e3 * float(np.percentile(ticks, 95)),
            "tick_max_ms": 1e3 * float(ticks.max()), "run_wall_s": wall, "ready_after_s": d["ready_after_s"],
-           "load_avg_1min": load, "traffic": {k: res.traffic[k] for k in ("conflicts", "ldwc", "rho_losses", "nmac")},
+           "load_avg_1min": load,
+           "cpu_ms_per_tick": {  # by process and thread kind: where the two cores go
+               "world": {k: 1e3 * v / ticks.size for k, v in dw.thread_cpu_s[0].items()},
+               "agent_mean": {k: 1e3 * sum(c[k] for c in dw.thread_cpu_s[1:]) / len(sc.aircraft) / ticks.size
+                              for k in ("python", "zenoh")},
+               "all_processes": 1e3 * sum(sum(c.values()) for c in dw.thread_cpu_s) / ticks.size},
+           "traffic": {k: res.traffic[k] for k in ("conflicts", "ldwc", "rho_losses", "nmac")},
            "machine": machine()}
     record(a.out, out, "random traffic, one daa-agent process per aircraft, lock-step over Zenoh")
     print(f"{out['agents']} agents, {out['flying_per_tick']['mean']:.1f} flying a tick on average: "
           f"{out['run_status']}, missed {out['commands_missed_live']}, late {out['commands_late']}; tick "
           f"{out['tick_median_ms']:.0f} ms median, {out['tick_p95_ms']:.0f} p95; all ready after "
           f"{out['ready_after_s']:.0f} s; written {a.out}", flush=True)
+    c = out["cpu_ms_per_tick"]
+    print(f"  CPU a tick: {c['all_processes']:.0f} ms in all; world {c['world']['python']:.1f} Python + "
+          f"{c['world']['zenoh']:.1f} Zenoh, each agent {c['agent_mean']['python']:.2f} + "
+          f"{c['agent_mean']['zenoh']:.2f}", flush=True)
     ok = out["run_status"] == "completed" and (out["commands_missed_live"] == 0 if a.clock == "lockstep"
                                                else out["missed_after_warmup"] == 0 and dw.overruns == 0)
     if a.clock == "realtime":
