@@ -35,7 +35,8 @@ liveliness token is present, that the world reports (an observation at t), and t
 intent at t-2 -- or, at the first tick after tick 0, every such neighbour, since the world starts
 only once every agent is configured. A neighbour that died, or that did not publish at t-2 (it is
 new, it missed a tick), is not waited for, so a failure costs at most one bounded wait and never a
-deadlock. Intents are taken on the Zenoh thread and handed to the core just before each decision.
+deadlock. Intents wait in Zenoh's ring (a pulled subscription) and are taken by the worker
+just before each decision, and every few ms while it waits for one.
 In the real-time clock (``AgentConfig.clock.clock == "realtime"``) the agent does not wait, and when percepts queue
 up behind a slow solve it skips to the newest one.
 """
@@ -63,6 +64,11 @@ log = logging.getLogger("daa.agent")
 
 CONFIG_RETRY_S = 5.0
 MAX_PENDING_INTENTS = 1000
+# Intents Zenoh keeps for the worker before the oldest is dropped (ours): about 20 ticks of 50
+# neighbours, some 5 MB; an agent drains them before every decision
+INTENT_RING = 1024
+IDLE_DRAIN_S = 0.5  # s an idle worker waits before it takes the intents waiting anyway (ours)
+INTENT_POLL_S = 0.002  # s between looks at the ring while a lock-step decision waits for an intent (ours)
 # Percepts (and, separately, other messages) waiting for the decision thread before the oldest is
 # dropped (ours): in lock-step one percept is ever waiting; in real time the worker skips to the
 # newest anyway.
@@ -122,7 +128,8 @@ def id_from_credentials(folder: Path) -> int:
 
 class _Dispatch:
     """The bus handed to ``AgentNode``: its callbacks are queued for the worker thread, except the
-    intent callback, which runs on Zenoh's thread (it only records the intent)."""
+    neighbours' intents, which wait in Zenoh's ring (a pulled subscription) until the worker takes
+    them before each decision (``DistributedAgentNode._take_intents``)."""
 
     def __init__(self, bus, agent: DistributedAgentNode, run: str, ac_id: int):
         self.bus, self.agent = bus, agent
@@ -133,9 +140,10 @@ class _Dispatch:
         self.bus.publish(key, payload)
 
     def subscribe(self, key_expr: str, callback, *, inline: bool = False):
-        if key_expr == self.direct:  # inline: a neighbour's intent is only decoded and recorded, and with
-            # 50 neighbours a tick the dispatcher's hand-off (a wake-up and a GIL transfer each) was most of its cost
-            return self.bus.subscribe(key_expr, callback, inline=True)
+        if key_expr == self.direct:  # pulled: no Python on Zenoh's threads for 50 intents a tick (ZenohBus)
+            h = self.bus.subscribe_pull(key_expr, INTENT_RING)
+            self.agent._intents_in, self.agent._intent_cb = h, callback
+            return h
         if key_expr == self.percept_key:  # decoded here, so garbage never queues as "the newest percept";
             # inline: straight from Zenoh's thread to the worker, one hand-off per tick instead of two
             return self.bus.subscribe(key_expr, lambda k, p: self.agent._enqueue_percept(p), inline=True)
@@ -172,6 +180,8 @@ class DistributedAgentNode(AgentNode):
         self._queue: deque = deque()
         self._state_seq = 0
         self._pending: list[msg.Intent] = []
+        self._intents_in = None  # the pulled intent subscription (_Dispatch), while the logic reads intents
+        self._intent_cb = None
         self._seen: dict[int, deque] = {}
         self._alive: set[int] = set()
         self._prev: list[float] = []
@@ -343,14 +353,21 @@ class DistributedAgentNode(AgentNode):
     def _work(self) -> None:
         while True:
             with self._cv:
-                while not self._queue and not self._stopping:
-                    self._cv.wait()
+                if not self._queue and not self._stopping:
+                    self._cv.wait(IDLE_DRAIN_S)
                 if self._stopping:
                     return
-                callback, key, payload, seq = self._queue.popleft()
-                if seq and self.clock == "realtime" and seq < self._state_seq:
-                    self.skipped_states += 1  # a newer percept is queued: decide on that one
-                    continue
+                item = self._queue.popleft() if self._queue else None
+            if item is None:  # idle: the intents waiting are looked at (a corrupt one counted) all the same
+                try:
+                    self._take_intents()
+                except Exception:
+                    log.exception("aircraft %d: taking the neighbours' intents failed", self.ac_id)
+                continue
+            callback, key, payload, seq = item
+            if seq and self.clock == "realtime" and seq < self._state_seq:
+                self.skipped_states += 1  # a newer percept is queued: decide on that one
+                continue
             try:
                 with self._handling:
                     callback(key, payload)
@@ -511,6 +528,7 @@ class DistributedAgentNode(AgentNode):
             for key, data in last[2]:
                 self.bus.publish(key, data)
             return
+        self._take_intents()
         if self.clock == "lockstep" and self.core is not None and self.core.reads_intents:
             self._await_intents(p)  # the neighbours' plans of the last tick: the in-process run's decision
         with self._cv:
@@ -524,6 +542,13 @@ class DistributedAgentNode(AgentNode):
         if self.recorder is not None and d is not None and d is not self._recorded:
             self._recorded = d
             self.recorder.log_decision(p.t, d)
+
+    def _take_intents(self) -> None:
+        """Record the neighbours' intents waiting in the pulled subscription (worker thread)."""
+        h, cb = self._intents_in, self._intent_cb
+        if h is not None and cb is not None:
+            for key, payload in h.drain():
+                cb(key, payload)
 
     def _await_intents(self, p: msg.Percept) -> None:
         if not self._prev:
@@ -550,7 +575,8 @@ class DistributedAgentNode(AgentNode):
                     log.warning("aircraft %d: t=%.1f: no intent of t=%.1f from %s after %.1f s",
                                 self.ac_id, t, t1, sorted(waiting), self.intent_wait_s)
                     break
-                self._cv.wait(min(left, 0.5))
+                self._cv.wait(min(left, INTENT_POLL_S))
+                self._take_intents()
             self.intent_waits["n"] += 1
             self.intent_waits["total_s"] += time.monotonic() - t0
 

@@ -46,7 +46,7 @@ _RUNS = 0  # runs started by this process
 
 
 def run_distributed(sc, clock: str, speed_factor: float = 1.0, deadline_s: float = 60.0,
-                    lease_ms: int = DEFAULT_LEASE_MS, ready_timeout_s: float = 300.0):
+                    lease_ms: int = DEFAULT_LEASE_MS, ready_timeout_s: float = 300.0, settle_s: float = 0.0):
     # a run id of its own: the agents of the run before may still be exiting, and reconnect to this
     # router if it got their port; under the same id their tokens would come and go as this run's agents
     global _RUNS
@@ -66,6 +66,7 @@ def run_distributed(sc, clock: str, speed_factor: float = 1.0, deadline_s: float
     try:
         if not dw.wait_for_agents(ready_timeout_s):
             raise RuntimeError(f"agents missing: {dw.missing_agents()}")
+        time.sleep(settle_s)  # every agent configured: let the host settle before the clock starts
         load = os.getloadavg()[0]
         pids = [os.getpid()] + [p.pid for p in procs]
         th0 = [_thread_cpu_s(pid) for pid in pids]

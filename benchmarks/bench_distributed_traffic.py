@@ -42,6 +42,8 @@ def main() -> int:
     ap.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS,
                     help="zenoh link lease of the world and every agent (a host with more processes than cores "
                          "can leave one unscheduled for longer than the default)")
+    ap.add_argument("--settle-s", type=float, default=0.0,
+                    help="s to wait after every agent is configured before the clock starts")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "distributed_traffic.json")
     a = ap.parse_args()
     p = table_logic(a.logic)
@@ -50,13 +52,14 @@ def main() -> int:
                                              logic_settings=p.settings or None, policy=p.resolved_policy()))
     print(f"{len(sc.aircraft)} flights ({drawn['entered_at_start']} at the start) in a {radius_nm:.1f} NM airspace; "
           "starting one agent process each", flush=True)
-    dw, res, wall, load = run_distributed(sc, a.clock, deadline_s=60.0, lease_ms=a.lease_ms)
+    dw, res, wall, load = run_distributed(sc, a.clock, deadline_s=60.0, lease_ms=a.lease_ms,
+                                           settle_s=a.settle_s)
     ticks = np.asarray(dw.tick_wall_s)
     s = dw.summary(res, wall)
     d = s["distributed"]
     flying = [sum(1 for f, last in res.flights.values() if f <= k < last) for k in range(len(ticks))]  # flown at tick k
     out = {"logic": a.logic, "density": a.density, "mean_count": a.count, "radius_nm": radius_nm, "seed": a.seed,
-           "duration_s": a.duration, "clock": a.clock, "lease_ms": a.lease_ms, "agents": len(sc.aircraft), "at_start": drawn["entered_at_start"],
+           "duration_s": a.duration, "clock": a.clock, "lease_ms": a.lease_ms, "settle_s": a.settle_s, "agents": len(sc.aircraft), "at_start": drawn["entered_at_start"],
            "flying_per_tick": {"min": int(min(flying)), "max": int(max(flying)), "mean": float(np.mean(flying))},
            "status": s["status"], "degraded": s["degraded"], "run_status": d["status"],
            "commands_missed_live": d["commands_missed_live"], "commands_late": d["commands_late"],

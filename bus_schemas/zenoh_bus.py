@@ -34,6 +34,19 @@ percept, which it hands to its worker). Samples of one link reach its inline cal
 order they were published; against dispatched subscriptions there is no order, and an inline
 subscription has no backlog to bound (it holds nothing).
 
+Pulled subscriptions (``subscribe_pull``) run no Python on Zenoh's threads at all: Zenoh keeps the
+samples in a bounded ring (the oldest dropped first) and the caller takes them when it wants them
+(``drain``; a drain that finds the ring full is counted in ``dropped``, since Zenoh does not say
+how many it dropped). For many messages a tick that are only read at the next decision: an agent's
+neighbours' intents, 50 a tick in dense traffic, where a callback for each (taking the GIL from a
+receive thread every time) cost each of 52 agents 8.4-8.9 ms of CPU a tick on Zenoh's threads,
+pulled 1.5-2.4 ms (``benchmarks/bench_distributed_traffic.py``, real time, 2 cores).
+
+Shared memory is off (``transport/shared_memory``): Zenoh's default puts every payload above 3 kB
+through it on one host, which with 52 agents exchanging 5 kB intents kept both cores busy on its
+receive threads for the first 20-30 s of a run (most commands of that time missed in real time)
+and about 1.5x the CPU a tick after it (1295-1381 against 860-903 ms, all processes).
+
 Bounded memory. Each data subscription holds at most ``max_backlog`` samples (and
 ``MAX_BACKLOG_BYTES``) not yet handed to its callback; beyond that its *oldest* sample is dropped
 and counted in ``dropped`` (per subscription key expression), with a rate-limited warning. So a
@@ -128,7 +141,10 @@ def zenoh_config(mode: str = "client", listen: Iterable[str] = (), connect: Iter
     cfg: dict = {
         "mode": mode,
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        "transport": {"link": {"tx": {"lease": int(lease_ms), "keep_alive": 4}}},
+        "transport": {"link": {"tx": {"lease": int(lease_ms), "keep_alive": 4}},
+                      # no shared memory (Zenoh's default: on for payloads above 3 kB, as every 5 kB
+                      # intent; module docstring): measured, it cost far more than it saved here
+                      "shared_memory": {"enabled": False}},
         # no admin space, no timestamping: nothing beyond what the nodes publish
     }
     if listen:
@@ -186,6 +202,37 @@ class _Handle:
 
     def __repr__(self) -> str:
         return f"<{self.what}{'' if self.active else ' (undeclared)'}>"
+
+
+class _PullHandle(_Handle):
+    """A subscription whose samples wait in Zenoh's ring until ``drain`` takes them."""
+
+    def __init__(self, bus: ZenohBus, entity, what: str, key_expr: str, capacity: int):
+        super().__init__(bus, entity, what)
+        self.key_expr, self.capacity = key_expr, capacity
+
+    def drain(self, limit: int | None = None) -> list[tuple[str, bytes]]:
+        """The samples waiting, oldest first, as (key, payload); at most ``limit``. Oversized
+        samples are dropped here (counted as on a pushed subscription)."""
+        out: list[tuple[str, bytes]] = []
+        if not self.active:
+            return out
+        take, n = self._entity.try_recv, 0
+        while limit is None or len(out) < limit:
+            try:
+                sample = take()
+            except Exception:  # undeclared, or the session closed meanwhile
+                break
+            if sample is None:
+                break
+            n += 1
+            if len(sample.payload) > MAX_PAYLOAD_BYTES:
+                self._bus._count_drop("oversized", self.key_expr)
+                continue
+            out.append((str(sample.key_expr), sample.payload.to_bytes()))
+        if n >= self.capacity:  # the ring was full: Zenoh may have dropped its oldest (it does not say how many)
+            self._bus._ring_full(self.key_expr, self.capacity)
+        return out
 
 
 class _Backlog:
@@ -313,6 +360,16 @@ class ZenohBus:
         return self._declare(lambda: self.session.declare_subscriber(key_expr, self._direct(handler)),
                              f"Subscription {key_expr!r}", box)
 
+    def subscribe_pull(self, key_expr: str, capacity: int = MAX_BACKLOG) -> _PullHandle:
+        """A subscription whose samples Zenoh keeps, at most ``capacity`` (the oldest dropped
+        first), until the caller ``drain``s them (module docstring, *Pulled subscriptions*)."""
+        validate_key_expr(key_expr)
+        if not (isinstance(capacity, int) and capacity > 0):
+            raise ValueError(f"capacity must be a positive int, got {capacity!r}")
+        return self._declare(lambda: self.session.declare_subscriber(key_expr, zenoh.handlers.RingChannel(capacity)),
+                             f"Subscription {key_expr!r} (pulled)",
+                             handle=lambda entity, what: _PullHandle(self, entity, what, key_expr, capacity))
+
     def close(self) -> None:
         with self._lock:
             if self._closed:
@@ -402,6 +459,14 @@ class ZenohBus:
                          f" (larger than {MAX_PAYLOAD_BYTES} bytes, on {key_expr})" if key_expr else
                          f" (oldest first: more than {self.max_backlog} waiting)")
 
+    def _ring_full(self, key_expr: str, capacity: int) -> None:
+        what = f"{key_expr} (pulled, ring full)"  # dropped[what]: drains that found it full
+        with self._qcv:
+            n = self.dropped[what] = self.dropped.get(what, 0) + 1
+        if n <= DROP_LOG_FIRST_N or n % DROP_LOG_EVERY == 0:
+            _log.warning("zenoh bus: %s: its ring of %d samples was full (%d times): its oldest were dropped",
+                         key_expr, capacity, n)
+
     def _dispatch(self) -> None:
         while True:
             with self._qcv:
@@ -422,11 +487,11 @@ class ZenohBus:
                 _log.exception("subscriber %r raised on %r; continuing", box[0].what if box else "?", args[0])
 
     # -- internals -------------------------------------------------------------------------------
-    def _declare(self, make, what: str, box: list | None = None) -> _Handle:
+    def _declare(self, make, what: str, box: list | None = None, handle=None) -> _Handle:
         with self._lock:
             if self._closed:
                 raise RuntimeError("bus is closed")
-        h = _Handle(self, make(), what)
+        h = _Handle(self, make(), what) if handle is None else handle(make(), what)
         if box is not None:
             box.append(h)
         with self._lock:

@@ -257,3 +257,33 @@ def test_inline_subscriptions_run_on_zenohs_thread_in_order_and_survive_a_raisin
     assert _until(lambda: len(queued) == n + 3)
     time.sleep(0.2)
     assert ("cmd", b"late") not in got
+
+
+def test_a_pulled_subscription_keeps_the_newest_in_order_and_counts_a_full_ring(pair):
+    router, client = pair
+    sub = client.subscribe_pull("daa/pull/ac/*/intent", capacity=5)
+    time.sleep(0.3)  # the subscription reaches the router
+    for i in range(8):
+        router.publish(f"daa/pull/ac/{i}/intent", b"i%d" % i)
+    time.sleep(0.5)  # all 8 in the ring of 5 before it is looked at
+    got = sub.drain()
+    assert got == [(f"daa/pull/ac/{i}/intent", b"i%d" % i) for i in range(3, 8)]  # the oldest 3 went
+    assert client.dropped == {"daa/pull/ac/*/intent (pulled, ring full)": 1}
+    router.publish("daa/pull/ac/9/intent", b"i9")
+    assert _until(lambda: got.extend(sub.drain()) or len(got) == 6)
+    assert "daa/pull/ac/*/intent (pulled, ring full)" in client.dropped and client.dropped[
+        "daa/pull/ac/*/intent (pulled, ring full)"] == 1  # one sample is no full ring
+    sub.undeclare()
+    router.publish("daa/pull/ac/1/intent", b"late")
+    time.sleep(0.2)
+    assert sub.drain() == []
+    with pytest.raises(ValueError, match="capacity"):
+        client.subscribe_pull("daa/pull/x", capacity=0)
+
+
+def test_no_shared_memory_whatever_the_mode():
+    # Zenoh's default routes payloads above 3 kB through shared memory on one host: with 52 agents'
+    # 5 kB intents that was most of the CPU of a tick (bus_schemas.zenoh_bus, module docstring)
+    for mode in ("router", "peer", "client"):
+        cfg = zenoh_config(mode, listen=["tcp/127.0.0.1:0"] if mode == "router" else ())
+        assert cfg.get_json("transport/shared_memory/enabled") == "false"
