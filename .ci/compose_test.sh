@@ -16,18 +16,18 @@
 #  3. --profile sitl: AC2 on a JSBSim autopilot in its own daa-sitl container, stepped by the world,
 #     flown over MAVLink by its agent container; AC1's agent takes its id at join: completed, every
 #     tick's guidance received, no loss of well clear, every container exits 0.
-#  traffic (only when asked for, DAA_COMPOSE_RUNS=traffic: about 5 minutes on 2 cores): random
-#     traffic (density 200 / 10,000 NM², seed 0, 60 s, every flight on the MPC), one agent container
-#     per flight taking its id at join, 20 s leases: completed, no command missed, bit for bit the
-#     in-process run; its figures go to benchmarks/results/compose_traffic.json.
+#  4. (traffic) random traffic (density 200 / 10,000 NM², seed 0, 60 s, every flight on the MPC), one
+#     agent container per flight (55) taking its id at join, 20 s leases: completed, no command
+#     missed, every agent exits 0, bit for bit the same scenario flown in-process in the same image
+#     (about 90 s on 2 cores); its figures go to benchmarks/results/compose_traffic.json.
 # Nothing is cached across runs: everything lives in a temporary folder removed at the end.
 #
 # Usage: [DAA_COMPOSE_RUNS="1 2 3 traffic"] .ci/compose_test.sh [PYTHON]
-#   PYTHON: the project's interpreter, default .venv/bin/python; DAA_COMPOSE_RUNS: the runs, default "1 2 3"
+#   PYTHON: the project's interpreter, default .venv/bin/python; DAA_COMPOSE_RUNS: the runs (default all)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY="${1:-.venv/bin/python}"
-RUNS=" ${DAA_COMPOSE_RUNS:-1 2 3} "
+RUNS=" ${DAA_COMPOSE_RUNS:-1 2 3 traffic} "
 want() { [[ "$RUNS" == *" $1 "* ]]; }
 T0=$(date +%s)
 WORK="$(mktemp -d /tmp/daa-compose.XXXXXX)"
@@ -236,10 +236,21 @@ fi
 
 if want traffic; then
 FLIGHTS="$(cat "$WORK/scenarios/traffic.count")"
-step "run traffic: $FLIGHTS flights of random traffic, one agent container each, ids at join"
-"$PY" -m tests.dist_util "$WORK/ref_traffic.json" -- --scenario "$WORK/scenarios/traffic.toml" >"$WORK/ref_traffic.log" 2>&1 \
-  || { cat "$WORK/ref_traffic.log"; exit 1; }  # before the containers: they need both cores
+step "run 4 (traffic): $FLIGHTS flights of random traffic, one agent container each, ids at join"
 export DAA_SCENARIO=traffic.toml DAA_AGENTS="$FLIGHTS" DAA_LEASE_MS=20000
+# the reference: the same scenario flown in-process in the same image (dense traffic carries a last-bit
+# difference between two builds of Python and NumPy into another trajectory: the host's is not it)
+"${COMPOSE[@]}" run --rm --no-deps -T world python -c '
+import json
+from daa.runner import run_inprocess
+from world.main import build_scenario, parse_args
+from world.session import trajectory_digest
+res = run_inprocess(build_scenario(parse_args(["--scenario", "/scenarios/traffic.toml"])))
+s = res.summary()
+s["trajectory_sha256"] = trajectory_digest(res)
+open("/out/ref_traffic.json", "w").write(json.dumps(s))
+' >"$WORK/ref_traffic.log" 2>&1 || { cat "$WORK/ref_traffic.log"; exit 1; }  # before the agents: they need both cores
+mv out/ref_traffic.json "$WORK/ref_traffic.json"
 T_UP=$(date +%s)
 "${COMPOSE[@]}" up -d >"$WORK/up4.log" 2>&1 || { cat "$WORK/up4.log"; exit 1; }
 "${COMPOSE[@]}" wait world >/dev/null 2>&1 || true
@@ -267,17 +278,17 @@ out = {"flights": flights, "agent_containers": len(codes), "status": res["status
        "percepts_resent": d["percepts_resent"], "ready_after_s": d["ready_after_s"],
        "tick_median_ms": 1e3 * d["tick_wall_s"]["median"], "tick_p95_ms": 1e3 * d["tick_wall_s"]["p95"],
        "tick_max_ms": 1e3 * d["tick_wall_s"]["max"], "compose_up_to_world_exit_s": wall,
-       "equals_inprocess": d["trajectory_sha256"] == ref["trajectory_sha256"] and metrics_of(res) == metrics_of(ref),
+       "equals_inprocess_same_image": d["trajectory_sha256"] == ref["trajectory_sha256"] and metrics_of(res) == metrics_of(ref),
        "agent_exit_codes": {c: codes.count(c) for c in set(codes)}, "machine": machine()}
 record("benchmarks/results/compose_traffic.json", out,
        "docker compose up: random traffic, one agent container per flight (.ci/compose_test.sh, run traffic)")
 assert res["status"] == "ok" and d["status"] == "completed" and d["steps"] == 60, (res["status"], res["degraded"], d["status"])
 assert d["commands_missed_live"] == 0, d["commands_missed_live"]
 assert d["joins"] == {str(i): 1 for i in range(1, flights + 1)}, d["joins"]
-assert out["equals_inprocess"], (metrics_of(res), metrics_of(ref))
+assert out["equals_inprocess_same_image"], {k: (v, ref.get(k)) for k, v in metrics_of(res).items() if ref.get(k) != v and k != "hmd_by_pair"}
 assert codes == ["0"] * flights, out["agent_exit_codes"]
-print(f"compose_test: run traffic ok: {flights} agent containers, {d['steps']} ticks, tick {out['tick_median_ms']:.0f} ms "
-      f"median, all ready after {d['ready_after_s']:.0f} s, bit for bit the in-process run, every agent exited 0")
+print(f"compose_test: run 4 (traffic) ok: {flights} agent containers, {d['steps']} ticks, tick {out['tick_median_ms']:.0f} ms "
+      f"median, all ready after {d['ready_after_s']:.0f} s, bit for bit the in-process run in the same image, every agent exited 0")
 PYEOF
 "${COMPOSE[@]}" down --remove-orphans -t 5 >/dev/null 2>&1
 rm -f out/result.json
