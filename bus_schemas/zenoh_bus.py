@@ -128,7 +128,7 @@ RETRY_INIT_MS, RETRY_MAX_MS = 250, 2000  # reconnect backoff of a client, first 
 def zenoh_config(mode: str = "client", listen: Iterable[str] = (), connect: Iterable[str] = (), *,
                  lease_ms: int = DEFAULT_LEASE_MS, connect_timeout_ms: int = 1000,
                  extra: dict | None = None, base_file: str | None = None) -> zenoh.Config:
-    """A Zenoh configuration: ``mode``, endpoints, no scouting, a short lease; ``extra`` (for
+    """A Zenoh configuration: ``mode``, endpoints, no scouting, no shared memory, a short lease; ``extra`` (for
     example ``bus_schemas.security.secure_config``) laid over it. With ``base_file`` (a user's own
     Zenoh JSON5 file) that file is the base and only the settings above are written over it, one
     leaf at a time: everything else in the file (TLS, ACL, buffers, ...) is kept."""

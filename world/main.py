@@ -89,8 +89,8 @@ def _command(
                                               "beyond loopback without --secure"),
     zenoh_config: Optional[Path] = typer.Option(None, "--zenoh-config", metavar="FILE", rich_help_panel=NETWORK_PANEL,
                                                 help="a Zenoh JSON5 configuration of your own as the base: the options "
-                                                     "here (mode, endpoints, lease, no scouting, --secure) are written "
-                                                     "over it, the rest of the file is kept"),
+                                                     "here (mode, endpoints, lease, no scouting, no shared memory, "
+                                                     "--secure) are written over it, the rest of the file is kept"),
     secure: Optional[Path] = typer.Option(None, metavar="DIR", rich_help_panel=NETWORK_PANEL,
                                           help="credentials folder made by `daa keys`: mTLS links and access control "
                                                "(aircraft N may publish only its own intent, command and token; only "
