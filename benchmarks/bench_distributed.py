@@ -46,7 +46,7 @@ _RUNS = 0  # runs started by this process
 
 
 def run_distributed(sc, clock: str, speed_factor: float = 1.0, deadline_s: float = 60.0,
-                    lease_ms: int = DEFAULT_LEASE_MS, ready_timeout_s: float = 300.0, settle_s: float = 0.0):
+                    lease_ms: int = DEFAULT_LEASE_MS, ready_timeout_s: float = 300.0):
     # a run id of its own: the agents of the run before may still be exiting, and reconnect to this
     # router if it got their port; under the same id their tokens would come and go as this run's agents
     global _RUNS
@@ -66,7 +66,6 @@ def run_distributed(sc, clock: str, speed_factor: float = 1.0, deadline_s: float
     try:
         if not dw.wait_for_agents(ready_timeout_s):
             raise RuntimeError(f"agents missing: {dw.missing_agents()}")
-        time.sleep(settle_s)  # every agent configured: let the host settle before the clock starts
         load = os.getloadavg()[0]
         pids = [os.getpid()] + [p.pid for p in procs]
         th0 = [_thread_cpu_s(pid) for pid in pids]
@@ -85,6 +84,20 @@ def run_distributed(sc, clock: str, speed_factor: float = 1.0, deadline_s: float
     return dw, res, wall, load
 
 
+def cpu_per_tick(dw, n_agents: int, n_ticks: int) -> dict:
+    """What the two cores spent on a tick of ``run_distributed``'s run, by process and thread kind (ms)."""
+    c = dw.thread_cpu_s  # world, then the agents
+    return {"world": {k: 1e3 * v / n_ticks for k, v in c[0].items()},
+            "agent_mean": {k: 1e3 * sum(a[k] for a in c[1:]) / n_agents / n_ticks for k in ("python", "zenoh")},
+            "all_processes": 1e3 * sum(sum(a.values()) for a in c) / n_ticks}
+
+
+def print_cpu(c: dict) -> None:
+    print(f"  CPU a tick: {c['all_processes']:.1f} ms in all; world {c['world']['python']:.2f} Python + "
+          f"{c['world']['zenoh']:.2f} Zenoh, each agent {c['agent_mean']['python']:.2f} + {c['agent_mean']['zenoh']:.2f}",
+          flush=True)
+
+
 def lockstep_overhead(n: int, equipped: bool, duration: float) -> dict:
     sc = circle_encounter(n, duration=duration, equipped=equipped, name=f"bench-circle{n}")
     dw, res, wall, load = run_distributed(sc, "lockstep")
@@ -97,19 +110,11 @@ def lockstep_overhead(n: int, equipped: bool, duration: float) -> dict:
            "max_solve_median_ms": 1e3 * float(np.median(solves.max(axis=0))),
            "overhead_median_ms": 1e3 * float(np.median(over)), "overhead_p95_ms": 1e3 * float(np.percentile(over, 95)),
            "overhead_mean_ms": 1e3 * float(over.mean()), "run_wall_s": wall, "load_avg_1min": load,
-           "cpu_ms_per_tick": {  # by process and thread kind: what the two cores spend on a tick
-               "world": {k: 1e3 * v / ticks.size for k, v in dw.thread_cpu_s[0].items()},
-               "agent_mean": {k: 1e3 * sum(c[k] for c in dw.thread_cpu_s[1:]) / n / ticks.size
-                              for k in ("python", "zenoh")},
-               "all_processes": 1e3 * sum(sum(c.values()) for c in dw.thread_cpu_s) / ticks.size},
-           "hmd_m": float(res.metrics.hmd_m)}
+           "cpu_ms_per_tick": cpu_per_tick(dw, n, ticks.size), "hmd_m": float(res.metrics.hmd_m)}
     print(f"lock-step {n:2d} agents, {row['logic']:22s}: tick {row['tick_median_ms']:7.1f} ms median, "
           f"overhead {row['overhead_median_ms']:6.1f} ms median / {row['overhead_p95_ms']:6.1f} ms p95 "
           f"(load {load:.1f})", flush=True)
-    c = row["cpu_ms_per_tick"]
-    print(f"  CPU a tick: {c['all_processes']:.1f} ms in all; world {c['world']['python']:.2f} Python + "
-          f"{c['world']['zenoh']:.2f} Zenoh, each agent {c['agent_mean']['python']:.2f} + {c['agent_mean']['zenoh']:.2f}",
-          flush=True)
+    print_cpu(row["cpu_ms_per_tick"])
     return row
 
 

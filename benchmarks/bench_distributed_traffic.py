@@ -22,7 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench_distributed import WARMUP_S, run_distributed  # noqa: E402
+from bench_distributed import WARMUP_S, cpu_per_tick, print_cpu, run_distributed  # noqa: E402
 from bus_schemas.zenoh_bus import DEFAULT_LEASE_MS  # noqa: E402
 from daa.table import table_logic  # noqa: E402
 from results_store import record  # noqa: E402
@@ -42,8 +42,6 @@ def main() -> int:
     ap.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS,
                     help="zenoh link lease of the world and every agent (a host with more processes than cores "
                          "can leave one unscheduled for longer than the default)")
-    ap.add_argument("--settle-s", type=float, default=0.0,
-                    help="s to wait after every agent is configured before the clock starts")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "distributed_traffic.json")
     a = ap.parse_args()
     p = table_logic(a.logic)
@@ -52,14 +50,13 @@ def main() -> int:
                                              logic_settings=p.settings or None, policy=p.resolved_policy()))
     print(f"{len(sc.aircraft)} flights ({drawn['entered_at_start']} at the start) in a {radius_nm:.1f} NM airspace; "
           "starting one agent process each", flush=True)
-    dw, res, wall, load = run_distributed(sc, a.clock, deadline_s=60.0, lease_ms=a.lease_ms,
-                                           settle_s=a.settle_s)
+    dw, res, wall, load = run_distributed(sc, a.clock, deadline_s=60.0, lease_ms=a.lease_ms)
     ticks = np.asarray(dw.tick_wall_s)
     s = dw.summary(res, wall)
     d = s["distributed"]
     flying = [sum(1 for f, last in res.flights.values() if f <= k < last) for k in range(len(ticks))]  # flown at tick k
     out = {"logic": a.logic, "density": a.density, "mean_count": a.count, "radius_nm": radius_nm, "seed": a.seed,
-           "duration_s": a.duration, "clock": a.clock, "lease_ms": a.lease_ms, "settle_s": a.settle_s, "agents": len(sc.aircraft), "at_start": drawn["entered_at_start"],
+           "duration_s": a.duration, "clock": a.clock, "lease_ms": a.lease_ms, "agents": len(sc.aircraft), "at_start": drawn["entered_at_start"],
            "flying_per_tick": {"min": int(min(flying)), "max": int(max(flying)), "mean": float(np.mean(flying))},
            "status": s["status"], "degraded": s["degraded"], "run_status": d["status"],
            "commands_missed_live": d["commands_missed_live"], "commands_late": d["commands_late"],
@@ -71,11 +68,7 @@ def main() -> int:
            "tick_median_ms": 1e3 * float(np.median(ticks)), "tick_p95_ms": 1e3 * float(np.percentile(ticks, 95)),
            "tick_max_ms": 1e3 * float(ticks.max()), "run_wall_s": wall, "ready_after_s": d["ready_after_s"],
            "load_avg_1min": load,
-           "cpu_ms_per_tick": {  # by process and thread kind: where the two cores go
-               "world": {k: 1e3 * v / ticks.size for k, v in dw.thread_cpu_s[0].items()},
-               "agent_mean": {k: 1e3 * sum(c[k] for c in dw.thread_cpu_s[1:]) / len(sc.aircraft) / ticks.size
-                              for k in ("python", "zenoh")},
-               "all_processes": 1e3 * sum(sum(c.values()) for c in dw.thread_cpu_s) / ticks.size},
+           "cpu_ms_per_tick": cpu_per_tick(dw, len(sc.aircraft), ticks.size),
            "traffic": {k: res.traffic[k] for k in ("conflicts", "ldwc", "rho_losses", "nmac")},
            "machine": machine()}
     record(a.out, out, "random traffic, one daa-agent process per aircraft, lock-step over Zenoh")
@@ -83,10 +76,7 @@ def main() -> int:
           f"{out['run_status']}, missed {out['commands_missed_live']}, late {out['commands_late']}; tick "
           f"{out['tick_median_ms']:.0f} ms median, {out['tick_p95_ms']:.0f} p95; all ready after "
           f"{out['ready_after_s']:.0f} s; written {a.out}", flush=True)
-    c = out["cpu_ms_per_tick"]
-    print(f"  CPU a tick: {c['all_processes']:.0f} ms in all; world {c['world']['python']:.1f} Python + "
-          f"{c['world']['zenoh']:.1f} Zenoh, each agent {c['agent_mean']['python']:.2f} + "
-          f"{c['agent_mean']['zenoh']:.2f}", flush=True)
+    print_cpu(out["cpu_ms_per_tick"])
     ok = out["run_status"] == "completed" and (out["commands_missed_live"] == 0 if a.clock == "lockstep"
                                                else out["missed_after_warmup"] == 0 and dw.overruns == 0)
     if a.clock == "realtime":

@@ -211,14 +211,14 @@ class _PullHandle(_Handle):
         super().__init__(bus, entity, what)
         self.key_expr, self.capacity = key_expr, capacity
 
-    def drain(self, limit: int | None = None) -> list[tuple[str, bytes]]:
-        """The samples waiting, oldest first, as (key, payload); at most ``limit``. Oversized
-        samples are dropped here (counted as on a pushed subscription)."""
+    def drain(self) -> list[tuple[str, bytes]]:
+        """The samples waiting, oldest first, as (key, payload). Oversized samples are dropped here
+        (counted as on a pushed subscription)."""
         out: list[tuple[str, bytes]] = []
         if not self.active:
             return out
         take, n = self._entity.try_recv, 0
-        while limit is None or len(out) < limit:
+        while True:
             try:
                 sample = take()
             except Exception:  # undeclared, or the session closed meanwhile
