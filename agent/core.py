@@ -129,6 +129,7 @@ class AgentCore:
             wp = plan = None
             queued: tuple[float, ...] = ()
             sense, since = 0, 0.0
+            side = None
             if usable:
                 it = usable[-1]
                 if 0 <= it.next_wp < len(it.route):
@@ -138,7 +139,9 @@ class AgentCore:
                     plan = self._plan(usable)
                     queued = tuple(it.queued_turn_rates)
                 sense, since = it.sense, it.sense_since
-            out.append(Track(o.target, o.t, o.x, o.y, o.vx, o.vy, wp, plan, queued, sense, since))
+                side = next(((p.orientation, p.t_hat_x, p.t_hat_y, p.since) for p in it.sides
+                             if p.other == self.cfg.ac_id), None)
+            out.append(Track(o.target, o.t, o.x, o.y, o.vx, o.vy, wp, plan, queued, sense, since, side))
         return out
 
     def step(self, state: msg.AircraftState, observations: list[msg.Observation]
@@ -159,8 +162,14 @@ class AgentCore:
         queued = [float(u) for u in getattr(self.logic, "queue", [])]
         intent = msg.Intent(cfg.run, cfg.ac_id, state.t, cfg.speed, list(cfg.route),
                             min(next_wp, len(cfg.route)), plan, queued, cfg.epoch, self.session,
-                            int(getattr(self.logic, "sense", 0)), float(getattr(self.logic, "sense_since", 0.0)))
+                            int(getattr(self.logic, "sense", 0)), float(getattr(self.logic, "sense_since", 0.0)),
+                            self._sides())
         return cmd, intent
+
+    def _sides(self) -> list[msg.PassingSide]:
+        sides = getattr(self.logic, "passing_sides", None)
+        return [] if sides is None else [msg.PassingSide(int(o), int(s), float(x), float(y), float(t))
+                                         for o, s, x, y, t in sides()]
 
 
 def heading_deg(sigma: float) -> float:

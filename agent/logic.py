@@ -46,7 +46,10 @@ class Logic(Protocol):
     - ``route`` (an ``agent.route.RouteTracker``): its ``index`` is published as the next waypoint;
     - ``queue``: the commands issued and not yet acting, published as queued turn rates;
     - ``sense``, ``sense_since``: the horizontal sense of the resolution it flies (+1 left, -1 right,
-      0 none) and when it took it, published for coordination (``Track.sense`` on the other side).
+      0 none) and when it took it, published for coordination (``Track.sense`` on the other side);
+    - ``passing_sides()``: the passing sides it keeps, as ``(other id, orientation, t_hat x, t_hat y,
+      since)`` (``bus_schemas.messages.PassingSide``), published for coordination (``Track.side`` on
+      the other side: the one kept against it).
     """
 
     def decide(self, own: OwnState, tracks: list[Track]) -> Decision: ...

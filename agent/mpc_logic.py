@@ -65,6 +65,8 @@ class MpcLogicConfig:
     # the delay planned with: "nominal" (nominal_delay_s + response_lag_s) or "observed", the dead time
     # the own flight shows (agent.dead_time), the nominal one until a command shows it
     delay_estimate: str = "nominal"
+    # coordinated sides (_coordinated): an equipped pair flies the side the first of them chose
+    coordination: bool = False
 
     def __post_init__(self):
         for name in ("funnel_rho", "funnel_rho_equipped"):
@@ -120,7 +122,7 @@ def logic_config(settings: MpcSettings, max_turn_rate: float, policy: str, nomin
                           funnel_rho=float(settings.funnel_rho), funnel_rho_equipped=float(settings.funnel_rho_equipped),
                           side_shape=settings.side_shape, separation_margin_m=float(settings.separation_margin_m),
                           share_reference=settings.share_reference, delay_estimate=settings.delay_estimate,
-                          sqp=sqp)
+                          coordination=bool(settings.coordination), sqp=sqp)
 
 
 def build(setup, settings: MpcSettings) -> "MpcLogic":
@@ -200,6 +202,8 @@ class MpcLogic:
                           else None)
         self._issued: deque[float] = deque(maxlen=self.dead_time.max_steps if self.dead_time else 1)
         self.sides = ps.PassingSideMemory(self.p.rho)
+        # neighbour -> when it chose the side it still announces, for a conflict this aircraft ended (_side)
+        self._released: dict[int, float] = {}
         self._buffer = ps.SIDE_BUFFER + config.separation_margin_m  # m beyond rho the side rows ask
         self._solvers: dict = {}
         self.fallbacks = 0  # failed solves flown on the previous plan
@@ -317,11 +321,16 @@ class MpcLogic:
         # are predicted (agent.neighbours), and any with a kept side, whose side must be ended
         offset = math.hypot(ref[0, 0] - own.x, ref[0, 1] - own.y)
         look_ahead = f * N * p.dt
-        near = near_neighbours(own, tracks, look_ahead, p.rho + SKIP_MARGIN + offset, keep=self.sides.choices)
+        # sides kept, and sides an equipped neighbour announces it keeps against this aircraft
+        # (coordination: it is taken too, _coordinated): those neighbours are threats whatever their distance
+        kept = set(self.sides.choices)
+        if sided and self.cfg.coordination:
+            kept |= {tr.ac_id for tr in tracks if tr.side is not None and tr.plan is not None}
+        near = near_neighbours(own, tracks, look_ahead, p.rho + SKIP_MARGIN + offset, keep=kept)
         # of those, the ones no prediction can bring within rho + SKIP_MARGIN of the reference, over
         # the longer of the threat test's and the passing side's lengths, are neither threats nor
         # start a side (within rho + DETECT_MARGIN): not predicted (agent.neighbours.clear_of_reference)
-        free = [tr for tr in near if tr.ac_id not in self.sides.choices]
+        free = [tr for tr in near if tr.ac_id not in kept]
         clear = clear_of_reference(ps.extend_straight(ref, max(f, self._detect_factor)), own.t, p.dt, free,
                                    p.rho + max(SKIP_MARGIN, ps.DETECT_MARGIN))
         skipped = {tr.ac_id for tr, c in zip(free, clear) if c}
@@ -336,7 +345,7 @@ class MpcLogic:
         threats = [tr for tr in near
                    if min(ps.closest_approach(ext_ref, ext_pred[tr.ac_id])[1],
                           ps.closest_approach(ext_ref, ext_int[tr.ac_id])[1])
-                   < p.rho + SKIP_MARGIN or tr.ac_id in self.sides.choices]
+                   < p.rho + SKIP_MARGIN or tr.ac_id in kept]
         if f != self._detect_factor:  # the passing side looks as far as detection does
             ext_ref = ps.extend_straight(ref, self._detect_factor)
             ext_int = {i: ps.extend_straight(q, self._detect_factor) for i, q in intents.items()}
@@ -390,8 +399,42 @@ class MpcLogic:
         give_way = not cooperative or ps.gives_way(
             (own.x, own.y), (math.cos(own.sigma), math.sin(own.sigma)), (tr.x, tr.y), (tr.vx, tr.vy),
             self.ac_id, tr.ac_id)
-        return self.sides.update(own.t, tr.ac_id, ext_ref, ext_intent, give_way,
-                                 np.array([own.x - tr.x, own.y - tr.y]), cooperative)
+        held = tr.ac_id in self.sides.choices
+        choice = self.sides.update(own.t, tr.ac_id, ext_ref, ext_intent, give_way,
+                                   np.array([own.x - tr.x, own.y - tr.y]), cooperative)
+        if self.cfg.coordination:
+            if tr.side is None:
+                self._released.pop(tr.ac_id, None)
+            elif cooperative:
+                if held and choice is None:  # ended here: the other's side of this encounter is not taken again
+                    self._released[tr.ac_id] = tr.side[3]
+                choice = self._coordinated(tr, choice)
+        return choice
+
+    def _coordinated(self, tr: Track, mine: ps.SideChoice | None) -> ps.SideChoice:
+        """Coordinated sides: of an equipped pair, the side chosen first (at the same time: by the
+        lower id) is the pair's. Each aircraft chooses by the same rules, but on its own reference
+        against the other's intent path, at the tick it detects the conflict: once the aircraft of a
+        dense traffic left their routes the two choices disagreed (one half-plane each, the pair
+        passing neither way) or only one aircraft had any (docs/traffic.md). The side taken from the
+        other is its half-plane seen from here: the same orientation about the reversed track."""
+        o, tx, ty, since = tr.side
+        if mine is None and self._released.get(tr.ac_id) == since:
+            return None  # this aircraft ended the conflict; the other ends it by its own rule
+        if mine is not None and ((mine.since, self.ac_id) < (since, tr.ac_id) or mine.orientation == o):
+            return mine  # chosen first (the other takes this one), or the same way round
+        t_hat = np.array([-tx, -ty])
+        theirs = ps.SideChoice(int(o), float(since), t_hat, True, adopted=True)
+        self.sides.choices[tr.ac_id] = theirs
+        return theirs
+
+    def passing_sides(self) -> list[tuple[int, int, float, float, float]]:
+        """The sides this aircraft chose against aircraft known to be equipped, published for
+        coordination (agent.logic.Logic, Intent.sides). Not a side chosen before the other's first
+        plan arrived: the pair rule chooses again when it does (agent.passing_side). Not a side taken
+        from the other: announced back, a side one of them had ended came back to it."""
+        return [(i, c.orientation, float(c.t_hat[0]), float(c.t_hat[1]), c.since)
+                for i, c in self.sides.choices.items() if c.cooperative and not c.adopted]
 
     def _solve(self, own, pose, ref, ref_u, fixed, threats, preds, info, intents, ext_ref, ext_int):
         """Solve eq. (2) against the threats.

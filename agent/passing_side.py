@@ -72,6 +72,7 @@ class SideChoice:
     since: float  # time the side was chosen
     t_hat: np.ndarray  # unit relative track at the choice, kept fixed: a stable half-plane
     cooperative: bool = False  # chosen by the pair rule, knowing the other publishes its plan
+    adopted: bool = False  # taken from the other aircraft's announcement (coordination, agent.mpc_logic)
 
 
 def extend_straight(traj: np.ndarray, factor: float) -> np.ndarray:
@@ -193,15 +194,20 @@ class PassingSideMemory:
         k, d = closest_approach(own_ref, other)
         choice = self.choices.get(intruder_id)
         if choice is not None:
-            passed = rel_now is not None and float(np.dot(rel_now, choice.t_hat)) > self.rho * (1.0 + WINDOW_MARGIN)
-            if passed or d > self.rho + RELEASE_MARGIN:
+            if self._passed(choice, rel_now) or d > self.rho + RELEASE_MARGIN:
                 del self.choices[intruder_id]
                 return None
             if cooperative and not choice.cooperative:
                 choice = self._choose(intruder_id, t, own_ref, other, k, give_way, cooperative)
         elif d < self.rho + DETECT_MARGIN and k < len(own_ref) - 1:
             choice = self._choose(intruder_id, t, own_ref, other, k, give_way, cooperative)
+            if self._passed(choice, rel_now):  # a conflict already passed is not started: it would end
+                del self.choices[intruder_id]  # at the next tick and start again at the one after
+                return None
         return choice
+
+    def _passed(self, choice: SideChoice, rel_now: np.ndarray | None) -> bool:
+        return rel_now is not None and float(np.dot(rel_now, choice.t_hat)) > self.rho * (1.0 + WINDOW_MARGIN)
 
     def _choose(self, intruder_id, t, own_ref, other, k, give_way, cooperative) -> SideChoice:
         choice = SideChoice(choose_orientation(own_ref, other, k, give_way), t,
@@ -211,4 +217,4 @@ class PassingSideMemory:
 
     def flip(self, intruder_id: int, t: float) -> None:
         c = self.choices[intruder_id]
-        self.choices[intruder_id] = SideChoice(-c.orientation, t, c.t_hat, c.cooperative)
+        self.choices[intruder_id] = SideChoice(-c.orientation, t, c.t_hat, c.cooperative, c.adopted)

@@ -90,6 +90,9 @@ class Track:
     queued_turn_rates: tuple[float, ...] = ()  # commands it announced as already on their way
     sense: int = 0  # the resolution sense it announced (+1 left, -1 right, 0 none; Intent.sense)
     sense_since: float = 0.0  # when it took that sense (s)
+    # the passing side it announced it keeps against the own aircraft (Intent.sides): orientation,
+    # relative track (unit, its position minus the own), when it chose it (s); None: none announced
+    side: tuple[int, float, float, float] | None = None
 
     @property
     def speed(self) -> float:

@@ -15,17 +15,19 @@ This module must not import from the ``agent`` or ``world`` packages.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
 import numpy as np
 
 from bus_schemas.vocabulary import CLOCKS, POLICIES
 
-SCHEMA_VERSION = 6  # 2: one Percept per aircraft and tick; 3: JoinRequest / Assignment, SitlConfig / SitlStep / SitlState;
+SCHEMA_VERSION = 7  # 2: one Percept per aircraft and tick; 3: JoinRequest / Assignment, SitlConfig / SitlStep / SitlState;
 # 4: Plan.xy packed (PackedXY); 5: AgentConfig.settings (the logic's, typed: bus_schemas.logic_settings),
 # AgentConfig.clock and AgentConfig.origin in fields of their own (were untyped "params");
-# 6: Intent.sense and Intent.sense_since (horizontal resolution coordination, ACAS X style)
+# 6: Intent.sense and Intent.sense_since (horizontal resolution coordination, ACAS X style);
+# 7: Intent.sides (PassingSide: the passing side kept against each other aircraft, for coordination)
 
 # --- limits ------------------------------------------------------------------------------------
 AC_ID_MAX = 65535  # ac_id is in 0..AC_ID_MAX
@@ -37,6 +39,7 @@ MAX_QUEUED = 100
 MAX_OBSERVATIONS = 1000  # neighbours in one Percept (~100 bytes each: well inside the payload limit)
 MAX_SETTINGS = 64  # entries of a logic's settings (AgentConfig.settings)
 MAX_SPEED = 400.0  # m/s
+UNIT_TOL = 1e-6  # how far from 1 the length of a unit vector may be (PassingSide.t_hat; float rounding)
 MAX_TURN_RATE = 1.0  # rad/s
 MAX_ABS_XY = 1.0e7  # m: beyond this a local ENU frame is meaningless (Earth radius ~6.4e6 m)
 MIN_Z, MAX_Z = -1.0e3, 1.0e5  # m
@@ -183,6 +186,21 @@ class Percept:
 
 
 @dataclass(frozen=True, slots=True)
+class PassingSide:
+    """The passing side an aircraft keeps against ``other``: the half-plane ``orientation`` x the
+    left normal of the relative track ``t_hat`` (unit, own minus other, as chosen) that the own
+    position relative to the other's must stay in at their closest approach, chosen at ``since``.
+    The other aircraft of an equipped pair takes the same half-plane, seen from its side: the
+    orientation with the track reversed (agent.mpc_logic, coordinated sides)."""
+
+    other: int
+    orientation: int
+    t_hat_x: float
+    t_hat_y: float
+    since: float
+
+
+@dataclass(frozen=True, slots=True)
 class Intent:
     """The aircraft's published intent: its route, the next waypoint index, plan and queued commands.
 
@@ -190,7 +208,8 @@ class Intent:
     ``queued_turn_rates`` are commands already issued but not yet in effect (response delay).
     ``sense`` is the horizontal sense of the resolution the aircraft is flying (+1 left, -1 right,
     0 none) and ``sense_since`` the time it took it: what a coordinating logic reads to take the
-    complementary sense (ACAS X coordination; agent.acasxu.logic).
+    complementary sense (ACAS X coordination; agent.acasxu.logic). ``sides``: the passing sides it
+    keeps, one per other aircraft at most (``PassingSide``; the MPC's).
     """
 
     run: str
@@ -205,6 +224,7 @@ class Intent:
     session: str = ""  # its agent process (Command.session): a refused second agent's intents are dropped
     sense: int = 0
     sense_since: float = 0.0
+    sides: list[PassingSide] = field(default_factory=list)
 
 
 @dataclass(frozen=True, slots=True)
@@ -372,6 +392,7 @@ class SitlState:
 
 MESSAGE_TYPES: tuple[type, ...] = (
     Waypoint,
+    PassingSide,
     Plan,
     AircraftState,
     Observation,
@@ -447,6 +468,12 @@ RULES: Mapping[str, Rule] = {
     "Intent.queued_turn_rates[]": _TURN_RATE,
     "Intent.sense": Rule(lo=-1, hi=1),
     "Intent.sense_since": _TIME,
+    "Intent.sides": Rule(max_len=MAX_OBSERVATIONS),
+    "PassingSide.other": _AC_ID,
+    "PassingSide.orientation": Rule(lo=-1, hi=1),
+    "PassingSide.t_hat_x": Rule(lo=-1.0, hi=1.0),
+    "PassingSide.t_hat_y": Rule(lo=-1.0, hi=1.0),
+    "PassingSide.since": _TIME,
     "Command.solve_time_s": Rule(lo=0.0),
     "Command.status": Rule(max_len=MAX_STR_LEN),
     "Command.session": Rule(pattern=r"[A-Za-z0-9_-]{0,32}"),
@@ -505,6 +532,14 @@ CHECKS: Mapping[str, tuple[tuple[str, str, Callable[[Mapping[str, object]], bool
     ),
     "Intent": (
         ("next_wp", "beyond end of route", lambda f: f["next_wp"] <= len(f["route"])),
+        ("sides", "one against itself, or two against one aircraft",
+         lambda f: len({p.other for p in f["sides"]} | {f["ac_id"]}) == len(f["sides"]) + 1),
+        ("sides", "chosen after the intent's time", lambda f: all(p.since <= f["t"] for p in f["sides"])),
+    ),
+    "PassingSide": (
+        ("orientation", "neither side (0)", lambda f: f["orientation"] != 0),
+        ("t_hat_x", "relative track not a unit vector",
+         lambda f: abs(math.hypot(f["t_hat_x"], f["t_hat_y"]) - 1.0) <= UNIT_TOL),
     ),
     "Percept": (
         ("state", "not this aircraft's or not at t",

@@ -28,6 +28,7 @@ from bus_schemas.messages import (
     AgentConfig,
     ClockSettings,
     GeoOrigin,
+    PassingSide,
     AircraftState,
     Assignment,
     Command,
@@ -94,6 +95,9 @@ def examples() -> list:
         SitlConfig("r", 2, 18520.0, -0.0, 2438.4, math.pi / 2, 61.73333333333333, 47.0, 8.0, 400.0, 1.0, "DHC6"),
         SitlStep("r", 2, 599.0, 1.0, 600),
         SitlState("r", 2, 600.0, 0.1, -1.0 / 3.0, 2438.4, -math.pi, 61.7, 600, 0, 1203),
+        Intent("r", 3, 1.5, 51.4, [], 0, None, [], sides=[PassingSide(4, -1, 0.6, -0.8, 1.5),
+                                                         PassingSide(0, 1, -1.0, 0.0, 0.0)]),
+        PassingSide(65535, 1, 1.0 / math.sqrt(2.0), -1.0 / math.sqrt(2.0), 1e9),
     ]
 
 

@@ -54,6 +54,7 @@ from bus_schemas.messages import (
     JoinRequest,
     SCHEMA_VERSION as V,
     Observation,
+    PassingSide,
     Percept,
     Plan,
     RunControl,
@@ -229,13 +230,22 @@ def build_corpus(per_type: int = 30, seed: int = 20240601) -> list:
         return Percept(r, me, when, AircraftState(r, me, when, xy(), xy(), z(), sigma(), speed(), turn()),
                        [Observation(r, me, j, when, xy(), xy(), z(), num(-1e3, 1e3), num(-1e3, 1e3)) for j in targets])
 
+    def passing_side(other=None, until=1e9):
+        a = rng.uniform(-math.pi, math.pi)
+        return PassingSide(ac() if other is None else other, rng.choice([-1, 1]), math.cos(a), math.sin(a),
+                           rng.choice([0.0, until, until * rng.random()]))
+
     def intent():
         route = [wp() for _ in range(length(100))]
-        return Intent(run(), ac(), t(), speed(), route, rng.randint(0, len(route)),
-                      plan() if rng.random() < 0.7 else None, [turn() for _ in range(length(100))])
+        me, when = ac(), t()
+        others = dict.fromkeys((me + rng.randint(1, 65535)) % 65536 for _ in range(length(5)))
+        return Intent(run(), me, when, speed(), route, rng.randint(0, len(route)),
+                      plan() if rng.random() < 0.7 else None, [turn() for _ in range(length(100))],
+                      sides=[passing_side(o, when) for o in others])
 
     makers = {
         Waypoint: wp,
+        PassingSide: passing_side,
         ClockSettings: lambda: ClockSettings(rng.choice(["lockstep", "realtime"]), num(0.0, 3600.0, open_lo=True)),
         GeoOrigin: lambda: GeoOrigin(num(-89.0, 89.0), num(-180.0, 180.0), num(-1000.0, 20000.0)),
         Plan: plan,
