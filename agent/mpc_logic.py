@@ -412,18 +412,24 @@ class MpcLogic:
         return choice
 
     def _coordinated(self, tr: Track, mine: ps.SideChoice | None) -> ps.SideChoice:
-        """Coordinated sides: of an equipped pair, the side chosen first (at the same time: by the
-        lower id) is the pair's. Each aircraft chooses by the same rules, but on its own reference
-        against the other's intent path, at the tick it detects the conflict: once the aircraft of a
-        dense traffic left their routes the two choices disagreed (one half-plane each, the pair
-        passing neither way) or only one aircraft had any (docs/traffic.md). The side taken from the
-        other is its half-plane seen from here: the same orientation about the reversed track."""
+        """Coordinated sides of an equipped pair. Each aircraft chooses by the same rules, but on its
+        own reference against the other's intent path, at the tick it detects the conflict: once the
+        aircraft of a dense traffic left their routes the two choices disagreed (one half-plane each,
+        the pair passing neither way) or only one aircraft had any (docs/traffic.md). Now an aircraft
+        with no side takes the one the other announces, a side taken follows the other's changes
+        (a switch, ``_switch_infeasible``), and of two sides chosen the other way round the pair's
+        leader's (the lower id) is kept and the other aircraft takes it. The side taken is the
+        other's half-plane seen from here: the same orientation about the reversed track."""
         o, tx, ty, since = tr.side
-        if mine is None and self._released.get(tr.ac_id) == since:
-            return None  # this aircraft ended the conflict; the other ends it by its own rule
-        if mine is not None and ((mine.since, self.ac_id) < (since, tr.ac_id) or mine.orientation == o):
-            return mine  # chosen first (the other takes this one), or the same way round
         t_hat = np.array([-tx, -ty])
+        if mine is None:
+            if self._released.get(tr.ac_id) == since:
+                return None  # this aircraft ended the conflict; the other ends it by its own rule
+        elif mine.adopted:
+            if mine.orientation == o and mine.since == since and np.array_equal(mine.t_hat, t_hat):
+                return mine  # taken already; a side taken follows the other's changes
+        elif self.ac_id < tr.ac_id or mine.orientation == o:
+            return mine  # the pair's leader keeps its own; a side the same way round is kept
         theirs = ps.SideChoice(int(o), float(since), t_hat, True, adopted=True)
         self.sides.choices[tr.ac_id] = theirs
         return theirs
@@ -454,8 +460,8 @@ class MpcLogic:
             return self._finish(sol, pose, info)
         window = self._previous_plan(own.t)
         window = ref if window is None else window
-        qs, ns, hs = [], [], []
-        for tr in threats:
+        qs, ns, hs, owners = [], [], [], []
+        for i, tr in enumerate(threats):
             choice = self._side(own, tr, ext_ref, ext_int[tr.ac_id])
             funnel = self.cfg.funnel_rho if tr.plan is None else self.cfg.funnel_rho_equipped
             slots = [(preds[tr.ac_id], p.rho)]
@@ -466,6 +472,7 @@ class MpcLogic:
                 slots.append((share_ref, SHARE * p.rho))
             for q_j, required in slots:
                 qs.append(q_j)
+                owners.append((i, required, funnel))
                 if choice is None:
                     ns.append(np.zeros(2))
                     hs.append(np.full(p.horizon + 1, np.nan))
@@ -500,7 +507,54 @@ class MpcLogic:
                 sol = alt
             else:
                 solver.restore_warm(saved)
+        elif self.cfg.coordination and len(threats) > 1 and sol.success and sol.side_slack_m.max() > ps.INFEASIBLE_SLACK:
+            sol = self._switch_infeasible(own, pose, ref, ref_u, fixed, threats, window, q, ns, hs, owners, sol,
+                                          solver, weights, info)
         return self._finish(sol, pose, info)
+
+    def _switch_infeasible(self, own, pose, ref, ref_u, fixed, threats, window, q, ns, hs, owners, sol, solver,
+                           weights, info):
+        """Against several threats: the side whose band (the full offset, ``ps.band_slack``) the
+        plan misses by the most, when that is more than INFEASIBLE_SLACK, is switched if the plan
+        with the other side misses every row by at most INFEASIBLE_SLACK, or by at most half as much
+        as now. In dense
+        traffic sides chosen one intruder at a time, each by the pair rules, combined into rows
+        that no plan could meet (missed by 2-10 km for minutes), and the aircraft circled at the
+        turn-rate limit (docs/traffic.md). An equipped neighbour's side is switched only by the
+        pair's leader (the lower id) or while the other announces none: coordination carries the
+        switch to the other aircraft (``_coordinated``)."""
+        p = self.p
+        xy = sol.states[:, :2]
+        missed = np.zeros(len(threats))
+        for j, (i, required, _) in enumerate(owners):
+            band = hs[j][1:] >= required + self._buffer - 1e-9  # the full offset (ps.band_slack); NaN: no row
+            if band.any():
+                viol = hs[j][1:][band] - (xy[1:][band] - q[j][1:, :2][band]) @ ns[j]
+                missed[i] = max(missed[i], float(viol.max()))
+        for i, tr in enumerate(threats):
+            kept = self.sides.choices.get(tr.ac_id)
+            if kept is None or (tr.plan is not None and tr.side is not None and self.ac_id > tr.ac_id):
+                missed[i] = 0.0  # nothing to switch, or the other aircraft leads the pair's side
+        i = int(np.argmax(missed)) if len(missed) else 0
+        if not len(missed) or missed[i] <= ps.INFEASIBLE_SLACK:
+            return sol
+        tr, kept = threats[i], self.sides.choices[threats[i].ac_id]
+        other = ps.SideChoice(-kept.orientation, own.t, kept.t_hat, kept.cooperative)
+        normals, offsets = np.stack(ns), np.stack(hs)
+        for j, (k, required, funnel) in enumerate(owners):
+            if k == i:
+                normals[j], offsets[j] = ps.side_rows(window, q[j], other, p.rho, funnel=funnel, required=required,
+                                                      shape=self.cfg.side_shape, buffer=self._buffer)
+        saved = solver.save_warm()
+        solver.reset()
+        alt = solver.solve(pose.as_array(), ref, q, normals, offsets, fixed_u=fixed, init_u=ref_u, weights=weights)
+        now = float(sol.side_slack_m.max())
+        if alt.success and float(alt.side_slack_m.max()) <= max(ps.INFEASIBLE_SLACK, 0.5 * now):
+            self.sides.choices[tr.ac_id] = other  # chosen here: announced, and the pair's if this aircraft leads
+            info["side_switch"] = True
+            return alt
+        solver.restore_warm(saved)
+        return sol
 
     def _weights(self):
         """This step's residual weights for the cost "afd": the plan ends where the route does, if

@@ -1,5 +1,5 @@
-"""Coordinated passing sides (agent/mpc_logic.py MpcLogic._coordinated; Intent.sides): of an equipped
-pair, the side chosen first is the pair's, and the other aircraft takes the same half-plane."""
+"""Coordinated passing sides (agent/mpc_logic.py MpcLogic._coordinated; Intent.sides): an equipped
+pair flies one half-plane, its leader's (the lower id), or the one side either of them chose."""
 import math
 
 import numpy as np
@@ -86,38 +86,45 @@ def test_the_agent_reads_the_side_announced_against_it_only():
     assert core.tracks(10.0, [obs])[0].side is None
 
 
-def test_a_side_chosen_later_gives_way_to_the_others_half_plane():
-    b = _logic(2)
-    b.sides.choices[2] = _choice(-1, 90.0, MINE_T)  # its own, chosen at 90 s
-    c = _side(b, (1, *THEIRS_T, 50.0))  # the neighbour chose at 50 s, orientation +1
-    assert c.adopted and c.orientation == 1 and c.since == 50.0
+def test_a_follower_with_no_side_or_the_other_way_round_takes_the_others_half_plane():
+    b = _logic(3)  # id 3 follows neighbour 2
+    b.sides.choices[2] = _choice(-1, 50.0, MINE_T)  # its own, chosen first
+    c = _side(b, (1, *THEIRS_T, 90.0))  # the neighbour's, the other way round, chosen later
+    assert c.adopted and c.orientation == 1 and c.since == 90.0
     # the same half-plane seen from here: the normal reversed (the relative position is reversed too)
-    assert np.allclose(_normal(c), -_normal(_choice(1, 50.0, THEIRS_T)))
+    assert np.allclose(_normal(c), -_normal(_choice(1, 90.0, THEIRS_T)))
     assert b.passing_sides() == []  # a side taken from the other is not announced back
+    none_yet = _logic(3)
+    assert _side(none_yet, (1, *THEIRS_T, 90.0)).adopted
 
 
-def test_the_first_chooser_keeps_its_side_and_at_one_tick_the_lower_id_does():
-    a = _logic(1)
-    mine = _choice(-1, 50.0, MINE_T)
+def test_the_pairs_leader_keeps_its_side_and_takes_one_only_when_it_has_none():
+    a = _logic(1)  # id 1 leads against neighbour 2
+    mine = _choice(-1, 90.0, MINE_T)
     a.sides.choices[2] = mine
-    assert _side(a, (1, *THEIRS_T, 90.0)) is mine  # chosen first: kept
-    a.sides.choices[2] = mine
-    assert _side(a, (1, *THEIRS_T, 50.0)) is mine  # the same tick: id 1 < 2 keeps it
-    assert a.passing_sides() == [(2, -1, 0.6, -0.8, 50.0)]
-    b = _logic(3)  # id 3 > 2 takes the neighbour's at the same tick
-    b.sides.choices[2] = _choice(-1, 50.0, MINE_T)
-    assert _side(b, (1, *THEIRS_T, 50.0)).adopted
+    assert _side(a, (1, *THEIRS_T, 50.0)) is mine  # kept, even against a side chosen earlier
+    assert a.passing_sides() == [(2, -1, 0.6, -0.8, 90.0)]
+    assert _side(_logic(1), (1, *THEIRS_T, 50.0)).adopted  # with none of its own it takes the other's
 
 
 def test_a_side_the_same_way_round_is_kept():
-    b = _logic(2)
+    b = _logic(3)
     mine = _choice(1, 90.0, MINE_T)
     b.sides.choices[2] = mine
     assert _side(b, (1, *THEIRS_T, 50.0)) is mine
 
 
+def test_a_side_taken_follows_the_others_switch():
+    b = _logic(3)
+    taken = _side(b, (1, *THEIRS_T, 50.0))
+    assert taken.adopted and taken.orientation == 1
+    assert _side(b, (1, *THEIRS_T, 50.0)) is taken  # unchanged: kept as it is
+    switched = _side(b, (-1, *THEIRS_T, 120.0))  # the other switched its side at 120 s
+    assert switched.adopted and switched.orientation == -1 and switched.since == 120.0
+
+
 def test_a_conflict_this_aircraft_ended_is_not_taken_again_from_the_other():
-    b = _logic(2)
+    b = _logic(3)
     far_ref = _straight(0.0, 50_000.0, V, 0.0)  # its reference is now far from the neighbour's intent
     b.sides.choices[2] = _choice(1, 40.0, MINE_T)
     tr = _track(2, 100.0, *OTHER, side=(1, *THEIRS_T, 40.0))
@@ -128,7 +135,7 @@ def test_a_conflict_this_aircraft_ended_is_not_taken_again_from_the_other():
 
 
 def test_without_coordination_the_others_side_is_ignored():
-    b = _logic(2, coordination=False)
+    b = _logic(3, coordination=False)
     c = _side(b, (1, *THEIRS_T, 50.0))
     assert c is None or not c.adopted
     assert MpcSettings(variant="sided").coordination is True
@@ -161,3 +168,31 @@ def test_a_conflict_already_passed_is_not_started():
     assert mem.update(0.0, 2, own_ref, other, True, np.array([2 * RHO, -500.0])) is None
     assert 2 not in mem.choices
     assert mem.update(0.0, 2, own_ref, other, True, np.array([0.0, -500.0])) is not None  # not passed: started
+
+
+def _two_threats(coordination: bool):
+    """Own east-bound on its route; intruder 5 head-on, 1.5 km north of the route, 60 s to the closest
+    approach, with a kept side asking the own aircraft to pass north of it (4.9 km north in 60 s:
+    beyond reach at 2 deg/s); intruder 6 crossing from the north, minutes away."""
+    logic = _logic(1, coordination=coordination)
+    t = 150.0
+    x0 = -18520.0 + V * t
+    own = OwnState(t, x0, 0.0, 0.0, V)
+    head_on = Track(5, t, x0 + 2 * V * 60.0, 1500.0, -V, 0.0)
+    crossing = Track(6, t, x0 + V * 240.0, V * 240.0, 0.0, -V)
+    logic.sides.choices[5] = ps.SideChoice(1, t - 10.0, np.array([1.0, 0.0]), False)
+    return logic, own, [head_on, crossing]
+
+
+def test_against_several_threats_a_side_no_plan_can_keep_is_switched():
+    # without coordination (the rules before): kept, and missed by kilometres
+    logic, own, tracks = _two_threats(coordination=False)
+    kept = logic.decide(own, tracks)
+    assert set(kept.info["threats"]) == {5, 6}
+    assert not kept.info.get("side_switch") and logic.sides.choices[5].orientation == 1
+    assert kept.info["max_side_slack_m"] > 1000.0
+    logic, own, tracks = _two_threats(coordination=True)
+    d = logic.decide(own, tracks)
+    assert d.info.get("side_switch") and logic.sides.choices[5].orientation == -1
+    assert d.info["max_side_slack_m"] <= 0.5 * kept.info["max_side_slack_m"]
+    assert logic.passing_sides() == []  # neither neighbour is equipped: nothing to announce
