@@ -67,6 +67,8 @@ class MpcLogicConfig:
     delay_estimate: str = "nominal"
     # coordinated sides (_coordinated): an equipped pair flies the side the first of them chose
     coordination: bool = False
+    # conflicts found on the own plan against the neighbours' predicted plans too (PassingSideMemory)
+    plan_conflicts: bool = False
 
     def __post_init__(self):
         for name in ("funnel_rho", "funnel_rho_equipped"):
@@ -122,7 +124,8 @@ def logic_config(settings: MpcSettings, max_turn_rate: float, policy: str, nomin
                           funnel_rho=float(settings.funnel_rho), funnel_rho_equipped=float(settings.funnel_rho_equipped),
                           side_shape=settings.side_shape, separation_margin_m=float(settings.separation_margin_m),
                           share_reference=settings.share_reference, delay_estimate=settings.delay_estimate,
-                          coordination=bool(settings.coordination), sqp=sqp)
+                          coordination=bool(settings.coordination), plan_conflicts=bool(settings.plan_conflicts),
+                          sqp=sqp)
 
 
 def build(setup, settings: MpcSettings) -> "MpcLogic":
@@ -204,6 +207,7 @@ class MpcLogic:
         self.sides = ps.PassingSideMemory(self.p.rho)
         # neighbour -> when it chose the side it still announces, for a conflict this aircraft ended (_side)
         self._released: dict[int, float] = {}
+        self._plans = None  # this step's (own plan, {neighbour: predicted plan}), extended (decide)
         self._buffer = ps.SIDE_BUFFER + config.separation_margin_m  # m beyond rho the side rows ask
         self._solvers: dict = {}
         self.fallbacks = 0  # failed solves flown on the previous plan
@@ -331,8 +335,15 @@ class MpcLogic:
         # the longer of the threat test's and the passing side's lengths, are neither threats nor
         # start a side (within rho + DETECT_MARGIN): not predicted (agent.neighbours.clear_of_reference)
         free = [tr for tr in near if tr.ac_id not in kept]
-        clear = clear_of_reference(ps.extend_straight(ref, max(f, self._detect_factor)), own.t, p.dt, free,
-                                   p.rho + max(SKIP_MARGIN, ps.DETECT_MARGIN))
+        reach = p.rho + max(SKIP_MARGIN, ps.DETECT_MARGIN)
+        clear = clear_of_reference(ps.extend_straight(ref, max(f, self._detect_factor)), own.t, p.dt, free, reach)
+        # with conflicts on the plans too, the own plan as well (of the neighbours clear of the reference)
+        plan = self._previous_plan(own.t) if sided and self.cfg.plan_conflicts else None
+        if plan is not None and any(clear):
+            maybe = [tr for tr, c in zip(free, clear) if c]
+            also = iter(clear_of_reference(ps.extend_straight(plan, max(f, self._detect_factor)), own.t, p.dt,
+                                           maybe, reach))
+            clear = [c and next(also) for c in clear]
         skipped = {tr.ac_id for tr, c in zip(free, clear) if c}
         near = [tr for tr in near if tr.ac_id not in skipped]
         # what each neighbour will fly (its plan, when it publishes one) and what it intends to fly
@@ -342,13 +353,20 @@ class MpcLogic:
         ext_ref = ps.extend_straight(ref, f)
         ext_int = {i: ps.extend_straight(q, f) for i, q in intents.items()}  # also the passing side's
         ext_pred = {i: ext_int[i] if q is intents[i] else ps.extend_straight(q, f) for i, q in preds.items()}
+        ext_plan = None if plan is None else ps.extend_straight(plan, f)
         threats = [tr for tr in near
                    if min(ps.closest_approach(ext_ref, ext_pred[tr.ac_id])[1],
-                          ps.closest_approach(ext_ref, ext_int[tr.ac_id])[1])
+                          ps.closest_approach(ext_ref, ext_int[tr.ac_id])[1],
+                          math.inf if ext_plan is None else ps.closest_approach(ext_plan, ext_pred[tr.ac_id])[1])
                    < p.rho + SKIP_MARGIN or tr.ac_id in kept]
         if f != self._detect_factor:  # the passing side looks as far as detection does
             ext_ref = ps.extend_straight(ref, self._detect_factor)
             ext_int = {i: ps.extend_straight(q, self._detect_factor) for i, q in intents.items()}
+            if plan is not None:
+                ext_plan = ps.extend_straight(plan, self._detect_factor)
+                ext_pred = {i: ps.extend_straight(q, self._detect_factor) for i, q in preds.items()}
+        # the own plan and each neighbour's predicted plan, for the conflicts on the plans (PassingSideMemory)
+        self._plans = None if ext_plan is None else (ext_plan, ext_pred)
 
         info: dict = {"solve_time_s": 0.0, "status": "reference", "threats": [t.ac_id for t in threats],
                       "predictions": preds}  # neighbour id -> predicted positions (N+1, 2), for recording
@@ -400,8 +418,9 @@ class MpcLogic:
             (own.x, own.y), (math.cos(own.sigma), math.sin(own.sigma)), (tr.x, tr.y), (tr.vx, tr.vy),
             self.ac_id, tr.ac_id)
         held = tr.ac_id in self.sides.choices
+        plans = None if self._plans is None else (self._plans[0], self._plans[1][tr.ac_id])
         choice = self.sides.update(own.t, tr.ac_id, ext_ref, ext_intent, give_way,
-                                   np.array([own.x - tr.x, own.y - tr.y]), cooperative)
+                                   np.array([own.x - tr.x, own.y - tr.y]), cooperative, plans)
         if self.cfg.coordination:
             if tr.side is None:
                 self._released.pop(tr.ac_id, None)
@@ -430,7 +449,9 @@ class MpcLogic:
                 return mine  # taken already; a side taken follows the other's changes
         elif self.ac_id < tr.ac_id or mine.orientation == o:
             return mine  # the pair's leader keeps its own; a side the same way round is kept
-        theirs = ps.SideChoice(int(o), float(since), t_hat, True, adopted=True)
+        # ended when passed or when the two plans separate: this aircraft's own intent path may not
+        # show the conflict the other one saw
+        theirs = ps.SideChoice(int(o), float(since), t_hat, True, adopted=True, by_plan=True)
         self.sides.choices[tr.ac_id] = theirs
         return theirs
 
@@ -539,7 +560,7 @@ class MpcLogic:
         if not len(missed) or missed[i] <= ps.INFEASIBLE_SLACK:
             return sol
         tr, kept = threats[i], self.sides.choices[threats[i].ac_id]
-        other = ps.SideChoice(-kept.orientation, own.t, kept.t_hat, kept.cooperative)
+        other = ps.SideChoice(-kept.orientation, own.t, kept.t_hat, kept.cooperative, by_plan=kept.by_plan)
         normals, offsets = np.stack(ns), np.stack(hs)
         for j, (k, required, funnel) in enumerate(owners):
             if k == i:

@@ -41,6 +41,11 @@ FUNNEL = FUNNEL_RHO
 FUNNEL_EQUIPPED = FUNNEL_RHO_EQUIPPED
 DETECT_HORIZON_FACTOR = 2.0  # conflicts are detected on predictions extended straight to this x N (ours)
 DISK_ALONG_MARGIN = 0.1  # of rho: the "disk" rows' allowance for the along-track coordinate's change (ours)
+# A conflict starts on the two aircraft's plans when they pass within this share of rho (ours:
+# agent.mpc_logic plan_conflicts; at rho itself, the paper's 45 deg encounters with sensor errors
+# started a second conflict after the first, 200-300 m of extra AFD; dense traffic had pairs whose
+# plans passed 500 m apart, unseen on their intent paths)
+PLAN_CONFLICT = 0.5
 INFEASIBLE_SLACK = 50.0  # m of side slack in the band above which the kept side counts as infeasible (ours)
 
 
@@ -73,6 +78,7 @@ class SideChoice:
     t_hat: np.ndarray  # unit relative track at the choice, kept fixed: a stable half-plane
     cooperative: bool = False  # chosen by the pair rule, knowing the other publishes its plan
     adopted: bool = False  # taken from the other aircraft's announcement (coordination, agent.mpc_logic)
+    by_plan: bool = False  # started, and ended, on the two aircraft's plans rather than their intent paths
 
 
 def extend_straight(traj: np.ndarray, factor: float) -> np.ndarray:
@@ -179,7 +185,8 @@ class PassingSideMemory:
         self.choices: dict[int, SideChoice] = {}
 
     def update(self, t: float, intruder_id: int, own_ref: np.ndarray, other: np.ndarray,
-               give_way: bool, rel_now: np.ndarray | None = None, cooperative: bool = False) -> SideChoice | None:
+               give_way: bool, rel_now: np.ndarray | None = None, cooperative: bool = False,
+               plans: tuple[np.ndarray, np.ndarray] | None = None) -> SideChoice | None:
         """Start, keep or end the conflict with one intruder.
 
         ``own_ref`` and ``other`` are the unmodified intent paths (own route reference, the
@@ -190,31 +197,45 @@ class PassingSideMemory:
         pair rule's. A side chosen before that was known is chosen again by the pair rule when the
         first plan arrives: until then both aircraft of an equipped pair took the other for
         unequipped, and both gave way (passed behind each other: sides that disagree).
+        ``plans``: the own plan and the intruder's predicted plan, (K, 2+) each, or None. A loss of
+        rho ahead on them that the intent paths do not show (the aircraft have left their routes, as
+        in dense traffic) starts a conflict on them, which ends when they separate
+        (``SideChoice.by_plan``). Within PLAN_CONFLICT x rho only: the plans of a pair avoiding each
+        other pass at rho + SIDE_BUFFER, and with sensor errors a pair just passed started again.
         """
         k, d = closest_approach(own_ref, other)
+        kp, dp = closest_approach(*plans) if plans is not None else (0, math.inf)
         choice = self.choices.get(intruder_id)
         if choice is not None:
-            if self._passed(choice, rel_now) or d > self.rho + RELEASE_MARGIN:
+            # a conflict on the plans ends on them (on the intent paths when no plan is given)
+            if self._passed(choice, rel_now) or (dp if choice.by_plan and plans is not None else d) \
+                    > self.rho + RELEASE_MARGIN:
                 del self.choices[intruder_id]
                 return None
             if cooperative and not choice.cooperative:
-                choice = self._choose(intruder_id, t, own_ref, other, k, give_way, cooperative)
-        elif d < self.rho + DETECT_MARGIN and k < len(own_ref) - 1:
+                if choice.by_plan:
+                    choice = self._choose(intruder_id, t, plans[0], plans[1], kp, give_way, cooperative, True)
+                else:
+                    choice = self._choose(intruder_id, t, own_ref, other, k, give_way, cooperative)
+            return choice
+        if d < self.rho + DETECT_MARGIN and k < len(own_ref) - 1:
             choice = self._choose(intruder_id, t, own_ref, other, k, give_way, cooperative)
-            if self._passed(choice, rel_now):  # a conflict already passed is not started: it would end
-                del self.choices[intruder_id]  # at the next tick and start again at the one after
-                return None
+        elif dp < PLAN_CONFLICT * self.rho and 0 < kp < len(plans[0]) - 1:
+            choice = self._choose(intruder_id, t, plans[0], plans[1], kp, give_way, cooperative, True)
+        if choice is not None and self._passed(choice, rel_now):  # a conflict already passed is not
+            del self.choices[intruder_id]  # started: it would end at the next tick and start at the one after
+            return None
         return choice
 
     def _passed(self, choice: SideChoice, rel_now: np.ndarray | None) -> bool:
         return rel_now is not None and float(np.dot(rel_now, choice.t_hat)) > self.rho * (1.0 + WINDOW_MARGIN)
 
-    def _choose(self, intruder_id, t, own_ref, other, k, give_way, cooperative) -> SideChoice:
+    def _choose(self, intruder_id, t, own_ref, other, k, give_way, cooperative, by_plan=False) -> SideChoice:
         choice = SideChoice(choose_orientation(own_ref, other, k, give_way), t,
-                            relative_track(own_ref, other, k), cooperative)
+                            relative_track(own_ref, other, k), cooperative, by_plan=by_plan)
         self.choices[intruder_id] = choice
         return choice
 
     def flip(self, intruder_id: int, t: float) -> None:
         c = self.choices[intruder_id]
-        self.choices[intruder_id] = SideChoice(-c.orientation, t, c.t_hat, c.cooperative, c.adopted)
+        self.choices[intruder_id] = SideChoice(-c.orientation, t, c.t_hat, c.cooperative, c.adopted, c.by_plan)

@@ -88,10 +88,12 @@ _VARIANT_DEFAULTS: dict[str, dict[str, Any]] = {
     "sided": {"solver": "sqp", "r": SIDED_R, "cross_ratio": SIDED_CROSS_RATIO, "disk": False,
               "turn_accel_deg": SIDED_TURN_ACCEL_DEG, "reference": "route", "horizon": SIDED_HORIZON,
               "cost": "afd", "side_shape": "disk", "share_reference": "route", "sqp_block_far": SIDED_BLOCK_FAR,
-              "sqp_block_far_len": SIDED_BLOCK_FAR_LEN, "delay_estimate": "observed", "coordination": True},
+              "sqp_block_far_len": SIDED_BLOCK_FAR_LEN, "delay_estimate": "observed", "coordination": True,
+              "plan_conflicts": True},
     "paper": {"solver": "ipopt", "r": PAPER_R, "cross_ratio": 1.0, "disk": True, "turn_accel_deg": 0.0,
               "reference": "intent", "horizon": PAPER_HORIZON, "cost": "track", "side_shape": "band",
-              "share_reference": "intent", "delay_estimate": "nominal", "coordination": False},
+              "share_reference": "intent", "delay_estimate": "nominal", "coordination": False,
+              "plan_conflicts": False},
 }
 
 
@@ -132,6 +134,10 @@ class MpcSettings(LogicSettings):
     # sides it keeps (Intent.sides), and an equipped pair flies the one chosen first (at the same tick:
     # by the lower id). On in the sided variant; the paper variant has no sides
     coordination: Optional[bool] = None
+    # Conflicts found on the own plan against each neighbour's predicted plan too, not only on the own
+    # route reference against its intent path (agent/passing_side.py PassingSideMemory.update): in dense
+    # traffic aircraft that had left their routes flew into each other unseen. On in the sided variant
+    plan_conflicts: Optional[bool] = None
     # The fast path's iteration and blocking (agent/sqp.py SqpSettings); None: its own defaults there.
     sqp_max_iter: Optional[int] = Field(None, ge=1)
     sqp_step_tol_deg: Optional[float] = Field(None, gt=0.0)
@@ -157,10 +163,11 @@ class MpcSettings(LogicSettings):
 # Settings added after results were recorded, with the value that flies as the code did before the
 # setting existed: a run recorded without one flew that value (daa report names its column by the
 # preset of today's code it matches). Issue 31 added the MPC's cost, q, q_f, side_shape, separation_margin_m,
-# share_reference and delay_estimate; issue 32 coordination.
+# share_reference and delay_estimate; issue 32 coordination and plan_conflicts.
 SETTINGS_BEFORE_THEY_EXISTED: dict[str, dict[str, Any]] = {
     "mpc": {"cost": "track", "q": 500.0, "q_f": 500.0, "side_shape": "band", "separation_margin_m": 0.0,
-            "share_reference": "intent", "delay_estimate": "nominal", "coordination": False},
+            "share_reference": "intent", "delay_estimate": "nominal", "coordination": False,
+            "plan_conflicts": False},
 }
 
 

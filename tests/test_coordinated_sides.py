@@ -140,6 +140,8 @@ def test_without_coordination_the_others_side_is_ignored():
     assert c is None or not c.adopted
     assert MpcSettings(variant="sided").coordination is True
     assert MpcSettings(variant="paper").coordination is False
+    assert MpcSettings(variant="sided").plan_conflicts is True and MpcSettings(variant="paper").plan_conflicts is False
+    assert _logic(3).cfg.plan_conflicts and not _logic(3, plan_conflicts=False).cfg.plan_conflicts
 
 
 def test_a_side_chosen_before_the_other_was_known_equipped_is_not_announced():
@@ -196,3 +198,23 @@ def test_against_several_threats_a_side_no_plan_can_keep_is_switched():
     assert d.info.get("side_switch") and logic.sides.choices[5].orientation == -1
     assert d.info["max_side_slack_m"] <= 0.5 * kept.info["max_side_slack_m"]
     assert logic.passing_sides() == []  # neither neighbour is equipped: nothing to announce
+
+
+def test_a_loss_ahead_on_the_plans_that_the_intent_paths_miss_starts_a_conflict_on_them():
+    mem = ps.PassingSideMemory(RHO)
+    own_ref = _straight(0.0, 0.0, V, 0.0)
+    other_intent = _straight(12_000.0, 20_000.0, -V, 0.0)  # on its route: 20 km north, no conflict
+    own_plan = _straight(0.0, 0.0, V, 0.0)
+    other_plan = _straight(12_000.0, 400.0, -V, 0.0)  # where it will fly: head-on, 400 m abeam
+    rel = np.array([-12_000.0, -400.0])
+    c = mem.update(0.0, 2, own_ref, other_intent, True, rel, True, plans=(own_plan, other_plan))
+    assert c is not None and c.by_plan
+    # kept while the plans stay close, though the intent paths are far apart ...
+    assert mem.update(1.0, 2, own_ref, other_intent, True, rel, True, plans=(own_plan, other_plan)) is c
+    # ... and ended when the plans separate
+    away = _straight(12_000.0, 20_000.0, -V, 0.0)
+    assert mem.update(2.0, 2, own_ref, other_intent, True, rel, True, plans=(own_plan, away)) is None
+    # plans that keep rho and more (a pair avoiding each other) start nothing
+    wide = _straight(12_000.0, RHO + 30.0, -V, 0.0)
+    assert mem.update(3.0, 2, own_ref, other_intent, True, rel, True, plans=(own_plan, wide)) is None
+    assert ps.PLAN_CONFLICT * RHO < RHO

@@ -61,7 +61,7 @@ def test_settings_are_held_resolved_and_round_trip(tmp_path):
     # every default of the paper variant resolved, so a run's recorded settings are complete
     assert sc.logic_settings == {"variant": "paper", "solver": "ipopt", "horizon": 60, "r": 1000.0, "cross_ratio": 1.0,
                                  "cost": "track", "q": 500.0, "q_f": 500.0, "side_shape": "band", "separation_margin_m": 0.0,
-                                 "share_reference": "intent", "delay_estimate": "nominal", "coordination": False,
+                                 "share_reference": "intent", "delay_estimate": "nominal", "coordination": False, "plan_conflicts": False,
                                  "disk": True, "turn_accel_deg": 0.0, "reference": "intent", "funnel_rho": 3.0,
                                  "funnel_rho_equipped": 1.0}
     assert scenario_from_dict(to_toml_dict(sc)) == sc
