@@ -232,7 +232,7 @@ class Generator:
 GENERATORS: dict[str, Generator] = {
     "baselines": Generator(RESULTS / "table-baselines", render_baselines),
     "commands": Generator(ROOT / "pyproject.toml", render_commands),  # the command lines (their code)
-    "traffic": Generator(RESULTS / "traffic", render_traffic),
+    "traffic": Generator(RESULTS / "traffic-2026-12-25", render_traffic),
 }
 
 
