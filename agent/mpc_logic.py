@@ -65,7 +65,8 @@ class MpcLogicConfig:
     # the delay planned with: "nominal" (nominal_delay_s + response_lag_s) or "observed", the dead time
     # the own flight shows (agent.dead_time), the nominal one until a command shows it
     delay_estimate: str = "nominal"
-    # coordinated sides (_coordinated): an equipped pair flies the side the first of them chose
+    # coordinated sides (_coordinated): an equipped pair flies one side, its leader's (the lower id) or
+    # the one either aircraft chose; against several threats a side no plan can keep is switched
     coordination: bool = False
     # conflicts found on the own plan against the neighbours' predicted plans too (PassingSideMemory)
     plan_conflicts: bool = False
@@ -430,11 +431,11 @@ class MpcLogic:
                 choice = self._coordinated(tr, choice)
         return choice
 
-    def _coordinated(self, tr: Track, mine: ps.SideChoice | None) -> ps.SideChoice:
+    def _coordinated(self, tr: Track, mine: ps.SideChoice | None) -> ps.SideChoice | None:
         """Coordinated sides of an equipped pair. Each aircraft chooses by the same rules, but on its
         own reference against the other's intent path, at the tick it detects the conflict: once the
         aircraft of a dense traffic left their routes the two choices disagreed (one half-plane each,
-        the pair passing neither way) or only one aircraft had any (docs/traffic.md). Now an aircraft
+        the pair passing neither way) or only one aircraft had any (docs/mpc.md). Now an aircraft
         with no side takes the one the other announces, a side taken follows the other's changes
         (a switch, ``_switch_infeasible``), and of two sides chosen the other way round the pair's
         leader's (the lower id) is kept and the other aircraft takes it. The side taken is the
@@ -538,10 +539,9 @@ class MpcLogic:
         """Against several threats: the side whose band (the full offset, ``ps.band_slack``) the
         plan misses by the most, when that is more than INFEASIBLE_SLACK, is switched if the plan
         with the other side misses every row by at most INFEASIBLE_SLACK, or by at most half as much
-        as now. In dense
-        traffic sides chosen one intruder at a time, each by the pair rules, combined into rows
-        that no plan could meet (missed by 2-10 km for minutes), and the aircraft circled at the
-        turn-rate limit (docs/traffic.md). An equipped neighbour's side is switched only by the
+        as now. In dense traffic sides chosen one intruder at a time, each by the pair rules,
+        combined into rows that no plan could meet (missed by 2-12 km for minutes), and the aircraft
+        circled at the turn-rate limit (docs/mpc.md, "Many aircraft"). An equipped neighbour's side is switched only by the
         pair's leader (the lower id) or while the other announces none: coordination carries the
         switch to the other aircraft (``_coordinated``)."""
         p = self.p

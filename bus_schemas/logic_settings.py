@@ -131,8 +131,9 @@ class MpcSettings(LogicSettings):
     # one until a command shows it (sided); the paper variant keeps the nominal one
     delay_estimate: Optional[DelayEstimate] = None
     # Coordinated passing sides (agent/mpc_logic.py MpcLogic._coordinated): each aircraft publishes the
-    # sides it keeps (Intent.sides), and an equipped pair flies the one chosen first (at the same tick:
-    # by the lower id). On in the sided variant; the paper variant has no sides
+    # sides it chose (Intent.sides); one with no side takes the other's, and of two the other way round
+    # the lower id's is the pair's. Against several threats a side no plan can keep is switched
+    # (MpcLogic._switch_infeasible). On in the sided variant; the paper variant has no sides
     coordination: Optional[bool] = None
     # Conflicts found on the own plan against each neighbour's predicted plan too, not only on the own
     # route reference against its intent path (agent/passing_side.py PassingSideMemory.update): in dense
