@@ -560,7 +560,8 @@ class MpcLogic:
         if not len(missed) or missed[i] <= ps.INFEASIBLE_SLACK:
             return sol
         tr, kept = threats[i], self.sides.choices[threats[i].ac_id]
-        other = ps.SideChoice(-kept.orientation, own.t, kept.t_hat, kept.cooperative, by_plan=kept.by_plan)
+        # chosen here now: no longer one taken from the other aircraft (so it is announced)
+        other = replace(kept, orientation=-kept.orientation, since=own.t, adopted=False)
         normals, offsets = np.stack(ns), np.stack(hs)
         for j, (k, required, funnel) in enumerate(owners):
             if k == i:
@@ -571,7 +572,7 @@ class MpcLogic:
         alt = solver.solve(pose.as_array(), ref, q, normals, offsets, fixed_u=fixed, init_u=ref_u, weights=weights)
         now = float(sol.side_slack_m.max())
         if alt.success and float(alt.side_slack_m.max()) <= max(ps.INFEASIBLE_SLACK, 0.5 * now):
-            self.sides.choices[tr.ac_id] = other  # chosen here: announced, and the pair's if this aircraft leads
+            self.sides.choices[tr.ac_id] = other  # the pair's if this aircraft leads
             info["side_switch"] = True
             return alt
         solver.restore_warm(saved)

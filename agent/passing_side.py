@@ -23,7 +23,7 @@ Both aircraft evaluate the same rule on the same pair geometry, so their sides a
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -238,4 +238,4 @@ class PassingSideMemory:
 
     def flip(self, intruder_id: int, t: float) -> None:
         c = self.choices[intruder_id]
-        self.choices[intruder_id] = SideChoice(-c.orientation, t, c.t_hat, c.cooperative, c.adopted, c.by_plan)
+        self.choices[intruder_id] = replace(c, orientation=-c.orientation, since=t)
